@@ -1,0 +1,224 @@
+"""One prescription, mapped and checked (layer: backend mapper, pure numpy).
+
+:func:`map_stiffness` is the mapper's front door: target + pose + method in, the joint gains,
+what the endpoint will really feel, and whether the actuators and caps allow it, out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from backend.stiffness.analysis import (
+    ForceProfile,
+    TorqueLaw,
+    achieved_stiffness,
+    default_path_m,
+    force_profile,
+    holding_force_n,
+    reachability_residual,
+)
+from backend.stiffness.feasibility import FeasibilityInputs, check_feasibility
+from backend.stiffness.hybrid import damping_from_stiffness, hybrid_feedforward_nm
+from backend.stiffness.limits import AK70_10, ClinicCaps, MotorLimits, Violation
+from backend.stiffness.methods import JointStiffness, Method, joint_stiffness
+from backend.stiffness.target import (
+    Ellipse,
+    ellipse_of,
+    validate_stiffness,
+    worst_directional_error,
+)
+from hardware.arm import (
+    ArmGeometry,
+    OutsideWorkspaceError,
+    SingularPoseError,
+    forward_kinematics,
+    singularity_margin_rad,
+)
+
+FloatArray = NDArray[np.float64]
+
+#: Below this distance from the singularity J cannot be inverted meaningfully: an error, not a
+#: feasibility verdict.
+_SINGULAR_EPS_RAD = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class MappingResult:
+    """A mapped prescription (single pose). Arrays are SI; see field names for units.
+
+    Attributes:
+        method: the method used.
+        q0_rad: reference configuration (2,).
+        p0_m: reference endpoint position (2,), base frame.
+        d_m: predicted endpoint displacement (2,).
+        k_target_n_per_m: requested Cartesian stiffness (2, 2).
+        joint: the method's joint stiffnesses, K_q and predicted joint displacement.
+        kd_nms_per_rad: damping gains (2,).
+        k_achieved_n_per_m: endpoint stiffness actually rendered at q0 (2, 2): for ``hybrid``
+            the full law (equal to the target); else J^-T diag(k_theta) J^-1.
+        k_gains_only_n_per_m: endpoint stiffness of the diagonal gains alone (2, 2) (for
+            ``hybrid``: what the patient feels if the feed-forward stops).
+        requested_ellipse / achieved_ellipse: principal decompositions.
+        worst_error: worst relative directional error of the achieved stiffness.
+        reachability_residual: |j1^T K j2| / sqrt(...) (0: diagonal gains can be exact).
+        profile: force along the path through p0 in the direction of d.
+        violations: every violated limit (empty when feasible).
+    """
+
+    method: Method
+    q0_rad: FloatArray
+    p0_m: FloatArray
+    d_m: FloatArray
+    k_target_n_per_m: FloatArray
+    joint: JointStiffness
+    kd_nms_per_rad: FloatArray
+    k_achieved_n_per_m: FloatArray
+    k_gains_only_n_per_m: FloatArray
+    requested_ellipse: Ellipse
+    achieved_ellipse: Ellipse | None
+    worst_error: float
+    reachability_residual: float
+    profile: ForceProfile
+    violations: list[Violation]
+
+    @property
+    def feasible(self) -> bool:
+        """True when no limit is violated."""
+        return not self.violations
+
+    @property
+    def k_theta_nm_per_rad(self) -> FloatArray:
+        """The diagonal joint stiffnesses to command as Kp, shape (2,)."""
+        return self.joint.k_theta_nm_per_rad
+
+
+def torque_law(
+    geometry: ArmGeometry,
+    result_method: Method,
+    k_n_per_m: FloatArray,
+    q0: FloatArray,
+    k_theta: FloatArray,
+) -> TorqueLaw:
+    """The motors' torque tau(q) (quasi-static, no velocity) under a method's gains, N m."""
+    if result_method is Method.HYBRID:
+        return lambda q: (
+            k_theta * (q0 - q) + hybrid_feedforward_nm(geometry, k_n_per_m, q0, k_theta, q)
+        )
+    return lambda q: k_theta * (q0 - q)
+
+
+def _validate_inputs(q0_rad: ArrayLike, d_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    q0 = np.asarray(q0_rad, dtype=np.float64)
+    d = np.asarray(d_m, dtype=np.float64)
+    if q0.shape != (2,) or d.shape != (2,):
+        raise ValueError("q0_rad and d_m must each hold two numbers")
+    if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(d))):
+        raise ValueError("q0_rad and d_m must be finite")
+    if not float(np.hypot(d[0], d[1])) > 0.0:
+        raise ValueError("the predicted displacement d_m must not be zero")
+    margin = float(singularity_margin_rad(q0))
+    if margin < _SINGULAR_EPS_RAD:
+        raise SingularPoseError(
+            f"pose ({math.degrees(q0[0]):.2f}, {math.degrees(q0[1]):.2f}) deg is singular "
+            "(links aligned or folded): no stiffness can be mapped there"
+        )
+    return q0, d
+
+
+def map_stiffness(
+    geometry: ArmGeometry,
+    q0_rad: ArrayLike,
+    k_n_per_m: ArrayLike,
+    d_m: ArrayLike,
+    method: Method,
+    *,
+    kd_nms_per_rad: ArrayLike | None = None,
+    motors: tuple[MotorLimits, MotorLimits] = (AK70_10, AK70_10),
+    caps: ClinicCaps | None = None,
+    path_s_m: FloatArray | None = None,
+) -> MappingResult:
+    """Map, analyse and check one prescription.
+
+    Args:
+        geometry: the arm.
+        q0_rad: reference configuration (theta1, theta2), radians.
+        k_n_per_m: target stiffness, 2x2 SPD, N/m.
+        d_m: predicted endpoint displacement (for ``paper``/``secant``; for ``hybrid`` only the
+            direction of the reported force profile), metres.
+        method: the mapping.
+        kd_nms_per_rad: damping gains; default from the stiffness (see
+            :func:`backend.stiffness.hybrid.damping_from_stiffness`).
+        motors: the two actuators' limits.
+        caps: clinic caps and guards.
+        path_s_m: stops along the force profile, metres (default -30 ... +30 mm by 2 mm).
+
+    Raises:
+        ValueError: bad arguments (not finite, wrong shape, zero displacement, bad target).
+        SingularPoseError: q0 is singular.
+        OutsideWorkspaceError: p0 + d or a stop of the path is unreachable.
+    """
+    caps = caps or ClinicCaps()
+    q0, d = _validate_inputs(q0_rad, d_m)
+    k = validate_stiffness(np.asarray(k_n_per_m, dtype=np.float64))
+    joint = joint_stiffness(geometry, q0, k, d, method)
+    if not bool(joint.reachable):
+        p1 = forward_kinematics(geometry, q0) + d
+        raise OutsideWorkspaceError(
+            f"the predicted endpoint ({p1[0]:.4f}, {p1[1]:.4f}) m lies outside the reachable "
+            f"workspace ({geometry.r_min_m:.3f} m <= r <= {geometry.r_max_m:.3f} m)"
+        )
+    k_theta = joint.k_theta_nm_per_rad
+    finite = bool(np.all(np.isfinite(k_theta)))
+    kd = (
+        damping_from_stiffness(k_theta)
+        if kd_nms_per_rad is None
+        else np.asarray(kd_nms_per_rad, dtype=np.float64)
+    )
+    if kd.shape != (2,) or not np.all(np.isfinite(kd)):
+        raise ValueError("kd_nms_per_rad must hold two finite numbers")
+    law = torque_law(geometry, method, k, q0, np.where(np.isfinite(k_theta), k_theta, 0.0))
+    profile = force_profile(geometry, q0, k, d, law, s_m=path_s_m)
+    gains_only = achieved_stiffness(geometry, q0, k_theta) if finite else np.full((2, 2), np.nan)
+    k_ach = k.copy() if method is Method.HYBRID else gains_only
+    q1 = q0 + joint.delta_q_rad
+    q_checked = np.vstack((q0, q1, profile.q_rad))
+    tau_checked = law(q_checked)
+    force_checked = holding_force_n(geometry, q_checked, tau_checked)
+    violations = check_feasibility(
+        geometry,
+        FeasibilityInputs(
+            k_theta_nm_per_rad=k_theta,
+            kd_nms_per_rad=kd,
+            joint_motion_share=None if method is Method.HYBRID else joint.joint_motion_share,
+            k_target_n_per_m=k,
+            q_checked_rad=q_checked,
+            tau_checked_nm=tau_checked,
+            force_checked_n=force_checked,
+        ),
+        motors=motors,
+        caps=caps,
+    )
+    return MappingResult(
+        method=method,
+        q0_rad=q0,
+        p0_m=forward_kinematics(geometry, q0),
+        d_m=d,
+        k_target_n_per_m=k,
+        joint=joint,
+        kd_nms_per_rad=kd,
+        k_achieved_n_per_m=k_ach,
+        k_gains_only_n_per_m=gains_only,
+        requested_ellipse=ellipse_of(k),
+        achieved_ellipse=ellipse_of(k_ach) if finite else None,
+        worst_error=worst_directional_error(k, k_ach) if finite else math.inf,
+        reachability_residual=reachability_residual(geometry, q0, k),
+        profile=profile,
+        violations=violations,
+    )
+
+
+__all__ = ["MappingResult", "default_path_m", "map_stiffness", "torque_law"]
