@@ -210,7 +210,7 @@ class PlantParams:
     def transmission_stiffness_nm_per_rad(self) -> Pair:
         """Series stiffness of gear mesh and link per joint, N·m/rad (elastic transmission)."""
         out = [
-            1.0 / (1.0 / kg + 1.0 / kl)
+            1.0 / (1.0 / kg + 1.0 / kl) if math.isfinite(min(kg, kl)) else min(kg, kl)
             for kg, kl in zip(
                 self.gear_stiffness_nm_per_rad, self.link_stiffness_nm_per_rad, strict=True
             )
