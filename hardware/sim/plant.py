@@ -83,7 +83,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hardware.arm.geometry import DEFAULT_GEOMETRY, ArmGeometry
-from hardware.arm.kinematics import forward_kinematics, jacobian
+from hardware.arm.kinematics import forward_kinematics
 
 _log = logging.getLogger(__name__)
 
@@ -597,20 +597,26 @@ class ArmPlant:
     @property
     def state(self) -> PlantState:
         """The current state as a frozen snapshot."""
+        # Plain floats: the firmware twins take a snapshot every 0.1 ms sub-step.
         x = self._x
-        q = np.array(x[0:2])
-        qd = np.array(x[2:4])
-        qm, qdm = self.motor_state()
-        f_pin = np.array(self._pin_force(x, self._pin))
+        g = self._p.geometry
+        s1, c1, s2, c2 = math.sin(x[0]), math.cos(x[0]), math.sin(x[1]), math.cos(x[1])
+        p = (g.l1_m * c1 - g.l2_m * s2, g.l1_m * s1 + g.l2_m * c2)
+        v = (
+            -g.l1_m * s1 * x[2] - g.l2_m * c2 * x[3],
+            g.l1_m * c1 * x[2] - g.l2_m * s2 * x[3],
+        )
+        f_pin = self._pin_force(x, self._pin)
+        motor = x[0:4] if self._rigid else x[4:8]
         return PlantState(
             time_s=self._t,
-            q_rad=_frozen(q),
-            qd_rad_per_s=_frozen(qd),
-            q_motor_rad=_frozen(qm),
-            qd_motor_rad_per_s=_frozen(qdm),
-            p_m=_frozen(forward_kinematics(self._p.geometry, q)),
-            v_m_per_s=_frozen(jacobian(self._p.geometry, q) @ qd),
-            f_endpoint_n=_frozen(np.array(self._f_ext) + f_pin),
+            q_rad=_frozen(x[0:2]),
+            qd_rad_per_s=_frozen(x[2:4]),
+            q_motor_rad=_frozen(motor[0:2]),
+            qd_motor_rad_per_s=_frozen(motor[2:4]),
+            p_m=_frozen(p),
+            v_m_per_s=_frozen(v),
+            f_endpoint_n=_frozen((self._f_ext[0] + f_pin[0], self._f_ext[1] + f_pin[1])),
             f_constraint_n=_frozen(f_pin),
         )
 

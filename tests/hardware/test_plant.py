@@ -161,6 +161,8 @@ def test_joint_spring_settles_where_torque_balances_the_endpoint_force() -> None
     residual = -k * (q - q0) + jacobian(PlantParams().geometry, q).T @ f_ext
     assert np.max(np.abs(residual)) < 1e-5
     assert np.max(np.abs(q - q0)) > 0.01  # it did move
+    from_plant = static_equilibrium(ArmPlant(q_rad=(1.0, 1.0)), spring, f_ext, q0)
+    assert np.allclose(from_plant, q, atol=1e-9)  # only the plant's parameters are used
 
     # The same rest point by stepping the plant with a damped spring law each sub-step.
     plant = ArmPlant(q_rad=q0)
