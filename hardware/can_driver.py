@@ -292,7 +292,8 @@ def open_bus(config: BusConfig) -> can.BusABC:
             bitrate=config.bitrate,
             ignore_config=True,
         )
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+        # NotImplementedError: python-can's answer to an unknown interface name
         raise BusOpenError(
             f"cannot open CAN interface {config.interface!r} channel {config.channel!r}: {exc}"
         ) from exc
