@@ -378,6 +378,10 @@ class MotorBus:
     def cycle(self, commands: Mapping[int, MotorCommand]) -> CycleResult:
         """Send one command to every motor and collect the replies.
 
+        A command with a NaN or infinite field is never encoded: that motor gets the zero
+        command (limp) and the result carries an INVALID_COMMAND fault. Out-of-range fields are
+        clamped by the codec and listed in ``result.clamps``.
+
         Args:
             commands: one command per configured motor ID (no more, no fewer).
 

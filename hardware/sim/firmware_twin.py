@@ -319,14 +319,10 @@ class FirmwareTwin:
         if f.drop_probability > 0 and self._rng.random() < f.drop_probability:
             return None
         cfg = self.config
-        temp, err = (
-            (self.reported_temperature_c(), f.error_code)
-            if cfg.reply_dlc == 8
-            else (
-                None,
-                None,
-            )
-        )
+        temp: float | None = None
+        err: int | None = None
+        if cfg.reply_dlc == 8:
+            temp, err = self.reported_temperature_c(), f.error_code
         data = self._codec.encode_reply(
             cfg.model,
             motor_id=self.motor_id,
