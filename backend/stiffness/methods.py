@@ -108,30 +108,32 @@ def joint_stiffness(
     d = np.asarray(d_m, dtype=np.float64)
     j0 = jacobian(geometry, q0)
     dq, ok = predicted_joint_displacement(geometry, q0, d)
-    norm = np.sqrt(np.sum(dq * dq, axis=-1, keepdims=True))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        share = np.abs(dq) / norm
     kq0 = _jt_k_j(j0, k)
-    if method is Method.HYBRID:
-        kq = kq0
-        k_theta = np.stack((kq0[..., 0, 0], kq0[..., 1, 1]), axis=-1)
-    elif method is Method.PAPER:
-        f_n = (k @ d[..., None])[..., 0]
-        h0 = second_derivatives(geometry, q0)
-        kq = kq0 + np.einsum("...i,...iab->...ab", f_n, h0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k1 = kq[..., 0, 0] + dq[..., 1] / dq[..., 0] * kq[..., 0, 1]
-            k2 = kq[..., 1, 1] + dq[..., 0] / dq[..., 1] * kq[..., 1, 0]
-        k_theta = np.stack((k1, k2), axis=-1)
-    elif method is Method.SECANT:
-        q1 = q0 + dq
-        j1 = jacobian(geometry, q1)
-        tau = (np.swapaxes(j1, -1, -2) @ (k @ d[..., None]))[..., 0]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k_theta = tau / dq
-        kq = kq0
-    else:  # pragma: no cover - exhaustive over the enum
-        raise ValueError(f"unknown method {method!r}")
+    # Divisions by a still joint give inf/NaN on purpose: the caller reports them.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = np.abs(dq) / np.sqrt(np.sum(dq * dq, axis=-1, keepdims=True))
+        k_theta = np.empty(dq.shape)
+        if method is Method.HYBRID:
+            kq = kq0
+            k_theta[..., 0] = kq0[..., 0, 0]
+            k_theta[..., 1] = kq0[..., 1, 1]
+        elif method is Method.PAPER:
+            f_n = (k @ d[..., None])[..., 0]
+            h0 = second_derivatives(geometry, q0)
+            kq = (
+                kq0
+                + f_n[..., 0, None, None] * h0[..., 0, :, :]
+                + f_n[..., 1, None, None] * h0[..., 1, :, :]
+            )
+            k_theta[..., 0] = kq[..., 0, 0] + dq[..., 1] / dq[..., 0] * kq[..., 0, 1]
+            k_theta[..., 1] = kq[..., 1, 1] + dq[..., 0] / dq[..., 1] * kq[..., 1, 0]
+        elif method is Method.SECANT:
+            j1 = jacobian(geometry, q0 + dq)
+            tau = (np.swapaxes(j1, -1, -2) @ (k @ d[..., None]))[..., 0]
+            k_theta[...] = tau / dq
+            kq = kq0
+        else:  # pragma: no cover - exhaustive over the enum
+            raise ValueError(f"unknown method {method!r}")
     return JointStiffness(
         method=method,
         k_theta_nm_per_rad=k_theta,

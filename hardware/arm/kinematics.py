@@ -46,9 +46,10 @@ def forward_kinematics(geometry: ArmGeometry, q_rad: ArrayLike) -> FloatArray:
     """
     q = _as_pose_array(q_rad, "q_rad")
     t1, t2 = q[..., 0], q[..., 1]
-    x = geometry.l1_m * np.cos(t1) - geometry.l2_m * np.sin(t2)
-    y = geometry.l1_m * np.sin(t1) + geometry.l2_m * np.cos(t2)
-    return np.stack((x, y), axis=-1)
+    out = np.empty(q.shape)
+    out[..., 0] = geometry.l1_m * np.cos(t1) - geometry.l2_m * np.sin(t2)
+    out[..., 1] = geometry.l1_m * np.sin(t1) + geometry.l2_m * np.cos(t2)
+    return out
 
 
 def jacobian(geometry: ArmGeometry, q_rad: ArrayLike) -> FloatArray:
@@ -137,11 +138,12 @@ def inverse_kinematics_masked(
     r2 = x * x + y * y
     c = (r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
     reachable = np.abs(c) <= 1.0 + _ANNULUS_TOL
-    c = np.clip(c, -1.0, 1.0)
+    c = np.minimum(np.maximum(c, -1.0), 1.0)
     s = np.asarray(branch, dtype=np.float64) * np.sqrt(1.0 - c * c)
     t1 = np.arctan2(y, x) - np.arctan2(l2 * s, l1 + l2 * c)
-    t2 = t1 + np.arctan2(s, c) - 0.5 * np.pi
-    q = np.stack(np.broadcast_arrays(t1, t2), axis=-1)
+    q = np.empty((*np.broadcast_shapes(np.shape(t1), np.shape(s)), 2))
+    q[..., 0] = t1
+    q[..., 1] = t1 + np.arctan2(s, c) - 0.5 * np.pi
     if q_near_rad is None:
         q = np.mod(q + np.pi, 2.0 * np.pi) - np.pi
     else:

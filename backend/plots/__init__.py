@@ -1,0 +1,1 @@
+"""Figures (layer: backend, matplotlib; never imported by the control process)."""
