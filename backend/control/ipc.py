@@ -1,0 +1,270 @@
+"""The client of the control process: one class for the service and the tests (layer: backend
+control process, client side).
+
+:class:`ControlClient` starts the control process (``multiprocessing``, *spawn* context) or, for
+tests, runs the very same loop in a thread of the calling process (``in_process=True``; the
+python-can virtual bus is per process, so a test's bus monitor must live there). It sends
+:data:`~backend.control.messages.Command` values in and collects what comes out:
+
+- :meth:`ControlClient.latest_state` — the latest :class:`StateSnapshot` (latest value wins),
+- :meth:`ControlClient.drain_events` — every :class:`Event` since the last call,
+- :meth:`ControlClient.drain_blackbox` — the black-box batches since the last call.
+
+A background drainer thread in the client empties the outgoing queues continuously into
+bounded buffers (drop-oldest, counted), so a slow service never fills the queues the loop
+writes to; the loop itself only ever writes with ``put_nowait``.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from backend.control.config import ControlConfig
+from backend.control.errors import ControlProcessError
+from backend.control.loop import Channels, ControlLoop, process_main, run_control
+from backend.control.messages import Command, Event, StateSnapshot
+
+__all__ = ["ControlClient"]
+
+_log = logging.getLogger(__name__)
+
+_CMD_QUEUE = 256
+_OUT_QUEUE = 512
+
+
+class ControlClient:
+    """Start, talk to and stop the control process.
+
+    Args:
+        config: the control configuration (the arm is chosen from ``config.arm``).
+        in_process: run the loop in a thread of this process instead of a spawned process
+            (tests; the loop's timing then shares this process's GIL).
+        max_events / max_blackbox_batches: client-side buffer bounds (drop-oldest).
+        start_timeout_s: how long :meth:`start` waits for the loop to run.
+    """
+
+    def __init__(
+        self,
+        config: ControlConfig,
+        *,
+        in_process: bool = False,
+        max_events: int = 10_000,
+        max_blackbox_batches: int = 1_200,
+        start_timeout_s: float = 30.0,
+    ) -> None:
+        import multiprocessing
+
+        self.config = config
+        self.in_process = in_process
+        self._ctx = multiprocessing.get_context("spawn")
+        self._start_timeout_s = start_timeout_s
+        self._events: collections.deque[Event] = collections.deque(maxlen=max_events)
+        self._blackbox: collections.deque[np.ndarray] = collections.deque(
+            maxlen=max_blackbox_batches
+        )
+        self._latest: StateSnapshot | None = None
+        self._lock = threading.Lock()
+        self.events_dropped = 0
+        self.blackbox_dropped = 0
+        self._channels: Channels | None = None
+        self._process: Any = None
+        self._thread: threading.Thread | None = None
+        self._drainer: threading.Thread | None = None
+        self._drain_stop = threading.Event()
+        self._thread_error: BaseException | None = None
+        self.loop: ControlLoop | None = None
+        """In-process mode only: the running loop (its ``arm`` is the simulated arm)."""
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> ControlClient:
+        """Start the loop and wait until it runs.
+
+        Raises:
+            ControlProcessError: it did not start within ``start_timeout_s`` or died.
+        """
+        if self._channels is not None:
+            raise ControlProcessError("already started")
+        ctx = self._ctx
+        ch = Channels(
+            commands=ctx.Queue(_CMD_QUEUE),
+            snapshots=ctx.Queue(_OUT_QUEUE),
+            events=ctx.Queue(_OUT_QUEUE),
+            blackbox=ctx.Queue(_OUT_QUEUE),
+            ready=ctx.Event(),
+            stop=ctx.Event(),
+        )
+        self._channels = ch
+        if self.in_process:
+            self._thread = threading.Thread(target=self._run_thread, name="control-loop")
+            self._thread.start()
+        else:
+            self._process = ctx.Process(
+                target=process_main, args=(self.config, ch), name="control", daemon=True
+            )
+            self._process.start()
+        self._drainer = threading.Thread(target=self._drain, name="control-drain", daemon=True)
+        self._drainer.start()
+        if not ch.ready.wait(self._start_timeout_s) or not self.alive:
+            self.stop()
+            raise ControlProcessError(
+                f"the control loop did not start within {self._start_timeout_s:.0f} s"
+                + (f": {self._thread_error!r}" if self._thread_error else "")
+            )
+        return self
+
+    def _run_thread(self) -> None:
+        assert self._channels is not None  # set before the thread starts
+
+        def keep(loop: ControlLoop) -> None:
+            self.loop = loop
+
+        try:
+            run_control(self.config, self._channels, on_loop=keep)
+        except BaseException as exc:
+            self._thread_error = exc
+            _log.exception("in-process control loop stopped by an error")
+
+    @property
+    def alive(self) -> bool:
+        """Whether the loop is running."""
+        if self._thread is not None:
+            return self._thread.is_alive()
+        return self._process is not None and self._process.is_alive()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the loop (it puts the arm in the safe state) and wait for it."""
+        ch = self._channels
+        if ch is None:
+            return
+        ch.stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        elif self._process is not None:
+            self._process.join(timeout_s)
+            if self._process.is_alive():
+                _log.error("control process did not stop in %.0f s: terminating it", timeout_s)
+                self._process.terminate()
+                self._process.join(2.0)
+        time.sleep(0.05)  # let the drainer collect the last events
+        self._drain_stop.set()
+        if self._drainer is not None:
+            self._drainer.join(2.0)
+        self._drain_once()
+        for q in (ch.commands, ch.snapshots, ch.events, ch.blackbox):
+            q.close()
+            q.cancel_join_thread()
+        self._channels = None
+
+    def __enter__(self) -> ControlClient:
+        return self.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ traffic
+
+    def send(self, command: Command, *, timeout_s: float = 0.5) -> None:
+        """Send one command to the loop.
+
+        Raises:
+            ControlProcessError: not started, or the command queue stayed full.
+        """
+        ch = self._channels
+        if ch is None:
+            raise ControlProcessError("not started")
+        try:
+            ch.commands.put(command, timeout=timeout_s)
+        except queue.Full as exc:
+            raise ControlProcessError("the control process is not taking commands") from exc
+
+    def latest_state(self) -> StateSnapshot | None:
+        """The latest state snapshot (``None`` before the first)."""
+        self._drain_once()
+        with self._lock:
+            return self._latest
+
+    def drain_events(self) -> list[Event]:
+        """Every event since the last call, in order."""
+        self._drain_once()
+        with self._lock:
+            out = list(self._events)
+            self._events.clear()
+        return out
+
+    def drain_blackbox(self) -> list[np.ndarray]:
+        """Every black-box batch since the last call (structured arrays of ``BLACKBOX_DTYPE``)."""
+        self._drain_once()
+        with self._lock:
+            out = list(self._blackbox)
+            self._blackbox.clear()
+        return out
+
+    def wait_for(
+        self, predicate: Any, *, timeout_s: float = 10.0, poll_s: float = 0.01
+    ) -> StateSnapshot:
+        """Wait until ``predicate(snapshot)`` is true; return that snapshot.
+
+        Raises:
+            TimeoutError: not within ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        s: StateSnapshot | None = None
+        while time.monotonic() < deadline:
+            s = self.latest_state()
+            if s is not None and predicate(s):
+                return s
+            if not self.alive:
+                raise ControlProcessError("the control loop is not running")
+            time.sleep(poll_s)
+        raise TimeoutError(f"condition not met within {timeout_s} s; last state {s}")
+
+    # ------------------------------------------------------------------ drainer
+
+    def _drain(self) -> None:
+        while not self._drain_stop.is_set():
+            if not self._drain_once():
+                time.sleep(0.005)
+
+    def _drain_once(self) -> bool:
+        ch = self._channels
+        if ch is None:
+            return False
+        got = False
+        with self._lock:
+            got |= self._pull(ch.snapshots, self._keep_latest)
+            got |= self._pull(ch.events, self._keep_event)
+            got |= self._pull(ch.blackbox, self._keep_batch)
+        return got
+
+    @staticmethod
+    def _pull(q: Any, keep: Any) -> bool:
+        got = False
+        for _ in range(1000):
+            try:
+                item = q.get_nowait()
+            except (queue.Empty, OSError, ValueError, EOFError):
+                break
+            keep(item)
+            got = True
+        return got
+
+    def _keep_latest(self, s: StateSnapshot) -> None:
+        self._latest = s
+
+    def _keep_event(self, e: Event) -> None:
+        if len(self._events) == self._events.maxlen:
+            self.events_dropped += 1
+        self._events.append(e)
+
+    def _keep_batch(self, b: np.ndarray) -> None:
+        if len(self._blackbox) == self._blackbox.maxlen:
+            self.blackbox_dropped += 1
+        self._blackbox.append(b)

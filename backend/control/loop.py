@@ -1,0 +1,453 @@
+"""The fixed-rate control loop and the control process's entry point (layer: backend control
+process; it owns the CAN bus).
+
+Scheduling: absolute deadlines, ``next_due += period`` (never "sleep one period"). The loop
+sleeps with ``time.sleep`` until ``spin_s`` before the deadline, then spins on
+``time.monotonic``. A cycle that starts more than ``LoopConfig.tolerance_s`` late is an overrun;
+when a whole period was missed the schedule skips forward (counted) instead of bursting.
+
+Each cycle: take the replies of the previous exchange → estimate the state (q, q̇, p, ṗ, force)
+→ drain the commands → supervisor (watchdogs, limits, commands) → active controller → one
+exchange on the bus (command out, both replies in) → black box, snapshot, statistics.
+An e-stop drained at the start of a cycle makes that cycle's exchange the safe state.
+
+:func:`run_control` runs the loop until a stop event is set, in the calling thread (the test /
+in-process mode) or as the target of a spawned process (:func:`process_main`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import queue
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from backend.control.arm import ArmReading, CanArm, JointCommand, SimulatedArm, make_arm
+from backend.control.blackbox import BlackBoxBatcher
+from backend.control.config import ControlConfig, SimArmConfig
+from backend.control.controllers import ControlMode, ModeManager
+from backend.control.estimator import ArmState, estimate_state
+from backend.control.messages import (
+    Command,
+    Event,
+    EventKind,
+    InjectFault,
+    LoopStats,
+    PinEndpoint,
+    SetExternalForce,
+    StateSnapshot,
+)
+from backend.control.supervisor import Action, CycleTiming, Decision, LimitFlag, Supervisor
+
+__all__ = ["Channels", "ControlLoop", "StopFlag", "process_main", "run_control"]
+
+_log = logging.getLogger(__name__)
+
+_MODES = list(ControlMode)
+_ACTIONS = list(Action)
+_STATS_WINDOW = 1000
+_MAX_COMMANDS_PER_CYCLE = 64
+_SIM_SWITCH_INTERVAL_S = 2e-4
+
+
+class StopFlag(Protocol):
+    """``threading.Event`` or ``multiprocessing.Event``."""
+
+    def is_set(self) -> bool: ...
+
+    def set(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class Channels:
+    """The queues between the control process and its client (multiprocessing queues).
+
+    ``commands`` flows in; the other three flow out and are only ever written with
+    ``put_nowait`` (a full queue drops the item and counts it: the loop never blocks).
+    """
+
+    commands: Any
+    snapshots: Any
+    events: Any
+    blackbox: Any
+    ready: Any
+    stop: Any
+
+
+class _Outbox:
+    """Non-blocking writes to the outgoing queues, with drop counters."""
+
+    def __init__(self, channels: Channels) -> None:
+        self._ch = channels
+        self.events_dropped = 0
+        self.snapshots_dropped = 0
+        self.blackbox_dropped = 0
+
+    def event(self, e: Event) -> None:
+        _log.info("event %d %s: %s", e.seq, e.kind, e.message)
+        try:
+            self._ch.events.put_nowait(e)
+        except queue.Full:
+            self.events_dropped += 1
+
+    def snapshot(self, s: StateSnapshot) -> None:
+        try:
+            self._ch.snapshots.put_nowait(s)
+        except queue.Full:
+            self.snapshots_dropped += 1
+
+    def blackbox(self, batch: np.ndarray) -> None:
+        try:
+            self._ch.blackbox.put_nowait(batch)
+        except queue.Full:
+            self.blackbox_dropped += 1
+
+
+class ControlLoop:
+    """One control loop over one arm.
+
+    Args:
+        config: the control configuration.
+        arm: the arm (owned: put in the safe state and closed by :meth:`shutdown`).
+        channels: the IPC queues.
+        clock: monotonic clock, s.
+    """
+
+    def __init__(
+        self,
+        config: ControlConfig,
+        arm: CanArm,
+        channels: Channels,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config
+        self.arm = arm
+        self._ch = channels
+        self._clock = clock
+        self._out = _Outbox(channels)
+        self.modes = ModeManager(config.geometry, config.controller)
+        self.simulated = isinstance(arm, SimulatedArm)
+        self.supervisor = Supervisor(
+            config, self.modes, simulated=self.simulated, emit=self._out.event
+        )
+        period = config.loop.period_s
+        self._batch = BlackBoxBatcher(max(8, math.ceil(config.loop.blackbox_period_s / period) * 2))
+        self._lateness = np.zeros(_STATS_WINDOW)
+        self._work = np.zeros(_STATS_WINDOW)
+        self._starts = np.zeros(_STATS_WINDOW)
+        self.cycles = 0
+        self.overruns = 0
+        self.skipped = 0
+        self._last_start_s: float | None = None
+        self._pending_delay_s = 0.0
+        self._last_cmd = JointCommand.zero()
+        self._last_decision_action = Action.COMMAND
+        self._last_flags = 0
+        self._next_snapshot_s = 0.0
+        self._next_blackbox_s = 0.0
+        self._cpu_mark = (time.process_time(), clock())
+        self._cpu_share = 0.0
+        self._reading: ArmReading = arm.cycle(JointCommand.zero())  # first poll: zero gains
+        self.state: ArmState = estimate_state(config.geometry, self._reading)
+
+    # ------------------------------------------------------------------ running
+
+    def run(self, stop: StopFlag) -> None:
+        """Run cycles on absolute deadlines until ``stop`` is set."""
+        period = self.config.loop.period_s
+        spin = self.config.loop.spin_s
+        tol = self.config.loop.tolerance_s
+        self.supervisor.emit(
+            EventKind.STARTED,
+            f"control loop started at {self.config.loop.rate_hz:.0f} Hz "
+            f"({'simulated arm' if self.simulated else 'CAN arm'}); motors disarmed",
+            self._clock(),
+        )
+        next_due = self._clock() + period
+        while not stop.is_set():
+            _sleep_until(next_due, spin, self._clock)
+            start = self._clock()
+            lateness = start - next_due
+            next_due += period
+            if start > next_due:  # a whole period missed: skip forward rather than burst
+                missed = math.ceil((start - next_due) / period)
+                self.skipped += missed
+                next_due += missed * period
+            overran = lateness > tol
+            self.overruns += int(overran)
+            self.cycle(start, lateness, overran)
+
+    def cycle(self, start_s: float, lateness_s: float = 0.0, overran: bool = False) -> None:
+        """One control cycle starting at ``start_s`` (monotonic s)."""
+        gap = 0.0 if self._last_start_s is None else start_s - self._last_start_s
+        self._last_start_s = start_s
+        commands = self._drain_commands(start_s)
+        state = estimate_state(self.config.geometry, self._reading)
+        self.state = state
+        try:
+            decision = self.supervisor.step(
+                state, self._reading.faults, commands, CycleTiming(overran, gap), start_s
+            )
+        except Exception as exc:  # a bug must still end in the safe state
+            _log.exception("supervisor raised")
+            self.supervisor.latch_internal(f"supervisor raised {exc!r}", start_s)
+            decision = Decision(Action.SAFE_STATE, JointCommand.zero(), LimitFlag.NONE)
+        if self._pending_delay_s > 0.0:  # test hook: an artificial stall of this cycle
+            delay, self._pending_delay_s = self._pending_delay_s, 0.0
+            time.sleep(delay)
+        self._reading = self._execute(decision)
+        self._last_cmd = decision.command
+        end = self._clock()
+        i = self.cycles % _STATS_WINDOW
+        self._lateness[i] = abs(lateness_s)
+        self._work[i] = end - start_s
+        self._starts[i] = start_s
+        self.cycles += 1
+        self._record(state, decision, lateness_s, end - start_s)
+        self._publish(state, end)
+
+    def _execute(self, decision: Decision) -> ArmReading:
+        self._last_decision_action = decision.action
+        if decision.action is Action.ENABLE:
+            return self.arm.enable()
+        if decision.action is Action.SAFE_STATE:
+            return self.arm.safe_state()
+        return self.arm.cycle(decision.command)
+
+    def shutdown(self) -> None:
+        """Safe state, then close the arm (never raises)."""
+        try:
+            self.arm.safe_state()
+        finally:
+            try:
+                self.arm.close()
+            except Exception:
+                _log.exception("closing the arm failed")
+
+    # ------------------------------------------------------------------ commands
+
+    def _drain_commands(self, now_s: float) -> list[Command]:
+        out: list[Command] = []
+        for _ in range(_MAX_COMMANDS_PER_CYCLE):
+            try:
+                cmd = self._ch.commands.get_nowait()
+            except queue.Empty:
+                break
+            if isinstance(cmd, SetExternalForce | PinEndpoint | InjectFault):
+                self._simulation_command(cmd, now_s)
+            else:
+                out.append(cmd)
+        return out
+
+    def _simulation_command(
+        self, cmd: SetExternalForce | PinEndpoint | InjectFault, now_s: float
+    ) -> None:
+        arm = self.arm
+        if not isinstance(arm, SimulatedArm):
+            self.supervisor.emit(
+                EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: simulation only", now_s
+            )
+            return
+        try:
+            if isinstance(cmd, SetExternalForce):
+                arm.set_external_force_n(cmd.f_on_arm_n)
+            elif isinstance(cmd, PinEndpoint):
+                arm.pin_endpoint(cmd.p_m)
+            else:
+                self._inject(arm, cmd, now_s)
+        except ValueError as exc:
+            self.supervisor.emit(EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: {exc}", now_s)
+
+    def _inject(self, arm: SimulatedArm, cmd: InjectFault, now_s: float) -> None:
+        if not arm.config.test_hooks:
+            raise ValueError("test hooks are disabled (SimArmConfig.test_hooks)")
+        if cmd.clear:
+            arm.clear_injected_faults()
+        if cmd.joint is not None:
+            changes = {
+                k: v
+                for k, v in (
+                    ("silent", cmd.silent),
+                    ("drop_next", cmd.drop_next),
+                    ("error_code", cmd.error_code),
+                    ("temperature_c", cmd.temperature_c),
+                )
+                if v is not None
+            }
+            if changes:
+                arm.inject_motor_fault(cmd.joint, **changes)
+        if cmd.transmit_failure is not None:
+            arm.set_transmit_failure(cmd.transmit_failure)
+        if cmd.loop_delay_s > 0.0:
+            self._pending_delay_s = min(cmd.loop_delay_s, 5.0)
+        self.supervisor.emit(EventKind.SIMULATION, f"injected: {cmd}", now_s)
+
+    # ------------------------------------------------------------------ outputs
+
+    def _record(
+        self, state: ArmState, decision: Decision, lateness_s: float, work_s: float
+    ) -> None:
+        row = self._batch.next_row()
+        cmd = decision.command
+        sup = self.supervisor
+        row["t_monotonic_s"] = state.t_monotonic_s
+        row["cycle"] = self.cycles
+        row["q_rad"] = state.q_rad
+        row["qd_rad_per_s"] = state.qd_rad_per_s
+        row["tau_nm"] = state.tau_nm
+        row["p_m"] = state.p_m
+        row["pd_m_per_s"] = state.pd_m_per_s
+        row["force_n"] = state.force_n
+        row["q_des_rad"] = cmd.q_des_rad
+        row["qd_des_rad_per_s"] = cmd.qd_des_rad_per_s
+        row["kp_nm_per_rad"] = cmd.kp_nm_per_rad
+        row["kd_nms_per_rad"] = cmd.kd_nms_per_rad
+        row["tau_ff_nm"] = cmd.tau_ff_nm
+        row["mode"] = _MODES.index(self.modes.mode)
+        row["action"] = _ACTIONS.index(decision.action)
+        row["armed"] = sup.armed
+        row["calibrated"] = sup.calibrated
+        row["fresh"] = self._reading.fresh
+        row["fault_bits"] = sup.fault_bits
+        row["limit_bits"] = int(decision.limit_flags)
+        row["period_error_s"] = lateness_s
+        row["work_s"] = work_s
+
+    def _publish(self, state: ArmState, now_s: float) -> None:
+        loop_cfg = self.config.loop
+        if now_s >= self._next_blackbox_s or self._batch.full:
+            self._next_blackbox_s = now_s + loop_cfg.blackbox_period_s
+            if len(self._batch):
+                self._out.blackbox(self._batch.flush())
+        if now_s >= self._next_snapshot_s:
+            self._next_snapshot_s = now_s + loop_cfg.snapshot_period_s
+            self._out.snapshot(self.snapshot(state, now_s))
+
+    def stats(self, now_s: float) -> LoopStats:
+        """Loop statistics now."""
+        n = min(self.cycles, _STATS_WINDOW)
+        if n == 0:
+            return LoopStats()
+        lat = self._lateness[:n] if self.cycles < _STATS_WINDOW else self._lateness
+        work = self._work[:n] if self.cycles < _STATS_WINDOW else self._work
+        starts = self._starts[:n] if self.cycles < _STATS_WINDOW else self._starts
+        span = float(starts.max() - starts.min())
+        rate = (n - 1) / span if n > 1 and span > 0 else 0.0
+        cpu_now, wall_now = time.process_time(), now_s
+        cpu0, wall0 = self._cpu_mark
+        if wall_now - wall0 >= 0.5:
+            self._cpu_share = (cpu_now - cpu0) / (wall_now - wall0)
+            self._cpu_mark = (cpu_now, wall_now)
+        p50, p99 = np.percentile(lat, [50.0, 99.0])
+        return LoopStats(
+            cycles=self.cycles,
+            rate_hz=rate,
+            overruns=self.overruns,
+            skipped=self.skipped,
+            period_error_p50_s=float(p50),
+            period_error_p99_s=float(p99),
+            period_error_max_s=float(lat.max()),
+            work_p99_s=float(np.percentile(work, 99.0)),
+            cpu_share=self._cpu_share,
+            events_dropped=self._out.events_dropped,
+            snapshots_dropped=self._out.snapshots_dropped,
+            blackbox_dropped=self._out.blackbox_dropped,
+        )
+
+    def snapshot(self, state: ArmState, now_s: float) -> StateSnapshot:
+        """The current state as a snapshot."""
+        sup = self.supervisor
+        return StateSnapshot(
+            t_monotonic_s=now_s,
+            cycle=self.cycles,
+            q_rad=state.q_rad,
+            qd_rad_per_s=state.qd_rad_per_s,
+            tau_nm=state.tau_nm,
+            p_m=state.p_m,
+            pd_m_per_s=state.pd_m_per_s,
+            force_n=state.force_n,
+            force_source=state.force_source,
+            command=self._last_cmd,
+            mode=self.modes.mode,
+            ramp_progress=self.modes.ramp_progress,
+            armed=sup.armed,
+            motors_enabled=sup.motors_enabled,
+            calibrated=sup.calibrated,
+            lease_held=sup.lease_token is not None,
+            latched_faults=tuple(sup.latched),
+            limits=sup.limits,
+            prescription=self.modes.prescription,
+            simulated=self.simulated,
+            stats=self.stats(now_s),
+        )
+
+
+def _sleep_until(deadline_s: float, spin_s: float, clock: Callable[[], float]) -> None:
+    """Sleep until ``spin_s`` before the deadline, then spin to it."""
+    remaining = deadline_s - clock()
+    if remaining > spin_s:
+        time.sleep(remaining - spin_s)
+    while clock() < deadline_s:
+        time.sleep(0)  # yield the GIL: the simulator's twin thread may need it to reply
+
+
+def run_control(
+    config: ControlConfig,
+    channels: Channels,
+    *,
+    on_loop: Callable[[ControlLoop], None] | None = None,
+) -> None:
+    """Build the arm and run the loop until ``channels.stop`` is set; then safe state.
+
+    ``on_loop`` receives the loop object before it runs (in-process tests use it to reach the
+    simulated arm). Errors while building the arm are reported as an event and re-raised.
+    """
+    if isinstance(config.arm, SimArmConfig):
+        # The firmware twins run in a thread of this process: hand the GIL over quickly so
+        # their replies are not held back by the default 5 ms switch interval (process-wide).
+        sys.setswitchinterval(_SIM_SWITCH_INTERVAL_S)
+    try:
+        arm = make_arm(config.arm, config.geometry)
+    except Exception as exc:
+        _log.exception("cannot start the arm")
+        with contextlib.suppress(queue.Full):
+            channels.events.put_nowait(
+                Event(0, time.monotonic(), EventKind.STOPPED, f"cannot start the arm: {exc}")
+            )
+        channels.ready.set()
+        raise
+    loop: ControlLoop | None = None
+    try:
+        loop = ControlLoop(config, arm, channels)
+        if on_loop is not None:
+            on_loop(loop)
+        channels.ready.set()
+        loop.run(channels.stop)
+    finally:
+        if loop is not None:
+            loop.supervisor.emit(
+                EventKind.STOPPED, "control loop stopped: safe state", time.monotonic()
+            )
+            loop.shutdown()
+        else:
+            arm.safe_state()
+            arm.close()
+        channels.ready.set()
+
+
+def process_main(config: ControlConfig, channels: Channels) -> None:
+    """Entry point of the spawned control process."""
+    logging.basicConfig(
+        level=logging.WARNING, format="%(asctime)s control %(levelname)s %(message)s"
+    )
+    for q in (channels.snapshots, channels.events, channels.blackbox):
+        q.cancel_join_thread()  # never hang at exit on a consumer that stopped reading
+    run_control(config, channels)

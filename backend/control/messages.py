@@ -1,0 +1,314 @@
+"""Typed messages between the service and the control process (layer: backend control process).
+
+Small frozen dataclasses, pickled over multiprocessing queues (see :mod:`backend.control.ipc`).
+
+Commands **in** (:data:`Command`): every command carries ``session_token`` (the lease of the
+controlling therapist session, SAFETY.md rule 8) and ``issued_monotonic_s`` (``time.monotonic``
+when it was built; CLOCK_MONOTONIC is shared by all processes of one machine). The control
+process discards a command issued before its latest entry into the safe state (commands queued
+before a stop never act after it) or older than ``SupervisorConfig.command_max_age_s``.
+:class:`EStop` is accepted from anyone, with or without a token. The simulation-only commands
+(:class:`SetExternalForce`, :class:`PinEndpoint`, :class:`InjectFault`) are refused on the real
+arm.
+
+Out: :class:`StateSnapshot` (latest value, ~50 Hz), :class:`Event` (every safety-relevant
+change, in order), and black-box batches (numpy structured arrays, see
+:mod:`backend.control.blackbox`).
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field
+
+from backend.control.arm import ArmFaultKind, JointCommand
+from backend.control.config import Pair, PatientLimits, SafetyLimits
+from backend.control.controllers import ControlMode, Prescription
+from backend.control.estimator import ForceSource
+
+__all__ = [
+    "Arm",
+    "Command",
+    "ConfirmCalibration",
+    "Disarm",
+    "EStop",
+    "Event",
+    "EventKind",
+    "FaultCode",
+    "Heartbeat",
+    "Hold",
+    "InjectFault",
+    "LatchedFault",
+    "LoopStats",
+    "PinEndpoint",
+    "Recover",
+    "SetExternalForce",
+    "SetLimits",
+    "SetPrescription",
+    "StateSnapshot",
+]
+
+
+# ------------------------------------------------------------------------------ commands in
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _CommandBase:
+    session_token: str = ""
+    issued_monotonic_s: float = field(default_factory=time.monotonic)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Heartbeat(_CommandBase):
+    """Renew (or acquire, when free) the control lease of ``session_token``."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Arm(_CommandBase):
+    """Enable the motors and HOLD the current pose (ramped from zero). Needs the lease, no
+    latched fault, a valid reading and a pose inside the virtual walls."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Disarm(_CommandBase):
+    """Go to the safe state (no fault latched)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Hold(_CommandBase):
+    """Leave the stiffness mode: ramp (from zero) into HOLD at the current pose."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SetPrescription(_CommandBase):
+    """Run a mapped prescription (ramped). Needs the lease, ARMED and a confirmed calibration."""
+
+    prescription: Prescription
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EStop(_CommandBase):
+    """Software e-stop: safe state within one cycle, latched until RECOVER. From anyone."""
+
+    source: str = "unknown"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Recover(_CommandBase):
+    """Acknowledge every latched fault (the arm stays disarmed; ARM again to move)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ConfirmCalibration(_CommandBase):
+    """The joint zero/homing is confirmed for this power cycle (only while disarmed)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SetLimits(_CommandBase):
+    """Per-patient limits; they may only tighten the clinic's (else rejected)."""
+
+    limits: PatientLimits
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SetExternalForce(_CommandBase):
+    """Simulation only: the virtual patient's hand, a force on the endpoint (base frame, on the
+    arm), N."""
+
+    f_on_arm_n: Pair
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PinEndpoint(_CommandBase):
+    """Simulation only: hold the endpoint on the rig's stiff pin at ``p_m`` (m); None releases."""
+
+    p_m: Pair | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class InjectFault(_CommandBase):
+    """Simulation/test hook (needs ``SimArmConfig.test_hooks``): inject faults.
+
+    Attributes:
+        joint: the joint whose motor twin is changed (0 or 1), or None.
+        silent / drop_next / error_code / temperature_c: ``FaultInjection`` fields of the twin.
+        transmit_failure: make every send fail (ENOBUFS) or work again.
+        loop_delay_s: stall the next cycle this long (an artificial overrun), s.
+        clear: clear every injected fault first.
+    """
+
+    joint: int | None = None
+    silent: bool | None = None
+    drop_next: int | None = None
+    error_code: int | None = None
+    temperature_c: float | None = None
+    transmit_failure: bool | None = None
+    loop_delay_s: float = 0.0
+    clear: bool = False
+
+
+Command = (
+    Heartbeat
+    | Arm
+    | Disarm
+    | Hold
+    | SetPrescription
+    | EStop
+    | Recover
+    | ConfirmCalibration
+    | SetLimits
+    | SetExternalForce
+    | PinEndpoint
+    | InjectFault
+)
+"""Every command the control process accepts."""
+
+
+# ------------------------------------------------------------------------------ out
+
+
+class FaultCode(enum.StrEnum):
+    """Latched faults: the supervisor's own plus every :class:`ArmFaultKind`."""
+
+    ESTOP = "estop"
+    HEARTBEAT_LOST = "heartbeat_lost"
+    LOOP_OVERRUN = "loop_overrun"
+    NON_FINITE_COMMAND = "non_finite_command"
+    GAIN_LIMIT = "gain_limit"
+    TORQUE_LIMIT = "torque_limit"
+    JOINT_LIMIT = "joint_limit"
+    SPEED_LIMIT = "speed_limit"
+    FORCE_LIMIT = "force_limit"
+    NO_STATE = "no_state"
+    INTERNAL_ERROR = "internal_error"
+    MISSED_REPLIES = ArmFaultKind.MISSED_REPLIES.value
+    MOTOR_ERROR = ArmFaultKind.MOTOR_ERROR.value
+    OVER_TEMPERATURE = ArmFaultKind.OVER_TEMPERATURE.value
+    TRANSMIT_FAILURE = ArmFaultKind.TRANSMIT_FAILURE.value
+    RECEIVE_FAILURE = ArmFaultKind.RECEIVE_FAILURE.value
+    ERROR_FRAME = ArmFaultKind.ERROR_FRAME.value
+    BUS_OFF = ArmFaultKind.BUS_OFF.value
+    DECODE_ERROR = ArmFaultKind.DECODE_ERROR.value
+    INVALID_COMMAND = ArmFaultKind.INVALID_COMMAND.value
+    CODEC_CLAMP = ArmFaultKind.CODEC_CLAMP.value
+    ENABLE_FAILED = ArmFaultKind.ENABLE_FAILED.value
+    SIMULATOR_ERROR = ArmFaultKind.SIMULATOR_ERROR.value
+
+    @property
+    def bit(self) -> int:
+        """This code's bit in the black box's ``fault_bits``."""
+        return 1 << list(FaultCode).index(self)
+
+
+@dataclass(frozen=True, slots=True)
+class LatchedFault:
+    """A fault that holds the arm safe until acknowledged (RECOVER).
+
+    Attributes:
+        code: what.
+        t_monotonic_s: when it latched, ``time.monotonic``, s.
+        message: detail for the alarm.
+    """
+
+    code: FaultCode
+    t_monotonic_s: float
+    message: str
+
+
+class EventKind(enum.StrEnum):
+    """Kinds of events in the event log."""
+
+    STARTED = "started"
+    STOPPED = "stopped"
+    FAULT = "fault"
+    FAULTS_ACKNOWLEDGED = "faults_acknowledged"
+    SAFE_STATE = "safe_state"
+    ARMED = "armed"
+    DISARMED = "disarmed"
+    MODE = "mode"
+    PRESCRIPTION = "prescription"
+    LIMITS = "limits"
+    CALIBRATION_CONFIRMED = "calibration_confirmed"
+    CALIBRATION_REVOKED = "calibration_revoked"
+    LEASE_ACQUIRED = "lease_acquired"
+    LEASE_RELEASED = "lease_released"
+    COMMAND_REJECTED = "command_rejected"
+    COMMANDS_DISCARDED = "commands_discarded"
+    SIMULATION = "simulation"
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """One entry of the event log.
+
+    Attributes:
+        seq: running number in this process (gaps mean events were dropped).
+        t_monotonic_s: when, ``time.monotonic``, s.
+        kind: what kind.
+        message: human-readable detail.
+        fault: the fault code for FAULT events.
+    """
+
+    seq: int
+    t_monotonic_s: float
+    kind: EventKind
+    message: str
+    fault: FaultCode | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStats:
+    """Loop statistics (since start, and over the recent window of cycles).
+
+    Attributes:
+        cycles: cycles run. rate_hz: achieved rate over the recent window.
+        overruns: cycles that started later than the tolerance. skipped: deadlines skipped.
+        period_error_p50_s / p99_s / max_s: |actual − nominal| start-time error, recent window.
+        work_p99_s: compute + bus time of a cycle, 99th percentile, recent window.
+        cpu_share: process CPU time / wall time over the recent window (1.0 = one core).
+        events_dropped / snapshots_dropped / blackbox_dropped: messages a slow consumer lost.
+    """
+
+    cycles: int = 0
+    rate_hz: float = 0.0
+    overruns: int = 0
+    skipped: int = 0
+    period_error_p50_s: float = 0.0
+    period_error_p99_s: float = 0.0
+    period_error_max_s: float = 0.0
+    work_p99_s: float = 0.0
+    cpu_share: float = 0.0
+    events_dropped: int = 0
+    snapshots_dropped: int = 0
+    blackbox_dropped: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class StateSnapshot:
+    """The latest state of the control process (for the UI; never in the safety path).
+
+    Angles in radians (convert to degrees at the UI edge only).
+    """
+
+    t_monotonic_s: float
+    cycle: int
+    q_rad: Pair
+    qd_rad_per_s: Pair
+    tau_nm: Pair
+    p_m: Pair
+    pd_m_per_s: Pair
+    force_n: Pair
+    force_source: ForceSource
+    command: JointCommand
+    mode: ControlMode
+    ramp_progress: float
+    armed: bool
+    motors_enabled: bool
+    calibrated: bool
+    lease_held: bool
+    latched_faults: tuple[LatchedFault, ...]
+    limits: SafetyLimits
+    prescription: Prescription | None
+    simulated: bool
+    stats: LoopStats
