@@ -1,0 +1,64 @@
+// The service's REST API, as the service words its errors. SI units only here.
+
+export class ApiError extends Error {
+  constructor(status, message, detail) {
+    super(message);
+    this.status = status;
+    this.detail = detail;
+  }
+}
+
+/** Turn FastAPI's `detail` (a string, or pydantic's list of errors) into one readable message. */
+export function describeDetail(detail) {
+  if (typeof detail === "string") return detail;
+  if (Array.isArray(detail)) {
+    return detail
+      .map((e) => {
+        const where = (e.loc || []).filter((p) => p !== "body").join(".");
+        return where ? `${where}: ${e.msg}` : e.msg;
+      })
+      .join("; ");
+  }
+  if (detail && typeof detail === "object" && detail.message) return detail.message;
+  return JSON.stringify(detail);
+}
+
+let onUnauthorized = () => {};
+export function setUnauthorizedHandler(fn) { onUnauthorized = fn; }
+
+export async function api(method, path, body, { form = false, allow401 = false } = {}) {
+  const init = { method, credentials: "same-origin", headers: { Accept: "application/json" } };
+  if (body !== undefined) {
+    if (form) {
+      init.body = new URLSearchParams(body);
+      init.headers["Content-Type"] = "application/x-www-form-urlencoded";
+    } else {
+      init.body = JSON.stringify(body);
+      init.headers["Content-Type"] = "application/json";
+    }
+  }
+  let res;
+  try {
+    res = await fetch(path, init);
+  } catch (err) {
+    throw new ApiError(0, "The service cannot be reached. Check the connection.", null);
+  }
+  if (res.status === 401 && !allow401) {
+    onUnauthorized();
+  }
+  const text = await res.text();
+  let data = null;
+  if (text) {
+    try { data = JSON.parse(text); } catch { data = text; }
+  }
+  if (!res.ok) {
+    const detail = data && typeof data === "object" && "detail" in data ? data.detail : data;
+    throw new ApiError(res.status, describeDetail(detail) || `HTTP ${res.status}`, detail);
+  }
+  return data;
+}
+
+export const get = (p) => api("GET", p);
+export const post = (p, b) => api("POST", p, b);
+export const patch = (p, b) => api("PATCH", p, b);
+export const del = (p) => api("DELETE", p);
