@@ -436,8 +436,20 @@ class SimulatedArm(CanArm):
         cal = config.calibration
         q_motor = [cal.joints[i].motor_from_joint_rad(config.q_initial_rad[i]) for i in (0, 1)]
         # The plant's q is the motors' output-shaft angle: identity calibration by default.
-        self.plant = ArmPlant(PlantParams(geometry=geometry), q_rad=q_motor)
-        twins = [FirmwareTwin(TwinConfig(motor_id=j.motor_id, seed=j.motor_id)) for j in cal.joints]
+        self.plant = ArmPlant(
+            PlantParams(geometry=geometry, viscous_nm_s_per_rad=config.viscous_nm_s_per_rad),
+            q_rad=q_motor,
+        )
+        twins = [
+            FirmwareTwin(
+                TwinConfig(
+                    motor_id=j.motor_id,
+                    seed=j.motor_id,
+                    reply_arbitration_id=config.reply_arbitration_id,
+                )
+            )
+            for j in cal.joints
+        ]
         self.twins = FirmwareTwinGroup(
             twins, channel=channel, plant=MotorStatePlantAdapter(self.plant)
         )
@@ -451,6 +463,7 @@ class SimulatedArm(CanArm):
             self._answer if self._lockstep else None,
         )
         self._last_advance_s = time.monotonic()
+        self._sim_errors: list[str] = []
         driver = MotorBus(
             self._flaky,  # type: ignore[arg-type]  # duck-typed python-can bus proxy
             [
@@ -472,7 +485,10 @@ class SimulatedArm(CanArm):
 
     def _answer(self) -> None:
         """Lock-step: the twins take the frame just sent and put their replies on the bus."""
-        self.twins.poll(time.monotonic())
+        try:
+            self.twins.poll(time.monotonic())
+        except Exception as exc:  # a simulator error is a fault value (no reply), not a crash
+            self._sim_errors.append(f"firmware twin: {exc!r}")
 
     def _advance(self) -> None:
         now = time.monotonic()
@@ -480,32 +496,41 @@ class SimulatedArm(CanArm):
         self._last_advance_s = now
         steps = math.floor(dt / _PHYSICS_DT_S)
         if steps > 0:
-            self.twins.advance(steps * _PHYSICS_DT_S, now_s=now)
+            try:
+                self.twins.advance(steps * _PHYSICS_DT_S, now_s=now)
+            except Exception as exc:
+                self._sim_errors.append(f"plant: {exc!r}")
             self._last_advance_s -= dt - steps * _PHYSICS_DT_S  # keep the remainder
+
+    def _after(self, reading: ArmReading) -> ArmReading:
+        if self._lockstep and not self._closed:
+            self._advance()
+        err = self.twins.thread_error
+        if err is not None:
+            self._sim_errors.append(f"firmware twin thread: {err!r}")
+        while self._sim_errors:
+            fault = ArmFault(
+                ArmFaultKind.SIMULATOR_ERROR, None, time.monotonic(), self._sim_errors.pop(0)
+            )
+            reading = _with_fault(reading, fault)
+        return reading
 
     def cycle(self, command: JointCommand) -> ArmReading:
         """One exchange, then (lock-step) the plant runs for the time since the last one."""
-        reading = super().cycle(command)
-        if self._lockstep:
-            self._advance()
-        return reading
+        return self._after(super().cycle(command))
 
     def enable(self) -> ArmReading:
         """As :meth:`CanArm.enable`, then (lock-step) the plant advances."""
-        reading = super().enable()
-        if self._lockstep:
-            self._advance()
-        return reading
+        return self._after(super().enable())
 
     def safe_state(self) -> ArmReading:
-        """As :meth:`CanArm.safe_state`, then (lock-step) the plant advances."""
+        """As :meth:`CanArm.safe_state`, then (lock-step) the plant advances. Never raises."""
         reading = super().safe_state()
-        if self._lockstep and not self._closed:
-            try:
-                self._advance()
-            except Exception:
-                _log.exception("simulator advance failed in safe_state")
-        return reading
+        try:
+            return self._after(reading)
+        except Exception:
+            _log.exception("simulator step failed in safe_state")
+            return reading
 
     # ------------------------------------------------------------------ simulation hooks
 
@@ -514,6 +539,11 @@ class SimulatedArm(CanArm):
         f = np.asarray(f_on_arm_n, dtype=np.float64)
         if f.shape != (2,) or not np.all(np.isfinite(f)):
             raise ValueError(f"external force must be two finite numbers, got {f_on_arm_n!r}")
+        if float(np.hypot(f[0], f[1])) > self.config.max_external_force_n:
+            raise ValueError(
+                f"external force {f_on_arm_n!r} N exceeds the simulator's "
+                f"{self.config.max_external_force_n} N"
+            )
         with self._lock:
             self.plant.set_external_force(f)
 
@@ -528,6 +558,15 @@ class SimulatedArm(CanArm):
     def inject_motor_fault(self, joint: int, **changes: object) -> None:
         """Change a twin's ``FaultInjection`` fields (e.g. ``silent=True``, ``error_code=2``)."""
         self.twins.set_faults(self._cal.joints[joint].motor_id, **changes)
+
+    def reset_pose(self, q_rad: Pair) -> None:
+        """Put the plant at rest at joint angles ``q_rad`` (tests; identity calibration)."""
+        cal = self._cal.joints
+        q_motor = [cal[i].motor_from_joint_rad(q_rad[i]) for i in (0, 1)]
+        with self._lock:
+            self.plant.reset(q_motor)
+            for i, twin in enumerate(self.twins.twins.values()):
+                twin.state.q_rad, twin.state.qd_rad_per_s = q_motor[i], 0.0
 
     def set_transmit_failure(self, failing: bool) -> None:
         """Make every ``send`` fail (as SocketCAN with ENOBUFS) or work again."""

@@ -361,6 +361,10 @@ class SimArmConfig:
             wall time after each exchange, all in the loop's thread; ``"thread"``: the twins
             run in their own real-time thread (replies arrive asynchronously, but they share
             the GIL with the loop: expect jitter and late replies on a small machine).
+        reply_arbitration_id: the twins' reply ID (both exist in the field; ``"zero"`` lets a
+            bus monitor tell replies from commands).
+        max_external_force_n: largest virtual-hand force accepted, N.
+        viscous_nm_s_per_rad: the plant's gear-side viscous friction (a free arm slows down).
     """
 
     channel: str | None = None
@@ -372,6 +376,9 @@ class SimArmConfig:
     pinned: bool = False
     test_hooks: bool = False
     twin_mode: Literal["lockstep", "thread"] = "lockstep"
+    reply_arbitration_id: Literal["motor_id", "zero"] = "zero"
+    max_external_force_n: float = 300.0
+    viscous_nm_s_per_rad: Pair = (0.05, 0.05)
 
 
 ArmConfig = CanArmConfig | SimArmConfig

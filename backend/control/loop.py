@@ -216,11 +216,16 @@ class ControlLoop:
 
     def _execute(self, decision: Decision) -> ArmReading:
         self._last_decision_action = decision.action
-        if decision.action is Action.ENABLE:
-            return self.arm.enable()
-        if decision.action is Action.SAFE_STATE:
+        try:
+            if decision.action is Action.ENABLE:
+                return self.arm.enable()
+            if decision.action is Action.SAFE_STATE:
+                return self.arm.safe_state()
+            return self.arm.cycle(decision.command)
+        except Exception as exc:  # never leave the motors commanded after a crash here
+            _log.exception("arm exchange raised")
+            self.supervisor.latch_internal(f"arm exchange raised {exc!r}", self._clock())
             return self.arm.safe_state()
-        return self.arm.cycle(decision.command)
 
     def shutdown(self) -> None:
         """Safe state, then close the arm (never raises)."""
@@ -286,6 +291,10 @@ class ControlLoop:
                 arm.inject_motor_fault(cmd.joint, **changes)
         if cmd.transmit_failure is not None:
             arm.set_transmit_failure(cmd.transmit_failure)
+        if cmd.reset_pose_rad is not None:
+            if self.supervisor.motors_enabled:
+                raise ValueError("reset_pose_rad only while disarmed")
+            arm.reset_pose(cmd.reset_pose_rad)
         if cmd.loop_delay_s > 0.0:
             self._pending_delay_s = min(cmd.loop_delay_s, 5.0)
         self.supervisor.emit(EventKind.SIMULATION, f"injected: {cmd}", now_s)

@@ -136,6 +136,7 @@ class InjectFault(_CommandBase):
         transmit_failure: make every send fail (ENOBUFS) or work again.
         loop_delay_s: stall the next cycle this long (an artificial overrun), s.
         clear: clear every injected fault first.
+        reset_pose_rad: put the plant at rest at these joint angles (only while disarmed).
     """
 
     joint: int | None = None
@@ -146,6 +147,7 @@ class InjectFault(_CommandBase):
     transmit_failure: bool | None = None
     loop_delay_s: float = 0.0
     clear: bool = False
+    reset_pose_rad: Pair | None = None
 
 
 Command = (
