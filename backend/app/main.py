@@ -1,40 +1,81 @@
 """The FastAPI application factory (layer: backend app).
 
-Nothing is built at import time: :func:`create_app` takes typed settings.
+Nothing is built at import time: :func:`create_app` takes typed settings; the lifespan
+(:func:`backend.app.context.lifespan_context`) builds the database, the control process and
+the rest when the server starts, and stops them in reverse order.
 """
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
 from fastapi import FastAPI
 from fastapi_offline import FastAPIOffline
 
-from backend.app.api.routes import health, stiffness
+from backend.app.api.routes import (
+    audit,
+    auth,
+    health,
+    live,
+    patients,
+    prescriptions,
+    robot,
+    sessions,
+    stiffness,
+    users,
+)
+from backend.app.context import lifespan_context
 from backend.app.errors import install_error_handlers
 from backend.app.settings import Settings
 
 DESCRIPTION = """
 REST API of the rehabilitation robot's therapist service.
 
-**Research use only — not a medical device.**
+**Research use only — not a medical device.** The hardware e-stop (a power cut) is independent
+of all software.
 
 Units: SI and radians everywhere (N/m, N m/rad, metres, radians); degrees appear only in the
-dashboard. The stiffness routes are pure computation on no patient data.
+dashboard. The stiffness routes are pure computation on no patient data and need no log-in;
+every other route except `/api/health` and `/api/auth/token` needs a log-in
+(`Authorization: Bearer <token>` or the `rehab_session` cookie).
+
+Roles: **admin** (users, audit log), **therapist** (own patients, prescriptions, sessions,
+control), **researcher** (read-only, pseudonymised: no notes; never controls the robot).
 """
+
+TAGS = [
+    {"name": "health", "description": "Liveness for the deployment."},
+    {"name": "auth", "description": "Log-in (OAuth2 password flow), cookie, API tokens."},
+    {"name": "users", "description": "Accounts (admins)."},
+    {"name": "patients", "description": "Pseudonymised patients, caps, export, erasure."},
+    {"name": "prescriptions", "description": "Versioned stiffness prescriptions."},
+    {"name": "sessions", "description": "Therapy sessions: state machine, lease, recording."},
+    {"name": "robot", "description": "Robot status and the software e-stop."},
+    {"name": "audit", "description": "Append-only audit log (admins)."},
+    {"name": "stiffness", "description": "The stiffness mapper: pure computation."},
+]
 
 
 def create_app(settings: Settings) -> FastAPI:
     """Build the application from ``settings`` (documentation served offline at /docs)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        async with lifespan_context(settings) as ctx:
+            app.state.ctx = ctx
+            yield
+
     app = FastAPIOffline(
         title="Rehab stiffness service",
         version="0.1.0",
         description=DESCRIPTION,
-        openapi_tags=[
-            {"name": "health", "description": "Liveness for the deployment."},
-            {"name": "stiffness", "description": "The stiffness mapper: pure computation."},
-        ],
+        openapi_tags=TAGS,
+        lifespan=lifespan,
     )
     app.state.settings = settings
     install_error_handlers(app)
-    app.include_router(health.router, prefix="/api")
-    app.include_router(stiffness.router, prefix="/api")
+    for r in (health, auth, users, patients, prescriptions, sessions, robot, audit, stiffness):
+        app.include_router(r.router, prefix="/api")
+    app.include_router(live.router, prefix="/api")
     return app

@@ -2,19 +2,40 @@
 
 Every setting comes from an environment variable with the prefix ``REHAB_`` (for example
 ``REHAB_PORT=8001``) or from the keyword arguments of :class:`Settings`.
+
+Unsafe values are refused when the object is built: outside the simulator the secret key must
+be given and at least 32 bytes long; a real CAN bus needs the commissioning (calibration and
+limits) file. In the simulator a missing key is replaced at start-up by an ephemeral random one
+(tokens then do not survive a restart; the log says so).
 """
 
 from __future__ import annotations
 
-from typing import Annotated
+import enum
+from pathlib import Path
+from typing import Annotated, Self
 
-from pydantic import Field
+from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from backend.stiffness import AK70_10, ClinicCaps, MotorLimits
 from hardware.arm import ArmGeometry
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+MIN_SECRET_BYTES = 32
+_KNOWN_DEFAULTS = {"changeme", "secret", "change-me", "changethis", "default"}
+
+
+class RobotMode(enum.StrEnum):
+    """Which arm the control process drives."""
+
+    SIM = "sim"
+    """The simulated arm (firmware twins on a virtual CAN bus); the default."""
+    CAN = "can"
+    """The real arm on a CAN interface."""
+    DISABLED = "disabled"
+    """No control process (tests, researchers' read-only installs): session control is 503."""
 
 
 class Settings(BaseSettings):
@@ -24,6 +45,38 @@ class Settings(BaseSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=1, le=65535)
+
+    # Robot.
+    robot: RobotMode = RobotMode.SIM
+    can_interface: str = "socketcan"
+    can_channel: str = "can0"
+    commissioning_file: Path | None = Field(
+        default=None,
+        description="JSON with the arm's calibration and clinic limits; required for robot=can",
+    )
+    control_heartbeat_period_s: PositiveFloat = 0.1
+    lease_timeout_s: Annotated[float, Field(gt=0.5, le=60, allow_inf_nan=False)] = 5.0
+    live_rate_hz: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
+    chunk_period_s: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] = 1.0
+
+    # Persistence: SQLite in data_dir unless database_url is given (postgresql+psycopg://...).
+    data_dir: Path = Path("data")
+    database_url: SecretStr | None = None
+
+    # Accounts.
+    secret_key: SecretStr | None = None
+    admin_username: str = Field(default="admin", min_length=3, max_length=64)
+    admin_password: SecretStr | None = None
+    access_token_ttl_s: Annotated[int, Field(ge=60, le=3600)] = 15 * 60
+    api_token_ttl_days: Annotated[int, Field(ge=1, le=730)] = 180
+    cookie_secure: bool = False
+    """Mark the session cookie ``Secure`` (set it behind HTTPS; the loopback default is HTTP)."""
+    allowed_origins: tuple[str, ...] = ()
+    """Origins allowed to open the live WebSocket besides this server's own address."""
+    login_attempts_per_minute: Annotated[int, Field(ge=1, le=1000)] = 10
+    max_concurrent_verifies: Annotated[int, Field(ge=1, le=16)] = 2
+    argon2_time_cost: Annotated[int, Field(ge=1, le=10)] = 3
+    argon2_memory_kib: Annotated[int, Field(ge=8, le=1 << 20)] = 64 * 1024
 
     # Arm geometry (SI).
     l1_m: PositiveFloat = 0.275
@@ -40,6 +93,56 @@ class Settings(BaseSettings):
 
     # Largest workspace map the REST API computes in one request (grid points).
     max_map_points: int = Field(default=40_000, ge=1, le=1_000_000)
+
+    @model_validator(mode="after")
+    def _refuse_unsafe(self) -> Self:
+        key = None if self.secret_key is None else self.secret_key.get_secret_value()
+        if key is not None and (
+            len(key.encode()) < MIN_SECRET_BYTES or key.lower() in _KNOWN_DEFAULTS
+        ):
+            raise ValueError(
+                f"REHAB_SECRET_KEY must be at least {MIN_SECRET_BYTES} random bytes "
+                "(e.g. `python -c 'import secrets; print(secrets.token_urlsafe(48))'`)"
+            )
+        if key is None and self.robot is not RobotMode.SIM:
+            raise ValueError(
+                "REHAB_SECRET_KEY is required outside the simulator (robot=sim generates an "
+                "ephemeral one)"
+            )
+        if self.robot is RobotMode.CAN and self.commissioning_file is None:
+            raise ValueError(
+                "robot=can needs REHAB_COMMISSIONING_FILE (the arm's calibration and limits)"
+            )
+        if self.robot is RobotMode.CAN and not self.commissioning_file_exists():
+            raise ValueError(f"REHAB_COMMISSIONING_FILE {self.commissioning_file} does not exist")
+        pw = self.admin_password
+        if pw is not None and len(pw.get_secret_value()) < 12:
+            raise ValueError("REHAB_ADMIN_PASSWORD must be at least 12 characters")
+        return self
+
+    def commissioning_file_exists(self) -> bool:
+        """Whether the commissioning file is given and exists."""
+        return self.commissioning_file is not None and self.commissioning_file.is_file()
+
+    def resolved_database_url(self) -> str:
+        """The database URL: the configured one, else SQLite in ``data_dir``."""
+        if self.database_url is not None:
+            return self.database_url.get_secret_value()
+        return f"sqlite:///{(self.data_dir / 'rehab.sqlite3').resolve()}"
+
+    def own_origins(self) -> tuple[str, ...]:
+        """Origins allowed for the live WebSocket: this server's own, plus the configured."""
+        hosts = (
+            {self.host, "127.0.0.1", "localhost"}
+            if self.host
+            in (
+                "127.0.0.1",
+                "localhost",
+            )
+            else {self.host}
+        )
+        own = tuple(f"http://{h}:{self.port}" for h in sorted(hosts))
+        return own + tuple(o.rstrip("/") for o in self.allowed_origins)
 
     def geometry(self) -> ArmGeometry:
         """The arm geometry these settings describe."""

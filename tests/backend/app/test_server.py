@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import httpx
 
@@ -16,13 +18,14 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_python_m_backend_serves_health_and_docs() -> None:
+def test_python_m_backend_serves_health_and_docs(tmp_path: Path) -> None:
     port = _free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "backend", "--port", str(port)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        env={**os.environ, "REHAB_DATA_DIR": str(tmp_path)},
     )
     try:
         deadline = time.monotonic() + 60

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
 
 from backend.app.main import create_app
-from backend.app.settings import Settings
+from tests.backend.app.conftest import make_settings
 
 GOOD = {
     "q_rad": [math.radians(30), math.radians(30)],
@@ -22,8 +23,8 @@ GOOD = {
 
 
 @pytest.fixture
-def client() -> Iterator[TestClient]:
-    with TestClient(create_app(Settings())) as c:
+def client(tmp_path: Path) -> Iterator[TestClient]:
+    with TestClient(create_app(make_settings(tmp_path))) as c:
         yield c
 
 

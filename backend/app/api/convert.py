@@ -1,0 +1,70 @@
+"""ORM rows → public schemas (layer: backend app edge)."""
+
+from __future__ import annotations
+
+from sqlalchemy.orm import Session
+
+from backend.app.context import AppContext
+from backend.app.db.models import Patient, Prescription, Role, TherapySession
+from backend.app.deps import Principal
+from backend.app.schemas.clinical import (
+    PatientCaps,
+    PatientPublic,
+    PrescriptionPublic,
+    SessionPublic,
+)
+from backend.app.schemas.stiffness import MapResponse
+from backend.app.sessions import recording_stats
+
+
+def patient_public(row: Patient, p: Principal) -> PatientPublic:
+    """A patient as ``p`` may see it (researchers: no notes)."""
+    return PatientPublic(
+        id=row.id,
+        code=row.code,
+        affected_side=row.affected_side,
+        notes=None if p.role is Role.RESEARCHER else row.notes,
+        caps=PatientCaps(
+            k_max_n_per_m=row.k_max_n_per_m,
+            force_max_n=row.force_max_n,
+            q_min_rad=row.q_min_rad,
+            q_max_rad=row.q_max_rad,
+        ),
+        retention_hold=row.retention_hold,
+        created_at=row.created_at,
+        updated_at=row.updated_at,
+    )
+
+
+def prescription_public(row: Prescription) -> PrescriptionPublic:
+    return PrescriptionPublic(
+        id=row.id,
+        patient_id=row.patient_id,
+        version=row.version,
+        status=row.status,
+        feasible=row.feasible,
+        request=row.request,
+        result=MapResponse.model_validate(row.result),
+        created_at=row.created_at,
+    )
+
+
+def session_public(ctx: AppContext, db: Session, row: TherapySession) -> SessionPublic:
+    ctl = ctx.sessions.control()
+    holds = ctl is not None and ctl.session_id == row.id
+    chunks, samples = recording_stats(db, row.id)
+    return SessionPublic(
+        id=row.id,
+        patient_id=row.patient_id,
+        prescription_id=row.prescription_id,
+        state=row.state,
+        interrupted=row.interrupted,
+        abort_reason=row.abort_reason,
+        holds_robot=holds,
+        lease_remaining_s=ctl.lease_remaining_s if holds and ctl else None,
+        recording_chunks=chunks,
+        recording_samples=samples,
+        created_at=row.created_at,
+        started_at=row.started_at,
+        ended_at=row.ended_at,
+    )

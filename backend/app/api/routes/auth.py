@@ -1,0 +1,208 @@
+"""Log-in (OAuth2 password flow + HttpOnly cookie), log-out, me, API tokens (layer: backend
+app)."""
+
+from __future__ import annotations
+
+import datetime as dt
+import secrets
+import uuid
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
+from fastapi.security import OAuth2PasswordRequestForm
+from sqlalchemy import select
+
+from backend.app import audit
+from backend.app.access import not_found
+from backend.app.db.models import ApiToken, AuthSession, User, utcnow
+from backend.app.deps import COOKIE_NAME, AnyUser, CtxDep, ReadDb, Via, expires_in
+from backend.app.schemas.accounts import (
+    ApiTokenCreate,
+    ApiTokenCreated,
+    ApiTokenPublic,
+    TokenPublic,
+    UserPublic,
+)
+from backend.app.schemas.common import Message, errors
+from backend.app.security import (
+    TooBusyError,
+    TooManyAttemptsError,
+    hash_api_token,
+    make_access_token,
+    new_api_token,
+)
+
+router = APIRouter(prefix="/auth", tags=["auth"])
+
+
+@router.post(
+    "/token",
+    response_model=TokenPublic,
+    responses=errors(401, 422, 429, 503),
+    summary="Log in (OAuth2 password flow); also sets the browser's session cookie",
+)
+def login(
+    request: Request,
+    response: Response,
+    form: Annotated[OAuth2PasswordRequestForm, Depends()],
+    ctx: CtxDep,
+) -> TokenPublic:
+    """A short-lived access token (``expires_in_s``) for ``Authorization: Bearer``, and the same
+    token in an HttpOnly, SameSite=strict cookie for the dashboard. Attempts are rate-limited
+    per user name and per client address."""
+    client = request.client.host if request.client else "?"
+    username = form.username[:64]
+    try:
+        ctx.limiter.hit(f"user:{username.lower()}", f"ip:{client}")
+    except TooManyAttemptsError as exc:
+        raise HTTPException(
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            detail=str(exc),
+            headers={"Retry-After": str(int(exc.retry_after_s) + 1)},
+        ) from exc
+    with ctx.db.reader() as s:
+        user = s.scalar(select(User).where(User.username == username))
+        stored = user.password_hash if user is not None and user.active else None
+    try:
+        ok, new_hash = ctx.passwords.verify(stored, form.password[:256])
+    except TooBusyError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
+    if not ok or user is None:
+        with ctx.db.writer() as s:
+            audit.record(
+                s,
+                actor_id=None,
+                actor=username,
+                action="auth.login",
+                outcome="failed",
+            )
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            detail="wrong user name or password",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    ttl = ctx.settings.access_token_ttl_s
+    jti = secrets.token_urlsafe(24)
+    expires = expires_in(ttl)
+    with ctx.db.writer() as s:
+        s.add(AuthSession(id=jti, user_id=user.id, expires_at=expires))
+        if new_hash is not None:
+            row = s.get(User, user.id)
+            if row is not None:
+                row.password_hash = new_hash
+        audit.record(s, actor_id=user.id, actor=user.username, action="auth.login")
+    token = make_access_token(ctx.secret_key, user_id=user.id, jti=jti, expires_at=expires)
+    response.set_cookie(
+        COOKIE_NAME,
+        token,
+        max_age=ttl,
+        httponly=True,
+        samesite="strict",
+        secure=ctx.settings.cookie_secure,
+        path="/",
+    )
+    return TokenPublic(access_token=token, expires_in_s=ttl, role=user.role)
+
+
+@router.post("/logout", response_model=Message, responses=errors(401), summary="Log out (revoke)")
+def logout(p: AnyUser, ctx: CtxDep, response: Response) -> Message:
+    """Revokes this access token (or this API token) and clears the cookie."""
+    with ctx.db.writer() as s:
+        if p.via is Via.PASSWORD:
+            row = s.get(AuthSession, p.credential_id)
+            if row is not None:
+                row.revoked = True
+        else:
+            tok = s.get(ApiToken, uuid.UUID(p.credential_id))
+            if tok is not None:
+                tok.revoked = True
+        audit.record(s, actor_id=p.user_id, actor=p.username, action="auth.logout")
+    response.delete_cookie(COOKIE_NAME, path="/")
+    return Message(message="logged out")
+
+
+@router.get("/me", response_model=UserPublic, responses=errors(401), summary="Who am I")
+def me(p: AnyUser, db: ReadDb) -> UserPublic:
+    user = db.get(User, p.user_id)
+    if user is None:
+        raise not_found("user")
+    return UserPublic.model_validate(user)
+
+
+def _token_public(t: ApiToken) -> ApiTokenPublic:
+    return ApiTokenPublic(
+        id=t.id,
+        name=t.name,
+        scopes=t.scopes.split(","),
+        created_at=t.created_at,
+        expires_at=t.expires_at,
+        revoked=t.revoked,
+    )
+
+
+@router.post(
+    "/api-tokens",
+    response_model=ApiTokenCreated,
+    status_code=status.HTTP_201_CREATED,
+    responses=errors(401, 403, 422),
+    summary="Create a long-lived API token for scripts (shown once)",
+)
+def create_api_token(body: ApiTokenCreate, p: AnyUser, ctx: CtxDep) -> ApiTokenCreated:
+    """Only a password log-in may create tokens (a token cannot mint tokens)."""
+    if p.via is not Via.PASSWORD:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, detail="log in with a password to do this")
+    token = new_api_token()
+    days = body.ttl_days or ctx.settings.api_token_ttl_days
+    with ctx.db.writer() as s:
+        row = ApiToken(
+            user_id=p.user_id,
+            name=body.name,
+            token_hash=hash_api_token(token),
+            scopes=",".join(sorted(set(body.scopes))),
+            expires_at=utcnow() + dt.timedelta(days=days),
+        )
+        s.add(row)
+        s.flush()
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="api_token.create",
+            target=f"api_token {row.id}",
+            to_value={"scopes": row.scopes},
+        )
+        out = _token_public(row)
+    return ApiTokenCreated(**out.model_dump(), token=token)
+
+
+@router.get(
+    "/api-tokens",
+    response_model=list[ApiTokenPublic],
+    responses=errors(401),
+    summary="My API tokens",
+)
+def list_api_tokens(p: AnyUser, db: ReadDb) -> list[ApiTokenPublic]:
+    rows = db.scalars(select(ApiToken).where(ApiToken.user_id == p.user_id)).all()
+    return [_token_public(t) for t in rows]
+
+
+@router.delete(
+    "/api-tokens/{token_id}",
+    response_model=ApiTokenPublic,
+    responses=errors(401, 404, 422),
+    summary="Revoke one of my API tokens",
+)
+def revoke_api_token(token_id: uuid.UUID, p: AnyUser, ctx: CtxDep) -> ApiTokenPublic:
+    with ctx.db.writer() as s:
+        row = s.get(ApiToken, token_id)
+        if row is None or row.user_id != p.user_id:
+            raise not_found("api token")
+        row.revoked = True
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="api_token.revoke",
+            target=f"api_token {row.id}",
+        )
+        return _token_public(row)

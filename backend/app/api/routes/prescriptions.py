@@ -1,0 +1,219 @@
+"""Prescriptions: versioned per patient, stored with the mapper's result (layer: backend app).
+
+An infeasible prescription may be saved as a draft; activating it is a 409 with the violations.
+The mapping uses the patient's caps (which only tighten the clinic's) and checks the reference
+pose against the patient's workspace.
+"""
+
+from __future__ import annotations
+
+import uuid
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, status
+from sqlalchemy import func, select
+
+from backend.app import audit
+from backend.app.access import patient_for, prescription_for
+from backend.app.api.convert import prescription_public
+from backend.app.api.routes.stiffness import to_response
+from backend.app.context import AppContext
+from backend.app.db.models import Patient, Prescription, PrescriptionStatus
+from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite
+from backend.app.schemas.clinical import PrescriptionCreate, PrescriptionPublic
+from backend.app.schemas.common import errors
+from backend.app.schemas.stiffness import MapResponse, ViolationOut
+from backend.stiffness import ClinicCaps, map_stiffness, stiffness_from_ellipse, stiffness_matrix
+
+router = APIRouter(tags=["prescriptions"])
+
+
+def map_for_patient(ctx: AppContext, patient: Patient, body: PrescriptionCreate) -> MapResponse:
+    """The mapper's result under the patient's caps, plus the patient's workspace check."""
+    s = ctx.settings
+    clinic = s.clinic_caps()
+    caps = ClinicCaps(
+        k_max_n_per_m=min(clinic.k_max_n_per_m, patient.k_max_n_per_m or clinic.k_max_n_per_m),
+        force_max_n=min(clinic.force_max_n, patient.force_max_n or clinic.force_max_n),
+        min_singularity_margin_rad=clinic.min_singularity_margin_rad,
+    )
+    try:
+        if body.ellipse is not None:
+            k = stiffness_from_ellipse(
+                body.ellipse.k_major_n_per_m, body.ellipse.k_minor_n_per_m, body.ellipse.angle_rad
+            )
+        else:
+            assert body.kx_n_per_m is not None and body.ky_n_per_m is not None  # validated
+            k = stiffness_matrix(body.kx_n_per_m, body.ky_n_per_m, body.kxy_n_per_m)
+        result = map_stiffness(
+            s.geometry(),
+            np.array(body.q_rad),
+            k,
+            np.array(body.displacement_m),
+            body.method,
+            kd_nms_per_rad=None if body.kd_nms_per_rad is None else np.array(body.kd_nms_per_rad),
+            motors=s.motor_limits(),
+            caps=caps,
+        )
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
+    out = to_response(result)
+    extra: list[ViolationOut] = []
+    for i in (0, 1):
+        q = body.q_rad[i]
+        if patient.q_min_rad is not None and q < patient.q_min_rad[i]:
+            extra.append(_ws(i, q, patient.q_min_rad[i], "below"))
+        if patient.q_max_rad is not None and q > patient.q_max_rad[i]:
+            extra.append(_ws(i, q, patient.q_max_rad[i], "above"))
+    if extra:
+        out = out.model_copy(update={"feasible": False, "violations": [*out.violations, *extra]})
+    return out
+
+
+def _ws(i: int, q: float, bound: float, side: str) -> ViolationOut:
+    return ViolationOut(
+        limit="patient_workspace",
+        joint=i,
+        value=q,
+        bound=bound,
+        unit="rad",
+        message=f"reference pose joint {i + 1} at {q:.4f} rad is {side} the patient's "
+        f"workspace bound {bound:.4f} rad",
+    )
+
+
+def _infeasible(result: MapResponse) -> HTTPException:
+    return HTTPException(
+        status.HTTP_409_CONFLICT,
+        detail={
+            "message": "an infeasible prescription cannot be activated (save it as a draft)",
+            "violations": [v.model_dump() for v in result.violations],
+        },
+    )
+
+
+@router.post(
+    "/patients/{patient_id}/prescriptions",
+    response_model=PrescriptionPublic,
+    status_code=status.HTTP_201_CREATED,
+    responses=errors(401, 403, 404, 409, 422),
+    summary="Save a new prescription version (draft, or active when feasible)",
+)
+def create_prescription(
+    patient_id: uuid.UUID, body: PrescriptionCreate, p: TherapistWrite, ctx: CtxDep
+) -> PrescriptionPublic:
+    with ctx.db.writer() as s:
+        patient = patient_for(ctx, s, p, patient_id, write=True)
+        result = map_for_patient(ctx, patient, body)
+        if body.activate and not result.feasible:
+            raise _infeasible(result)
+        version = (
+            s.scalar(
+                select(func.coalesce(func.max(Prescription.version), 0)).where(
+                    Prescription.patient_id == patient.id
+                )
+            )
+            or 0
+        ) + 1
+        if body.activate:
+            _retire_active(s, patient.id)
+        row = Prescription(
+            patient_id=patient.id,
+            version=version,
+            status=PrescriptionStatus.ACTIVE if body.activate else PrescriptionStatus.DRAFT,
+            request=body.model_dump(mode="json", exclude={"activate"}),
+            result=result.model_dump(mode="json"),
+            feasible=result.feasible,
+            created_by=p.user_id,
+        )
+        s.add(row)
+        s.flush()
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="prescription.create",
+            patient_id=patient.id,
+            target=f"prescription {row.id}",
+            to_value={
+                "version": version,
+                "status": str(row.status),
+                "feasible": row.feasible,
+                "request": row.request,
+            },
+        )
+        return prescription_public(row)
+
+
+def _retire_active(s: object, patient_id: uuid.UUID) -> None:
+    from sqlalchemy.orm import Session
+
+    assert isinstance(s, Session)
+    for old in s.scalars(
+        select(Prescription).where(
+            Prescription.patient_id == patient_id,
+            Prescription.status == PrescriptionStatus.ACTIVE,
+        )
+    ):
+        old.status = PrescriptionStatus.RETIRED
+
+
+@router.get(
+    "/patients/{patient_id}/prescriptions",
+    response_model=list[PrescriptionPublic],
+    responses=errors(401, 403, 404, 422),
+    summary="A patient's prescription versions",
+)
+def list_prescriptions(
+    patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
+) -> list[PrescriptionPublic]:
+    patient = patient_for(ctx, db, p, patient_id)
+    rows = db.scalars(
+        select(Prescription)
+        .where(Prescription.patient_id == patient.id)
+        .order_by(Prescription.version)
+    )
+    return [prescription_public(r) for r in rows]
+
+
+@router.get(
+    "/prescriptions/{prescription_id}",
+    response_model=PrescriptionPublic,
+    responses=errors(401, 403, 404, 422),
+    summary="Read a prescription version",
+)
+def read_prescription(
+    prescription_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
+) -> PrescriptionPublic:
+    return prescription_public(prescription_for(ctx, db, p, prescription_id))
+
+
+@router.post(
+    "/prescriptions/{prescription_id}/activate",
+    response_model=PrescriptionPublic,
+    responses=errors(401, 403, 404, 409, 422),
+    summary="Activate a feasible prescription version (the previous active one is retired)",
+)
+def activate_prescription(
+    prescription_id: uuid.UUID, p: TherapistWrite, ctx: CtxDep
+) -> PrescriptionPublic:
+    with ctx.db.writer() as s:
+        row = prescription_for(ctx, s, p, prescription_id, write=True)
+        if not row.feasible:
+            raise _infeasible(MapResponse.model_validate(row.result))
+        if row.status is PrescriptionStatus.ACTIVE:
+            return prescription_public(row)
+        before = str(row.status)
+        _retire_active(s, row.patient_id)
+        row.status = PrescriptionStatus.ACTIVE
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="prescription.activate",
+            patient_id=row.patient_id,
+            target=f"prescription {row.id}",
+            from_value={"status": before, "version": row.version},
+            to_value={"status": str(row.status), "version": row.version},
+        )
+        return prescription_public(row)

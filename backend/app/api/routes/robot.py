@@ -1,0 +1,51 @@
+"""``/api/robot``: status and the robot-wide software e-stop (layer: backend app)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, status
+
+from backend.app.db.models import Patient, Role, TherapySession
+from backend.app.deps import AnyUser, CtxDep, ReadDb
+from backend.app.robot import RobotUnavailableError
+from backend.app.schemas.clinical import RobotStatus
+from backend.app.schemas.common import errors
+
+router = APIRouter(prefix="/robot", tags=["robot"])
+
+
+def _status(ctx: CtxDep, db: ReadDb, p: AnyUser) -> RobotStatus:
+    ctl = ctx.sessions.control()
+    mine = None
+    if ctl is not None:
+        row = db.get(TherapySession, ctl.session_id)
+        patient = None if row is None else db.get(Patient, row.patient_id)
+        if patient is not None and (p.role is Role.RESEARCHER or patient.therapist_id == p.user_id):
+            mine = ctl.session_id
+    return RobotStatus(
+        available=ctx.robot.available,
+        simulated=ctx.robot.simulated,
+        active_session_id=mine,
+        robot_in_use=ctl is not None,
+    )
+
+
+@router.get("", response_model=RobotStatus, responses=errors(401), summary="Robot status")
+def robot_status(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
+    return _status(ctx, db, p)
+
+
+@router.post(
+    "/estop",
+    response_model=RobotStatus,
+    responses=errors(401, 503),
+    summary="Software e-stop of the robot (any authenticated user)",
+)
+def robot_estop(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
+    """The control process goes to the safe state within one cycle and latches the e-stop
+    until a therapist recovers; the session holding the robot is aborted. The hardware e-stop
+    (a power cut) is independent of all software."""
+    try:
+        ctx.sessions.estop(None, actor=p.username, user_id=p.user_id)
+    except RobotUnavailableError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
+    return _status(ctx, db, p)

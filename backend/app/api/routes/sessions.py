@@ -1,0 +1,340 @@
+"""Therapy sessions: create, transitions, lease heartbeat, e-stop, recording export (layer:
+backend app). See :mod:`backend.app.sessions` for the state machine and the lease.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, HTTPException, Path, status
+from fastapi.responses import StreamingResponse
+from sqlalchemy import select
+
+from backend.app import audit
+from backend.app.access import patient_for, session_for
+from backend.app.api.convert import prescription_public, session_public
+from backend.app.context import AppContext
+from backend.app.db.models import (
+    Patient,
+    Prescription,
+    PrescriptionStatus,
+    RecordingChunk,
+    SessionEvent,
+    SessionState,
+    TherapySession,
+)
+from backend.app.deps import AnyUser, Clinical, CtxDep, Principal, ReadDb, TherapistControl, Via
+from backend.app.recording import CODEC, csv_header, iter_csv
+from backend.app.robot import RobotUnavailableError
+from backend.app.schemas.clinical import (
+    ExternalForce,
+    LeasePublic,
+    RecordingMetadata,
+    SessionCreate,
+    SessionEventPublic,
+    SessionPublic,
+)
+from backend.app.schemas.common import errors
+from backend.app.sessions import SessionConflictError
+
+router = APIRouter(tags=["sessions"])
+
+Action = Literal["calibrate", "recover", "arm", "start", "pause", "resume", "end"]
+
+
+def _unavailable(exc: RobotUnavailableError) -> HTTPException:
+    return HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc))
+
+
+@router.post(
+    "/patients/{patient_id}/sessions",
+    response_model=SessionPublic,
+    status_code=status.HTTP_201_CREATED,
+    responses=errors(401, 403, 404, 409, 422),
+    summary="Create a session for an active prescription of the patient",
+)
+def create_session(
+    patient_id: uuid.UUID, body: SessionCreate, p: TherapistControl, ctx: CtxDep
+) -> SessionPublic:
+    with ctx.db.writer() as s:
+        patient = patient_for(ctx, s, p, patient_id, write=True)
+        rx = s.get(Prescription, body.prescription_id)
+        if rx is None or rx.patient_id != patient.id:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, detail="prescription not found")
+        if rx.status is not PrescriptionStatus.ACTIVE:
+            raise HTTPException(
+                status.HTTP_409_CONFLICT,
+                detail=f"prescription v{rx.version} is {rx.status}: activate a feasible one",
+            )
+        row = TherapySession(
+            patient_id=patient.id,
+            prescription_id=rx.id,
+            therapist_id=p.user_id,
+            state=SessionState.CREATED,
+            versions={"service": "0.1.0", **ctx.robot.versions()},
+            limits=_limits(ctx, patient),
+        )
+        s.add(row)
+        s.flush()
+        s.add(
+            SessionEvent(
+                session_id=row.id, source="service", kind="created", message=f"by {p.username}"
+            )
+        )
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="session.create",
+            patient_id=patient.id,
+            target=f"session {row.id}",
+            to_value={"state": "created", "prescription_version": rx.version},
+        )
+        s.flush()
+        return session_public(ctx, s, row)
+
+
+def _limits(ctx: AppContext, patient: Patient) -> dict[str, object]:
+    st = ctx.settings
+    return {
+        "clinic": {
+            "k_max_n_per_m": st.clinic_k_max_n_per_m,
+            "force_max_n": st.clinic_force_max_n,
+            "min_singularity_margin_rad": st.clinic_min_singularity_margin_rad,
+            "kp_max_nm_per_rad": st.kp_max_nm_per_rad,
+            "kd_max_nms_per_rad": st.kd_max_nms_per_rad,
+            "torque_peak_nm": st.torque_peak_nm,
+        },
+        "patient": {
+            "k_max_n_per_m": patient.k_max_n_per_m,
+            "force_max_n": patient.force_max_n,
+            "q_min_rad": patient.q_min_rad,
+            "q_max_rad": patient.q_max_rad,
+        },
+    }
+
+
+@router.get(
+    "/patients/{patient_id}/sessions",
+    response_model=list[SessionPublic],
+    responses=errors(401, 403, 404, 422),
+    summary="A patient's sessions",
+)
+def list_sessions(
+    patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
+) -> list[SessionPublic]:
+    patient = patient_for(ctx, db, p, patient_id)
+    rows = db.scalars(
+        select(TherapySession)
+        .where(TherapySession.patient_id == patient.id)
+        .order_by(TherapySession.created_at)
+    )
+    return [session_public(ctx, db, r) for r in rows]
+
+
+@router.get(
+    "/sessions/{session_id}",
+    response_model=SessionPublic,
+    responses=errors(401, 403, 404, 422),
+    summary="Read a session",
+)
+def read_session(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> SessionPublic:
+    return session_public(ctx, db, session_for(ctx, db, p, session_id))
+
+
+@router.post(
+    "/sessions/{session_id}/heartbeat",
+    response_model=LeasePublic,
+    responses=errors(401, 403, 404, 409, 422),
+    summary="Renew the control lease (the controlling client, about every second)",
+)
+def heartbeat(session_id: uuid.UUID, p: TherapistControl, ctx: CtxDep, db: ReadDb) -> LeasePublic:
+    session_for(ctx, db, p, session_id, write=True)
+    try:
+        return LeasePublic(
+            lease_remaining_s=ctx.sessions.heartbeat(session_id, holder=p.credential_id)
+        )
+    except SessionConflictError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
+
+
+@router.post(
+    "/sessions/{session_id}/estop",
+    response_model=SessionPublic,
+    responses=errors(401, 404, 422, 503),
+    summary="Software e-stop (any authenticated user who can see the session)",
+)
+def estop_session(session_id: uuid.UUID, p: AnyUser, ctx: CtxDep, db: ReadDb) -> SessionPublic:
+    """The control process goes to the safe state within one control cycle, whatever the
+    session's state; an active session is aborted. The hardware e-stop is independent of
+    this."""
+    from backend.app.db.models import Role
+
+    if p.role is Role.ADMIN:
+        row = db.get(TherapySession, session_id)
+        if row is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
+    else:
+        row = session_for(ctx, db, p, session_id)
+    try:
+        ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id)
+    except RobotUnavailableError as exc:
+        raise _unavailable(exc) from exc
+    db.expire_all()
+    fresh = db.get(TherapySession, row.id)
+    assert fresh is not None
+    return session_public(ctx, db, fresh)
+
+
+@router.post(
+    "/sessions/{session_id}/external-force",
+    response_model=SessionPublic,
+    responses=errors(401, 403, 404, 409, 422, 503),
+    summary="Simulated arm only: push the endpoint with the virtual patient's hand",
+)
+def external_force(
+    session_id: uuid.UUID, body: ExternalForce, p: TherapistControl, ctx: CtxDep, db: ReadDb
+) -> SessionPublic:
+    row = session_for(ctx, db, p, session_id, write=True)
+    ctl = ctx.sessions.control()
+    if ctl is None or ctl.session_id != row.id:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail="this session does not hold the robot")
+    try:
+        ctx.sessions.external_force(row.id, holder=p.credential_id, f_n=(body.f_n[0], body.f_n[1]))
+    except SessionConflictError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
+    except RobotUnavailableError as exc:
+        raise _unavailable(exc) from exc
+    return session_public(ctx, db, row)
+
+
+@router.post(
+    "/sessions/{session_id}/{action}",
+    response_model=SessionPublic,
+    responses=errors(401, 403, 404, 409, 422, 503),
+    summary="Session transition: calibrate, recover, arm, start, pause, resume, end",
+)
+def transition(
+    session_id: uuid.UUID,
+    action: Annotated[Action, Path(description="the transition")],
+    p: TherapistControl,
+    ctx: CtxDep,
+    db: ReadDb,
+) -> SessionPublic:
+    """created →calibrate→ calibrated →arm→ armed →start→ running ⇄(pause/resume) paused;
+    end from any of them; ``recover`` acknowledges latched faults (calibrated only). An illegal
+    transition is a 409 that says which states allow it. Only the client that calibrated the
+    session holds its control lease. Arming needs a password log-in (scripts with API tokens
+    can run an armed session, never arm it)."""
+    row = session_for(ctx, db, p, session_id, write=True)
+    if action == "arm" and p.via is not Via.PASSWORD:
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN, detail="arming needs a therapist's password log-in"
+        )
+    try:
+        ctx.sessions.transition(
+            row.id, action, holder=p.credential_id, user_id=p.user_id, actor=p.username
+        )
+    except SessionConflictError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
+    except RobotUnavailableError as exc:
+        raise _unavailable(exc) from exc
+    db.expire_all()
+    fresh = db.get(TherapySession, row.id)
+    assert fresh is not None
+    return session_public(ctx, db, fresh)
+
+
+@router.get(
+    "/sessions/{session_id}/events",
+    response_model=list[SessionEventPublic],
+    responses=errors(401, 403, 404, 422),
+    summary="The session's event log (transitions and the control process's safety events)",
+)
+def session_events(
+    session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
+) -> list[SessionEventPublic]:
+    row = session_for(ctx, db, p, session_id)
+    evs = db.scalars(
+        select(SessionEvent).where(SessionEvent.session_id == row.id).order_by(SessionEvent.id)
+    )
+    return [SessionEventPublic.model_validate(e) for e in evs]
+
+
+@router.get(
+    "/sessions/{session_id}/recording/metadata",
+    response_model=RecordingMetadata,
+    responses=errors(401, 403, 404, 422),
+    summary="The recording's metadata: prescription, limits, versions, events, columns",
+)
+def recording_metadata(
+    session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
+) -> RecordingMetadata:
+    row = session_for(ctx, db, p, session_id)
+    rx = db.get(Prescription, row.prescription_id)
+    patient = db.get(Patient, row.patient_id)
+    assert rx is not None and patient is not None
+    evs = db.scalars(
+        select(SessionEvent).where(SessionEvent.session_id == row.id).order_by(SessionEvent.id)
+    )
+    return RecordingMetadata(
+        session=session_public(ctx, db, row),
+        patient_code=patient.code,
+        prescription=prescription_public(rx),
+        limits=row.limits,
+        versions=row.versions,
+        events=[SessionEventPublic.model_validate(e) for e in evs],
+        columns=csv_header().strip().split(","),
+        codec=CODEC,
+    )
+
+
+@router.get(
+    "/sessions/{session_id}/recording.csv",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/csv": {}}, "description": "every recorded control cycle"},
+        **errors(401, 403, 404, 422),
+    },
+    summary="The black-box recording as CSV (streamed)",
+)
+def recording_csv(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> StreamingResponse:
+    """Streamed from a generator with its own database session, one chunk at a time."""
+    row = session_for(ctx, db, p, session_id)
+    _audit_export(ctx, p, row)
+    return StreamingResponse(
+        _stream_chunks(ctx, row.id),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="session-{row.id}.csv"'},
+    )
+
+
+def _stream_chunks(ctx: AppContext, session_id: uuid.UUID) -> Iterator[str]:
+    def chunks() -> Iterator[tuple[bytes, int]]:
+        with ctx.db.reader() as s:
+            ids = s.scalars(
+                select(RecordingChunk.id)
+                .where(RecordingChunk.session_id == session_id)
+                .order_by(RecordingChunk.seq)
+            ).all()
+            for cid in ids:
+                c = s.get(RecordingChunk, cid)
+                if c is not None:
+                    yield c.data, c.n_samples
+                    s.expunge(c)
+
+    yield from iter_csv(chunks())
+
+
+def _audit_export(ctx: AppContext, p: Principal, row: TherapySession) -> None:
+    with ctx.db.writer() as s:
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="recording.export",
+            patient_id=row.patient_id,
+            target=f"session {row.id}",
+        )

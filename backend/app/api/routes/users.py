@@ -1,0 +1,90 @@
+"""Users (admins only) (layer: backend app)."""
+
+from __future__ import annotations
+
+import uuid
+
+from fastapi import APIRouter, HTTPException, status
+from sqlalchemy import select
+
+from backend.app import audit
+from backend.app.access import not_found
+from backend.app.db.models import AuthSession, Role, User
+from backend.app.deps import Admin, AdminRead, CtxDep, ReadDb
+from backend.app.schemas.accounts import UserCreate, UserPublic, UserUpdate
+from backend.app.schemas.common import errors
+
+router = APIRouter(prefix="/users", tags=["users"])
+
+
+@router.get("", response_model=list[UserPublic], responses=errors(401, 403), summary="List users")
+def list_users(_p: AdminRead, db: ReadDb) -> list[UserPublic]:
+    return [UserPublic.model_validate(u) for u in db.scalars(select(User).order_by(User.username))]
+
+
+@router.post(
+    "",
+    response_model=UserPublic,
+    status_code=status.HTTP_201_CREATED,
+    responses=errors(401, 403, 409, 422),
+    summary="Create a user",
+)
+def create_user(body: UserCreate, p: Admin, ctx: CtxDep) -> UserPublic:
+    password_hash = ctx.passwords.hash(body.password)
+    with ctx.db.writer() as s:
+        if s.scalar(select(User).where(User.username == body.username)) is not None:
+            raise HTTPException(status.HTTP_409_CONFLICT, detail="that user name is taken")
+        u = User(username=body.username, password_hash=password_hash, role=body.role)
+        s.add(u)
+        s.flush()
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="user.create",
+            target=f"user {u.id}",
+            to_value={"username": u.username, "role": str(u.role)},
+        )
+        return UserPublic.model_validate(u)
+
+
+@router.patch(
+    "/{user_id}",
+    response_model=UserPublic,
+    responses=errors(401, 403, 404, 409, 422),
+    summary="Change a user's role, password or active flag",
+)
+def update_user(user_id: uuid.UUID, body: UserUpdate, p: Admin, ctx: CtxDep) -> UserPublic:
+    """Deactivating a user or changing the password revokes their log-ins."""
+    new_hash = None if body.password is None else ctx.passwords.hash(body.password)
+    with ctx.db.writer() as s:
+        u = s.get(User, user_id)
+        if u is None:
+            raise not_found("user")
+        if u.id == p.user_id and (body.active is False or body.role not in (None, Role.ADMIN)):
+            raise HTTPException(
+                status.HTTP_409_CONFLICT, detail="an admin cannot demote or deactivate themself"
+            )
+        before = {"role": str(u.role), "active": u.active}
+        if body.role is not None:
+            u.role = body.role
+        if body.active is not None:
+            u.active = body.active
+        if new_hash is not None:
+            u.password_hash = new_hash
+        if new_hash is not None or body.active is False:
+            for sess in s.scalars(select(AuthSession).where(AuthSession.user_id == u.id)):
+                sess.revoked = True
+        after = {"role": str(u.role), "active": u.active}
+        if new_hash is not None:
+            after["password"] = "changed"
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="user.update",
+            target=f"user {u.id}",
+            from_value=before,
+            to_value=after,
+        )
+        return UserPublic.model_validate(u)

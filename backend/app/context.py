@@ -1,0 +1,162 @@
+"""The running service's context and its start-up / shut-down (layer: backend app).
+
+:func:`lifespan_context` builds, in order: the secret key, the database (migrated), the first
+admin, the control process (the robot), the session manager (lease heartbeats, recordings) and
+the live hub (WebSocket fan-out); it stops them in reverse order. Everything is passed down
+from the settings read once at start-up.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import secrets
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from sqlalchemy import func, select
+
+from backend.app.db import Database
+from backend.app.db.models import Role, SessionState, TherapySession, User
+from backend.app.robot import RobotPort, make_robot
+from backend.app.security import LoginLimiter, Passwords
+from backend.app.settings import RobotMode, Settings
+
+if TYPE_CHECKING:
+    from backend.app.live import LiveHub
+    from backend.app.sessions import SessionManager
+
+__all__ = ["AppContext", "lifespan_context"]
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass
+class AppContext:
+    """Everything a request may need, built once by the lifespan."""
+
+    settings: Settings
+    secret_key: str
+    db: Database
+    passwords: Passwords
+    limiter: LoginLimiter
+    robot: RobotPort
+    sessions: SessionManager
+    live: LiveHub
+
+
+def _secret_key(settings: Settings) -> str:
+    if settings.secret_key is not None:
+        return settings.secret_key.get_secret_value()
+    assert settings.robot is RobotMode.SIM  # the settings refuse anything else
+    _log.warning(
+        "no REHAB_SECRET_KEY: simulator mode uses an ephemeral random key; "
+        "log-ins and cookies do not survive a restart (API tokens do)"
+    )
+    return secrets.token_urlsafe(48)
+
+
+def ensure_first_admin(db: Database, passwords: Passwords, settings: Settings) -> None:
+    """Create the first admin when there is no user: from REHAB_ADMIN_PASSWORD, or a random
+    password printed once."""
+    with db.writer() as s:
+        if s.scalar(select(func.count()).select_from(User)):
+            return
+        given = settings.admin_password
+        password = given.get_secret_value() if given is not None else secrets.token_urlsafe(12)
+        s.add(
+            User(
+                username=settings.admin_username,
+                password_hash=passwords.hash(password),
+                role=Role.ADMIN,
+            )
+        )
+    if given is None:
+        # Printed once, on the console only (not the log file): it is not stored anywhere.
+        print(
+            "\n*** first start: created the admin account "
+            f"'{settings.admin_username}' with password  {password}  "
+            "(shown once; change it after logging in) ***\n",
+            flush=True,
+        )
+    else:
+        _log.info(
+            "first start: created admin '%s' from REHAB_ADMIN_PASSWORD", settings.admin_username
+        )
+
+
+def mark_interrupted(db: Database) -> int:
+    """Sessions left active by a previous run (a crash): mark them aborted and interrupted."""
+    from backend.app.db.models import SessionEvent, utcnow
+
+    active = (
+        SessionState.CALIBRATED,
+        SessionState.ARMED,
+        SessionState.RUNNING,
+        SessionState.PAUSED,
+    )
+    with db.writer() as s:
+        rows = s.scalars(select(TherapySession).where(TherapySession.state.in_(active))).all()
+        for r in rows:
+            s.add(
+                SessionEvent(
+                    session_id=r.id,
+                    source="service",
+                    kind="interrupted",
+                    message=f"the service stopped while the session was {r.state}; marked "
+                    "interrupted at restart",
+                )
+            )
+            r.state = SessionState.ABORTED
+            r.interrupted = True
+            r.abort_reason = "interrupted: the service stopped during the session"
+            r.ended_at = utcnow()
+        n = len(rows)
+    if n:
+        _log.warning("marked %d session(s) interrupted (the service stopped during them)", n)
+    return n
+
+
+@contextlib.asynccontextmanager
+async def lifespan_context(settings: Settings) -> AsyncIterator[AppContext]:
+    """Start everything, yield the context, stop everything in reverse order."""
+    from backend.app.live import LiveHub
+    from backend.app.sessions import SessionManager
+
+    secret = _secret_key(settings)
+    db = Database(settings.resolved_database_url())
+    db.migrate()
+    passwords = Passwords(
+        time_cost=settings.argon2_time_cost,
+        memory_kib=settings.argon2_memory_kib,
+        max_concurrent=settings.max_concurrent_verifies,
+    )
+    ensure_first_admin(db, passwords, settings)
+    mark_interrupted(db)
+    robot = make_robot(settings)
+    robot.start()
+    try:
+        manager = SessionManager(settings, db, robot)
+        manager.start()
+        try:
+            hub = LiveHub(settings, robot, manager)
+            await hub.start()
+            try:
+                yield AppContext(
+                    settings=settings,
+                    secret_key=secret,
+                    db=db,
+                    passwords=passwords,
+                    limiter=LoginLimiter(settings.login_attempts_per_minute),
+                    robot=robot,
+                    sessions=manager,
+                    live=hub,
+                )
+            finally:
+                await hub.stop()
+        finally:
+            manager.stop()
+    finally:
+        robot.stop()
+        db.dispose()

@@ -1,0 +1,424 @@
+"""The service's view of the robot: a thin port over the control process (layer: backend app).
+
+Routes and the session manager talk to a :class:`RobotPort`; only :func:`make_robot` (called by
+the app's lifespan) knows the control package. The service never builds CAN frames: every
+action is an IPC command to the control process, which owns the bus and all safety checks.
+
+Implementations: :class:`ControlRobot` (the control process through its ``ControlClient``,
+simulated arm or real CAN) and :class:`DisabledRobot` (no arm: every action raises
+:class:`RobotUnavailableError`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.app.settings import RobotMode, Settings
+
+__all__ = [
+    "ControlRobot",
+    "DisabledRobot",
+    "RobotAlarm",
+    "RobotEvent",
+    "RobotPort",
+    "RobotPrescription",
+    "RobotState",
+    "RobotUnavailableError",
+    "make_robot",
+]
+
+_log = logging.getLogger(__name__)
+
+Pair = tuple[float, float]
+
+
+class RobotUnavailableError(RuntimeError):
+    """The robot is disabled in this installation, or the control process is not running."""
+
+
+@dataclass(frozen=True, slots=True)
+class RobotPrescription:
+    """What the control process needs to render a prescription (SI, base frame)."""
+
+    q0_rad: Pair
+    k_n_per_m: tuple[Pair, Pair]
+    method: str
+    kp_nm_per_rad: Pair
+    kd_nms_per_rad: Pair
+    d_m: Pair
+
+
+@dataclass(frozen=True, slots=True)
+class RobotLimits:
+    """Per-patient limits sent to the control process (None keeps the clinic's)."""
+
+    force_max_n: float | None = None
+    q_min_rad: Pair | None = None
+    q_max_rad: Pair | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RobotAlarm:
+    """A latched fault (shown until acknowledged)."""
+
+    code: str
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState:
+    """The latest state, as the UI needs it (radians, SI)."""
+
+    t_monotonic_s: float
+    cycle: int
+    q_rad: Pair
+    qd_rad_per_s: Pair
+    tau_nm: Pair
+    p_m: Pair
+    force_n: Pair
+    kp_nm_per_rad: Pair
+    kd_nms_per_rad: Pair
+    commanded_k_n_per_m: tuple[Pair, Pair] | None
+    mode: str
+    ramp_progress: float
+    armed: bool
+    calibrated: bool
+    lease_held: bool
+    alarms: tuple[RobotAlarm, ...]
+    simulated: bool
+    loop_rate_hz: float
+    loop_overruns: int
+    loop_cycles: int
+
+
+@dataclass(frozen=True, slots=True)
+class RobotEvent:
+    """One event of the control process's event log."""
+
+    seq: int
+    t_monotonic_s: float
+    kind: str
+    message: str
+    fault: str | None = None
+
+
+class RobotPort(Protocol):
+    """What the service may ask of the robot. Every command carries the session's lease token.
+
+    Commands raise :class:`RobotUnavailableError` when there is no running control process.
+    """
+
+    @property
+    def available(self) -> bool: ...
+
+    @property
+    def simulated(self) -> bool: ...
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def heartbeat(self, token: str) -> None: ...
+
+    def confirm_calibration(self, token: str) -> None: ...
+
+    def set_limits(self, token: str, limits: RobotLimits) -> None: ...
+
+    def arm(self, token: str) -> None: ...
+
+    def hold(self, token: str) -> None: ...
+
+    def disarm(self, token: str) -> None: ...
+
+    def set_prescription(self, token: str, prescription: RobotPrescription) -> None: ...
+
+    def estop(self, token: str, source: str) -> None: ...
+
+    def recover(self, token: str) -> None: ...
+
+    def set_external_force(self, token: str, f_on_arm_n: Pair) -> None: ...
+
+    def latest(self) -> RobotState | None: ...
+
+    def drain_events(self) -> list[RobotEvent]: ...
+
+    def drain_blackbox(self) -> list[NDArray[np.void]]: ...
+
+    def versions(self) -> dict[str, str]: ...
+
+
+class DisabledRobot:
+    """No arm in this installation."""
+
+    available = False
+    simulated = False
+
+    def start(self) -> None:
+        _log.warning("robot disabled (REHAB_ROBOT=disabled): session control answers 503")
+
+    def stop(self) -> None:
+        return None
+
+    def _no(self, *_args: object) -> None:
+        raise RobotUnavailableError("the robot is disabled in this installation")
+
+    heartbeat = confirm_calibration = arm = hold = disarm = recover = _no
+    set_limits = set_prescription = estop = set_external_force = _no
+
+    def latest(self) -> RobotState | None:
+        return None
+
+    def drain_events(self) -> list[RobotEvent]:
+        return []
+
+    def drain_blackbox(self) -> list[NDArray[np.void]]:
+        return []
+
+    def versions(self) -> dict[str, str]:
+        return {"robot": "disabled"}
+
+
+class ControlRobot:
+    """The control process (spawned) through ``backend.control.ControlClient``."""
+
+    def __init__(self, settings: Settings) -> None:
+        from backend.control import ControlClient
+
+        self._config = _control_config(settings)
+        self._client = ControlClient(self._config)
+        self.simulated = settings.robot is RobotMode.SIM
+        self._started = False
+
+    @property
+    def available(self) -> bool:
+        return self._started and self._client.alive
+
+    def start(self) -> None:
+        t0 = time.monotonic()
+        self._client.start()
+        self._started = True
+        _log.info(
+            "control process started (%s arm) in %.1f s",
+            "simulated" if self.simulated else "CAN",
+            time.monotonic() - t0,
+        )
+
+    def stop(self) -> None:
+        if self._started:
+            self._started = False
+            self._client.stop()
+            _log.info("control process stopped")
+
+    def _send(self, command: Any) -> None:
+        from backend.control import ControlProcessError
+
+        if not self.available:
+            raise RobotUnavailableError("the control process is not running")
+        try:
+            self._client.send(command)
+        except ControlProcessError as exc:
+            raise RobotUnavailableError(str(exc)) from exc
+
+    def heartbeat(self, token: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.Heartbeat(session_token=token))
+
+    def confirm_calibration(self, token: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.ConfirmCalibration(session_token=token))
+
+    def set_limits(self, token: str, limits: RobotLimits) -> None:
+        from backend.control import PatientLimits
+        from backend.control import messages as m
+
+        self._send(
+            m.SetLimits(
+                session_token=token,
+                limits=PatientLimits(
+                    force_max_n=limits.force_max_n,
+                    q_min_rad=limits.q_min_rad,
+                    q_max_rad=limits.q_max_rad,
+                ),
+            )
+        )
+
+    def arm(self, token: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.Arm(session_token=token))
+
+    def hold(self, token: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.Hold(session_token=token))
+
+    def disarm(self, token: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.Disarm(session_token=token))
+
+    def set_prescription(self, token: str, prescription: RobotPrescription) -> None:
+        from backend.control import Prescription
+        from backend.control import messages as m
+        from backend.stiffness import Method
+
+        p = prescription
+        self._send(
+            m.SetPrescription(
+                session_token=token,
+                prescription=Prescription(
+                    q0_rad=p.q0_rad,
+                    k_n_per_m=p.k_n_per_m,
+                    method=Method(p.method),
+                    kp_nm_per_rad=p.kp_nm_per_rad,
+                    kd_nms_per_rad=p.kd_nms_per_rad,
+                    d_m=p.d_m,
+                ),
+            )
+        )
+
+    def estop(self, token: str, source: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.EStop(session_token=token, source=source))
+
+    def recover(self, token: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.Recover(session_token=token))
+
+    def set_external_force(self, token: str, f_on_arm_n: Pair) -> None:
+        from backend.control import messages as m
+
+        if not self.simulated:
+            raise RobotUnavailableError(
+                "an external force can only be simulated on the simulated arm"
+            )
+        self._send(m.SetExternalForce(session_token=token, f_on_arm_n=f_on_arm_n))
+
+    def latest(self) -> RobotState | None:
+        if not self._started:
+            return None
+        s = self._client.latest_state()
+        if s is None:
+            return None
+        p = s.prescription
+        return RobotState(
+            t_monotonic_s=s.t_monotonic_s,
+            cycle=s.cycle,
+            q_rad=_pair(s.q_rad),
+            qd_rad_per_s=_pair(s.qd_rad_per_s),
+            tau_nm=_pair(s.tau_nm),
+            p_m=_pair(s.p_m),
+            force_n=_pair(s.force_n),
+            kp_nm_per_rad=_pair(s.command.kp_nm_per_rad),
+            kd_nms_per_rad=_pair(s.command.kd_nms_per_rad),
+            commanded_k_n_per_m=None
+            if p is None
+            else (_pair(p.k_n_per_m[0]), _pair(p.k_n_per_m[1])),
+            mode=str(s.mode),
+            ramp_progress=float(s.ramp_progress),
+            armed=bool(s.armed),
+            calibrated=bool(s.calibrated),
+            lease_held=bool(s.lease_held),
+            alarms=tuple(RobotAlarm(str(f.code), f.message) for f in s.latched_faults),
+            simulated=bool(s.simulated),
+            loop_rate_hz=float(s.stats.rate_hz),
+            loop_overruns=int(s.stats.overruns),
+            loop_cycles=int(s.stats.cycles),
+        )
+
+    def drain_events(self) -> list[RobotEvent]:
+        if not self._started:
+            return []
+        return [
+            RobotEvent(
+                seq=e.seq,
+                t_monotonic_s=e.t_monotonic_s,
+                kind=str(e.kind),
+                message=e.message,
+                fault=None if e.fault is None else str(e.fault),
+            )
+            for e in self._client.drain_events()
+        ]
+
+    def drain_blackbox(self) -> list[NDArray[np.void]]:
+        if not self._started:
+            return []
+        return list(self._client.drain_blackbox())
+
+    def versions(self) -> dict[str, str]:
+        cfg = self._config
+        return {
+            "robot": "simulated" if self.simulated else "can",
+            "loop_rate_hz": f"{cfg.loop.rate_hz:g}",
+            "firmware": "AK70-10 firmware twin" if self.simulated else "AK70-10 (MIT mode)",
+            "safe_state": str(cfg.supervisor.safe_state),
+        }
+
+
+def _pair(v: Any) -> Pair:
+    a, b = (float(x) for x in v)
+    return (a if math.isfinite(a) else 0.0, b if math.isfinite(b) else 0.0)
+
+
+def _control_config(settings: Settings) -> Any:
+    """The control process's configuration from the settings (and the commissioning file)."""
+    from backend.control import (
+        ArmCalibration,
+        CanArmConfig,
+        ControlConfig,
+        JointCalibration,
+        SafetyLimits,
+        SimArmConfig,
+        SupervisorConfig,
+    )
+
+    geometry = settings.geometry()
+    supervisor = SupervisorConfig(
+        heartbeat_timeout_s=max(0.5, 5 * settings.control_heartbeat_period_s)
+    )
+    if settings.robot is RobotMode.SIM:
+        return ControlConfig(arm=SimArmConfig(), geometry=geometry, supervisor=supervisor)
+    assert settings.commissioning_file is not None  # the settings refuse robot=can without it
+    data = _read_commissioning(settings.commissioning_file)
+    joints = tuple(JointCalibration(**j) for j in data["calibration"])
+    limits = SafetyLimits(**{k: _tuplify(v) for k, v in data["limits"].items()})
+    arm = CanArmConfig(
+        interface=settings.can_interface,
+        channel=settings.can_channel,
+        calibration=ArmCalibration(joints=(joints[0], joints[1])),
+    )
+    return ControlConfig(arm=arm, geometry=geometry, limits=limits, supervisor=supervisor)
+
+
+def _tuplify(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v
+
+
+def _read_commissioning(path: Path) -> dict[str, Any]:
+    """``{"calibration": [joint1, joint2], "limits": {...SafetyLimits fields}}``."""
+    data = json.loads(path.read_text())
+    if not isinstance(data, dict) or "calibration" not in data or "limits" not in data:
+        raise ValueError(f"{path}: needs 'calibration' (two joints) and 'limits'")
+    if len(data["calibration"]) != 2:
+        raise ValueError(f"{path}: 'calibration' needs exactly two joints")
+    return data
+
+
+def make_robot(settings: Settings) -> RobotPort:
+    """The robot these settings ask for (not started)."""
+    if settings.robot is RobotMode.DISABLED:
+        return DisabledRobot()
+    return ControlRobot(settings)

@@ -1,0 +1,623 @@
+"""Therapy sessions on the robot: state machine, control lease, heartbeats, recordings (layer:
+backend app).
+
+States: created → calibrated → armed → running ⇄ paused → ended; any active state → aborted on
+a fault, an e-stop, or the loss of the control lease. Illegal transitions are
+:class:`SessionConflictError` (409). One session at a time holds the robot: from *calibrate* on, the
+client (the therapist's login or token) that calibrated holds the **control lease**, renewed by
+``POST /sessions/{id}/heartbeat``; the service then sends the control process a heartbeat every
+``control_heartbeat_period_s``. When the lease runs out the service stops heartbeating and
+disarms, so the control process goes to its safe state even if the service itself hangs.
+
+The pump thread also drains the control process's events (persisted as session events) and
+black-box batches (chunked per ``chunk_period_s``, compressed, written by the writer thread:
+one writer, in order).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import secrets
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from backend.app import audit
+from backend.app.db import Database
+from backend.app.db.models import (
+    Patient,
+    Prescription,
+    RecordingChunk,
+    SessionEvent,
+    SessionState,
+    TherapySession,
+    utcnow,
+)
+from backend.app.recording import CODEC, Chunker, encode_chunk
+from backend.app.robot import (
+    RobotEvent,
+    RobotLimits,
+    RobotPort,
+    RobotPrescription,
+    RobotState,
+    RobotUnavailableError,
+)
+from backend.app.settings import Settings
+
+__all__ = ["ACTIONS", "SessionConflictError", "SessionManager"]
+
+_log = logging.getLogger(__name__)
+
+S = SessionState
+ACTIVE = frozenset({S.CALIBRATED, S.ARMED, S.RUNNING, S.PAUSED})
+ARMED_STATES = frozenset({S.ARMED, S.RUNNING, S.PAUSED})
+ACTIONS: dict[str, tuple[frozenset[SessionState], SessionState]] = {
+    "calibrate": (frozenset({S.CREATED}), S.CALIBRATED),
+    "recover": (frozenset({S.CALIBRATED}), S.CALIBRATED),
+    "arm": (frozenset({S.CALIBRATED}), S.ARMED),
+    "start": (frozenset({S.ARMED}), S.RUNNING),
+    "pause": (frozenset({S.RUNNING}), S.PAUSED),
+    "resume": (frozenset({S.PAUSED}), S.RUNNING),
+    "end": (frozenset({S.CREATED}) | ACTIVE, S.ENDED),
+}
+"""Every transition: the states it is allowed from, and the state it leads to."""
+
+_WAIT_S = 3.0
+
+
+class SessionConflictError(Exception):
+    """The transition is not allowed now (409)."""
+
+
+@dataclass
+class _Control:
+    session_id: uuid.UUID
+    patient_id: uuid.UUID
+    token: str
+    holder: str
+    holder_user: uuid.UUID
+    lease_expires_s: float
+    state: SessionState
+    chunker: Chunker
+    last_heartbeat_s: float = 0.0
+    samples: int = 0
+    chunks: int = 0
+    dropped_gaps: int = 0
+    last_cycle: int | None = None
+
+
+@dataclass(frozen=True)
+class ControlView:
+    """A read-only view of the session that holds the robot."""
+
+    session_id: uuid.UUID
+    state: SessionState
+    holder_user: uuid.UUID
+    lease_remaining_s: float
+
+
+@dataclass
+class _Writes:
+    q: queue.Queue[Callable[[Session], None] | None] = field(default_factory=queue.Queue)
+    done: int = 0
+
+
+class SessionManager:
+    """Owns the robot's control lease and the recording of the session that holds it."""
+
+    def __init__(self, settings: Settings, db: Database, robot: RobotPort) -> None:
+        self._settings = settings
+        self._db = db
+        self._robot = robot
+        self._ctl_lock = threading.RLock()
+        self._control: _Control | None = None
+        self._recent: collections.deque[RobotEvent] = collections.deque(maxlen=500)
+        self._recent_lock = threading.Lock()
+        self._bb_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._writes = _Writes()
+        self._pump_thread: threading.Thread | None = None
+        self._writer_thread: threading.Thread | None = None
+        self.pump_period_s = min(0.05, settings.control_heartbeat_period_s)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        self._writer_thread = threading.Thread(target=self._writer, name="db-writer", daemon=True)
+        self._writer_thread.start()
+        self._pump_thread = threading.Thread(target=self._pump, name="session-pump", daemon=True)
+        self._pump_thread.start()
+
+    def stop(self) -> None:
+        """Disarm and close the active session (aborted: the service stopped), then stop."""
+        with self._ctl_lock:
+            c = self._control
+            if c is not None:
+                with _Quiet():
+                    self._robot.disarm(c.token)
+                self._abort_locked(c, "the service stopped during the session", interrupted=True)
+        self._stop.set()
+        if self._pump_thread is not None:
+            self._pump_thread.join(5)
+        self._writes.q.put(None)
+        if self._writer_thread is not None:
+            self._writer_thread.join(10)
+
+    # ------------------------------------------------------------------ queries
+
+    def control(self) -> ControlView | None:
+        c = self._control
+        if c is None:
+            return None
+        return ControlView(
+            c.session_id, c.state, c.holder_user, max(0.0, c.lease_expires_s - time.monotonic())
+        )
+
+    def flush_writes(self, timeout_s: float = 5.0) -> None:
+        """Wait until every queued write is done (tests, exports)."""
+        done = threading.Event()
+        self._writes.q.put(lambda _s: done.set())
+        done.wait(timeout_s)
+
+    # ------------------------------------------------------------------ transitions
+
+    def transition(
+        self, session_id: uuid.UUID, action: str, *, holder: str, user_id: uuid.UUID, actor: str
+    ) -> SessionState:
+        """Run ``action`` on the session (access already checked by the caller).
+
+        Raises:
+            SessionConflictError: illegal now (the message says why); nothing was changed.
+            RobotUnavailableError: no control process.
+        """
+        allowed, target = ACTIONS[action]
+        with self._ctl_lock:
+            with self._db.reader() as s:
+                row = s.get(TherapySession, session_id)
+                if row is None:
+                    raise SessionConflictError("the session no longer exists")
+                state = row.state
+                patient = s.get(Patient, row.patient_id)
+                rx = s.get(Prescription, row.prescription_id)
+            if state not in allowed:
+                raise SessionConflictError(
+                    f"cannot {action} a session that is {state} (allowed from: "
+                    + ", ".join(sorted(str(a) for a in allowed))
+                    + ")"
+                )
+            c = self._control
+            note = ""
+            if action == "calibrate":
+                assert patient is not None
+                c = self._calibrate(session_id, patient, holder=holder, user_id=user_id)
+            elif action == "end" and state is S.CREATED:
+                c = None
+            else:
+                c = self._holder_control(session_id, holder)
+                note = self._act(c, action, rx)
+            self._commit(session_id, state, target, actor, user_id, action, note)
+            if c is not None:
+                c.state = target
+                if target is S.ENDED:
+                    self._release_locked(c)
+            return target
+
+    def heartbeat(self, session_id: uuid.UUID, *, holder: str) -> float:
+        """Renew the lease; returns the seconds it now runs.
+
+        Raises:
+            SessionConflictError: this client does not hold the session's lease.
+        """
+        with self._ctl_lock:
+            c = self._holder_control(session_id, holder)
+            c.lease_expires_s = time.monotonic() + self._settings.lease_timeout_s
+            return self._settings.lease_timeout_s
+
+    def external_force(
+        self, session_id: uuid.UUID, *, holder: str, f_n: tuple[float, float]
+    ) -> None:
+        """Simulated arm: the virtual patient's hand pushes the endpoint (N, base frame)."""
+        with self._ctl_lock:
+            c = self._holder_control(session_id, holder)
+            self._robot.set_external_force(c.token, f_n)
+
+    def estop(self, session_id: uuid.UUID | None, *, actor: str, user_id: uuid.UUID) -> bool:
+        """Software e-stop from anyone allowed to see the session: the control process goes
+        safe within a cycle; an active session is aborted. Returns whether one was aborted.
+
+        Raises:
+            RobotUnavailableError: no control process (the hardware e-stop still works).
+        """
+        c = self._control
+        self._robot.estop(c.token if c else "", f"service: {actor}")
+        with self._ctl_lock:
+            c = self._control
+            if c is not None and (session_id is None or c.session_id == session_id):
+                self._abort_locked(c, f"e-stop by {actor}", actor=actor, actor_id=user_id)
+                return True
+        return False
+
+    # ------------------------------------------------------------------ robot actions
+
+    def _holder_control(self, session_id: uuid.UUID, holder: str) -> _Control:
+        c = self._control
+        if c is None or c.session_id != session_id:
+            raise SessionConflictError("this session does not hold the robot (calibrate it first)")
+        if c.holder != holder:
+            raise SessionConflictError(
+                "another client holds the control lease of this session; only the client that "
+                "calibrated it may control it"
+            )
+        return c
+
+    def _calibrate(
+        self, session_id: uuid.UUID, patient: Patient, *, holder: str, user_id: uuid.UUID
+    ) -> _Control:
+        if self._control is not None:
+            raise SessionConflictError(
+                f"the robot is in use by session {self._control.session_id}: end it first"
+            )
+        if not self._robot.available:
+            raise RobotUnavailableError("the control process is not running")
+        token = secrets.token_urlsafe(24)
+        t_sent = time.monotonic()
+        deadline = t_sent + _WAIT_S
+        while True:  # a previous session's lease may still be running out (< 1 s)
+            self._robot.heartbeat(token)
+            time.sleep(self.pump_period_s)
+            if any(e.kind == "lease_acquired" for e in self._events_since(t_sent)):
+                break
+            if time.monotonic() > deadline:
+                raise SessionConflictError("the control process did not grant the control lease")
+        limits = RobotLimits(
+            force_max_n=patient.force_max_n,
+            q_min_rad=None if patient.q_min_rad is None else _pair(patient.q_min_rad),
+            q_max_rad=None if patient.q_max_rad is None else _pair(patient.q_max_rad),
+        )
+        c = _Control(
+            session_id=session_id,
+            patient_id=patient.id,
+            token=token,
+            holder=holder,
+            holder_user=user_id,
+            lease_expires_s=time.monotonic() + self._settings.lease_timeout_s,
+            state=S.CREATED,
+            chunker=Chunker(self._settings.chunk_period_s),
+        )
+        self._control = c
+        try:
+            t1 = time.monotonic()
+            self._robot.set_limits(token, limits)
+            self._robot.confirm_calibration(token)
+            self._await(t1, lambda st: st.calibrated, "calibration was not confirmed")
+        except BaseException:
+            self._control = None
+            raise
+        return c
+
+    def _act(self, c: _Control, action: str, rx: Prescription | None) -> str:
+        t = time.monotonic()
+        r = self._robot
+        if action == "recover":
+            r.recover(c.token)
+            self._await(t, lambda st: not st.alarms, "the faults were not acknowledged")
+            return "faults acknowledged"
+        if action == "arm":
+            st = r.latest()
+            if st is not None and st.alarms:
+                raise SessionConflictError(
+                    "faults are latched: "
+                    + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
+                    + " — acknowledge them first (POST /api/sessions/{id}/recover)"
+                )
+            r.arm(c.token)
+            self._await(t, lambda st: st.armed, "the control process refused to arm")
+            return "armed"
+        if action in ("start", "resume"):
+            assert rx is not None
+            r.set_prescription(c.token, robot_prescription(rx))
+            self._await(
+                t, lambda st: st.mode.startswith("stiffness"), "the prescription was refused"
+            )
+            return f"prescription v{rx.version} ({rx.request['method']})"
+        if action == "pause":
+            r.hold(c.token)
+            self._await(t, lambda st: st.mode == "hold", "the control process did not pause")
+            return "holding the current pose"
+        if action == "end":
+            with _Quiet():
+                r.disarm(c.token)
+            return "disarmed"
+        raise ValueError(action)
+
+    def _await(self, t_sent: float, ok: Callable[[RobotState], bool], what: str) -> None:
+        deadline = t_sent + _WAIT_S
+        while time.monotonic() < deadline:
+            st = self._robot.latest()
+            if st is not None and st.t_monotonic_s > t_sent and ok(st):
+                return
+            rejected = [e for e in self._events_since(t_sent) if e.kind == "command_rejected"]
+            if rejected:
+                raise SessionConflictError(f"{what}: {rejected[-1].message}")
+            faults = [e for e in self._events_since(t_sent) if e.kind == "fault"]
+            if faults:
+                raise SessionConflictError(f"{what}: fault {faults[-1].message}")
+            time.sleep(0.01)
+        raise SessionConflictError(f"{what}: no answer from the control process in {_WAIT_S:.0f} s")
+
+    def _events_since(self, t: float) -> list[RobotEvent]:
+        self._drain_events()
+        with self._recent_lock:
+            return [e for e in self._recent if e.t_monotonic_s >= t]
+
+    # ------------------------------------------------------------------ persistence
+
+    def _commit(
+        self,
+        session_id: uuid.UUID,
+        from_state: SessionState,
+        to_state: SessionState,
+        actor: str,
+        user_id: uuid.UUID | None,
+        action: str,
+        note: str,
+    ) -> None:
+        with self._db.writer() as s:
+            row = s.get(TherapySession, session_id)
+            if row is None or row.state is not from_state:
+                raise SessionConflictError("the session changed meanwhile (aborted?)")
+            row.state = to_state
+            now = utcnow()
+            if to_state is S.RUNNING and row.started_at is None:
+                row.started_at = now
+            if to_state in (S.ENDED, S.ABORTED):
+                row.ended_at = now
+            s.add(
+                SessionEvent(
+                    session_id=session_id,
+                    source="service",
+                    kind=action,
+                    message=f"{from_state} → {to_state} by {actor}" + (f": {note}" if note else ""),
+                )
+            )
+            audit.record(
+                s,
+                actor_id=user_id,
+                actor=actor,
+                action=f"session.{action}",
+                patient_id=row.patient_id,
+                target=f"session {session_id}",
+                from_value={"state": str(from_state)},
+                to_value={"state": str(to_state)},
+            )
+
+    def _abort_locked(
+        self,
+        c: _Control,
+        reason: str,
+        *,
+        interrupted: bool = False,
+        actor: str = "system",
+        actor_id: uuid.UUID | None = None,
+    ) -> None:
+        from_state = c.state
+        self._release_locked(c)
+        with self._db.writer() as s:
+            row = s.get(TherapySession, c.session_id)
+            if row is None or row.state not in ACTIVE:
+                return
+            row.state = S.ABORTED
+            row.abort_reason = reason[:500]
+            row.interrupted = interrupted
+            row.ended_at = utcnow()
+            s.add(
+                SessionEvent(
+                    session_id=c.session_id, source="service", kind="aborted", message=reason
+                )
+            )
+            audit.record(
+                s,
+                actor_id=actor_id,
+                actor=actor,
+                action="session.abort",
+                patient_id=row.patient_id,
+                target=f"session {c.session_id}",
+                from_value={"state": str(from_state)},
+                to_value={"state": str(S.ABORTED), "reason": reason[:200]},
+            )
+        _log.warning("session %s aborted: %s", c.session_id, reason)
+
+    def _release_locked(self, c: _Control) -> None:
+        """Stop controlling: flush the recording, stop heartbeating (the lease runs out)."""
+        if self._control is not c:
+            return
+        self._drain_blackbox(c)
+        with self._bb_lock:
+            self._queue_chunk(c, c.chunker.flush())
+        self._control = None
+
+    def _queue_chunk(self, c: _Control, rows: NDArray[np.void]) -> None:
+        if len(rows) == 0:
+            return
+        cycles = rows["cycle"].astype(np.int64)
+        if c.last_cycle is not None and int(cycles[0]) != c.last_cycle + 1:
+            c.dropped_gaps += 1
+        c.last_cycle = int(cycles[-1])
+        seq = c.chunks
+        c.chunks += 1
+        c.samples += len(rows)
+        data = encode_chunk(rows)
+        chunk = RecordingChunk(
+            session_id=c.session_id,
+            seq=seq,
+            n_samples=len(rows),
+            first_cycle=int(cycles[0]),
+            t0_monotonic_s=float(rows["t_monotonic_s"][0]),
+            codec=CODEC,
+            data=data,
+        )
+        self._writes.q.put(lambda s: s.add(chunk))
+
+    # ------------------------------------------------------------------ threads
+
+    def _drain_events(self) -> list[RobotEvent]:
+        events = self._robot.drain_events()
+        if events:
+            with self._recent_lock:
+                self._recent.extend(events)
+            c = self._control
+            if c is not None:
+                sid = c.session_id
+                rows = [
+                    SessionEvent(
+                        session_id=sid,
+                        source="control",
+                        kind=e.kind,
+                        t_monotonic_s=e.t_monotonic_s,
+                        message=e.message[:1000],
+                    )
+                    for e in events
+                ]
+                self._writes.q.put(lambda s: s.add_all(rows))
+        return events
+
+    def _drain_blackbox(self, c: _Control | None) -> None:
+        with self._bb_lock:
+            for batch in self._robot.drain_blackbox():
+                if c is not None:
+                    for chunk in c.chunker.add(batch):
+                        self._queue_chunk(c, chunk)
+
+    def _pump(self) -> None:
+        period = self.pump_period_s
+        next_due = time.monotonic()
+        while not self._stop.is_set():
+            next_due += period
+            try:
+                self._pump_once()
+            except Exception:
+                _log.exception("session pump failed (continuing)")
+            delay = next_due - time.monotonic()
+            if delay < -period:
+                next_due = time.monotonic()
+            elif delay > 0:
+                self._stop.wait(delay)
+
+    def _pump_once(self) -> None:
+        self._drain_events()
+        c = self._control
+        self._drain_blackbox(c)
+        if c is None:
+            return
+        now = time.monotonic()
+        if now > c.lease_expires_s:
+            with self._ctl_lock:
+                if self._control is c:
+                    with _Quiet():
+                        self._robot.disarm(c.token)
+                    self._abort_locked(
+                        c,
+                        "control lease lost: no heartbeat from the controlling client for "
+                        f"{self._settings.lease_timeout_s:.1f} s; the arm went to the safe state",
+                    )
+            return
+        if now - c.last_heartbeat_s >= self._settings.control_heartbeat_period_s * 0.9:
+            with _Quiet():
+                self._robot.heartbeat(c.token)
+            c.last_heartbeat_s = now
+        if c.state in ARMED_STATES:
+            st = self._robot.latest()
+            problem = None
+            if not self._robot.available:
+                problem = "the control process stopped"
+            elif st is not None and st.alarms:
+                problem = "fault: " + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
+            elif st is not None and not st.armed:
+                problem = "the control process disarmed (safe state)"
+            if problem and self._ctl_lock.acquire(blocking=False):
+                try:
+                    if self._control is c and c.state in ARMED_STATES:
+                        self._abort_locked(c, problem)
+                finally:
+                    self._ctl_lock.release()
+
+    def _writer(self) -> None:
+        while True:
+            job = self._writes.q.get()
+            if job is None:
+                return
+            jobs = [job]
+            while len(jobs) < 64:
+                try:
+                    nxt = self._writes.q.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._run_jobs(jobs)
+                    return
+                jobs.append(nxt)
+            self._run_jobs(jobs)
+
+    def _run_jobs(self, jobs: list[Callable[[Session], None]]) -> None:
+        try:
+            with self._db.writer() as s:
+                for j in jobs:
+                    j(s)
+            self._writes.done += len(jobs)
+        except Exception:
+            _log.exception("recording write failed; retrying the jobs one by one")
+            for j in jobs:
+                try:
+                    with self._db.writer() as s:
+                        j(s)
+                except Exception:
+                    _log.exception("dropped one recording write")
+
+
+def robot_prescription(rx: Prescription) -> RobotPrescription:
+    """What the control process renders for a stored prescription."""
+    req, res = rx.request, rx.result
+    k = res["target_k_n_per_m"]
+    return RobotPrescription(
+        q0_rad=_pair(req["q_rad"]),
+        k_n_per_m=(_pair(k[0]), _pair(k[1])),
+        method=str(req["method"]),
+        kp_nm_per_rad=_pair(res["k_theta_nm_per_rad"]),
+        kd_nms_per_rad=_pair(res["kd_nms_per_rad"]),
+        d_m=_pair(req["displacement_m"]),
+    )
+
+
+def _pair(v: Any) -> tuple[float, float]:
+    a, b = v
+    return (float(a), float(b))
+
+
+def recording_stats(db: Session, session_id: uuid.UUID) -> tuple[int, int]:
+    """(chunks, samples) stored for a session."""
+    n, total = db.execute(
+        select(func.count(), func.coalesce(func.sum(RecordingChunk.n_samples), 0)).where(
+            RecordingChunk.session_id == session_id
+        )
+    ).one()
+    return int(n), int(total)
+
+
+class _Quiet:
+    """Best effort: a missing control process must not stop the caller going safe."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, et: type[BaseException] | None, *_: object) -> bool:
+        return et is not None and issubclass(et, RobotUnavailableError)
