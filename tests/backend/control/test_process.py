@@ -1,0 +1,64 @@
+"""Through the real spawned control process and its IPC: calibrate, arm, hybrid stiffness under
+a push, e-stop, black box."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from backend.control import BLACKBOX_DTYPE, ControlClient, FaultCode
+from backend.control import messages as m
+from hardware.arm import DEFAULT_GEOMETRY, forward_kinematics
+from tests.backend.control.helpers import TOKEN, Heartbeats, arm_and_hold, sim_config, wait
+from tests.backend.control.test_faults import hybrid_prescription
+
+
+def test_spawned_process_end_to_end() -> None:
+    config = sim_config(auto_confirm_calibration=False)
+    client = ControlClient(config).start()
+    beats = Heartbeats(client)
+    try:
+        wait(client, lambda s: s.lease_held, 20.0)
+        client.send(m.ConfirmCalibration(session_token=TOKEN))
+        wait(client, lambda s: s.calibrated)
+        arm_and_hold(client)
+        client.send(
+            m.SetPrescription(session_token=TOKEN, prescription=hybrid_prescription(1500.0))
+        )
+        wait(client, lambda s: s.mode.value == "stiffness_hybrid" and s.ramp_progress >= 1.0)
+        f = np.array([20.0, -10.0])
+        client.send(m.SetExternalForce(f_on_arm_n=(float(f[0]), float(f[1]))))
+        p0 = forward_kinematics(DEFAULT_GEOMETRY, np.radians([30.0, 30.0]))
+        expected = f / 1500.0
+
+        def settled(s: m.StateSnapshot) -> bool:
+            d = np.asarray(s.p_m) - p0
+            return bool(np.linalg.norm(d - expected) < 0.03 * np.linalg.norm(expected)) and (
+                math.hypot(*s.pd_m_per_s) < 0.01  # the 12-bit velocity quantum is 24 mrad/s
+            )
+
+        s = wait(client, settled, 10.0)
+        # The sensor reads the arm's force on the hand: -f (within its noise).
+        assert np.allclose(s.force_n, -f, atol=0.5)
+        t_stop = time.monotonic()
+        client.send(m.EStop(source="test"))
+        s = wait(client, lambda s: any(x.code is FaultCode.ESTOP for x in s.latched_faults))
+        assert not s.armed
+        time.sleep(0.2)
+        batches = client.drain_blackbox()
+        rows = np.concatenate(batches)
+        assert rows.dtype == BLACKBOX_DTYPE
+        assert np.all(np.diff(rows["cycle"].astype(np.int64)) == 1)  # nothing lost
+        after = rows[rows["t_monotonic_s"] > t_stop + 0.1]
+        assert len(after) > 10
+        assert np.all(after["kp_nm_per_rad"] == 0) and np.all(after["tau_ff_nm"] == 0)
+        assert not after["armed"].any()
+        events = client.drain_events()
+        assert any(e.kind is m.EventKind.FAULT and e.fault is FaultCode.ESTOP for e in events)
+        assert s.stats.cycles > 0 and s.stats.rate_hz > 100
+    finally:
+        beats.stop()
+        client.stop()
+    assert not client.alive

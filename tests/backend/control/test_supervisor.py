@@ -1,0 +1,232 @@
+"""Supervisor and controllers as pure logic (no bus): rules 1-9 step by step."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, TypeVar
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from backend.control import (
+    Action,
+    ArmState,
+    ControlConfig,
+    ControllerConfig,
+    ControlMode,
+    FaultCode,
+    ForceSource,
+    JointCommand,
+    LimitsError,
+    ModeManager,
+    PatientLimits,
+    SafeStateKind,
+    SafetyLimits,
+    Supervisor,
+    SupervisorConfig,
+)
+from backend.control import messages as m
+from backend.control.controllers import blend
+from backend.control.supervisor import CycleTiming, Decision
+from tests.backend.control.test_faults import hybrid_prescription
+
+C = TypeVar("C", bound=m.Command)
+Q = (math.radians(30.0), math.radians(30.0))
+OK = CycleTiming(overran=False, gap_s=0.002)
+
+
+def state(q: tuple[float, float] = Q, t: float = 0.0) -> ArmState:
+    return ArmState(
+        t,
+        q,
+        (0.0, 0.0),
+        (0.0, 0.0),
+        (0.1, 0.3),
+        (0.0, 0.0),
+        (0.0, 0.0),
+        ForceSource.SENSOR,
+        True,
+        True,
+    )
+
+
+class Rig:
+    def __init__(self, **sup: object) -> None:
+        cfg = ControlConfig(
+            supervisor=SupervisorConfig(auto_confirm_calibration=True, **sup),  # type: ignore[arg-type]
+            controller=ControllerConfig(ramp_s=0.1),
+        )
+        self.events: list[m.Event] = []
+        self.modes = ModeManager(cfg.geometry, cfg.controller)
+        self.sup = Supervisor(cfg, self.modes, simulated=True, emit=self.events.append)
+        self.t = 100.0
+
+    def step(
+        self, *cmds: m.Command, timing: CycleTiming = OK, s: ArmState | None = None
+    ) -> Decision:
+        self.t += 0.002
+        return self.sup.step(s or state(t=self.t), (), list(cmds), timing, self.t)
+
+    def cmd(self, cls: type[C], **kw: Any) -> C:
+        return cls(session_token="tok", issued_monotonic_s=self.t, **kw)
+
+    def armed(self) -> None:
+        self.step(self.cmd(m.Heartbeat))
+        d = self.step(self.cmd(m.Arm))
+        assert d.action is Action.ENABLE and self.sup.armed
+        for _ in range(60):
+            self.step(self.cmd(m.Heartbeat))
+
+
+def test_start_up_is_disarmed_zero_command() -> None:
+    r = Rig()
+    for _ in range(10):
+        d = r.step()
+        assert d.action is Action.COMMAND and d.command.is_zero_gain()
+    assert not r.sup.armed and not r.sup.motors_enabled
+
+
+def test_arm_needs_the_lease_and_ramps_hold_from_zero() -> None:
+    r = Rig()
+    r.step(r.cmd(m.Arm))
+    assert not r.sup.armed
+    r.step(r.cmd(m.Heartbeat))
+    d = r.step(m.Arm(session_token="other", issued_monotonic_s=r.t))
+    assert not r.sup.armed
+    d = r.step(r.cmd(m.Arm))
+    assert d.action is Action.ENABLE
+    d = r.step()
+    assert d.command.kp_nm_per_rad[0] < 1.0  # the ramp starts at zero
+    for _ in range(60):
+        d = r.step(r.cmd(m.Heartbeat))
+    assert r.modes.mode is ControlMode.HOLD and d.command.kp_nm_per_rad == (20.0, 15.0)
+
+
+def test_estop_acts_in_the_same_cycle_and_discards_queued_commands() -> None:
+    r = Rig()
+    r.armed()
+    old_arm = r.cmd(m.Arm)
+    d = r.step(r.cmd(m.SetPrescription, prescription=hybrid_prescription()), m.EStop(source="key"))
+    assert d.action is Action.SAFE_STATE and not r.sup.armed
+    assert [f.code for f in r.sup.latched] == [FaultCode.ESTOP]
+    r.step(r.cmd(m.Recover))  # issued now: accepted
+    assert not r.sup.latched
+    r.step(old_arm)  # issued before the stop: discarded
+    assert not r.sup.armed
+    assert any(e.kind is m.EventKind.COMMANDS_DISCARDED for e in r.events)
+
+
+def test_heartbeat_loss_faults_while_armed() -> None:
+    r = Rig(heartbeat_timeout_s=0.05)
+    r.armed()
+    for _ in range(40):
+        d = r.step()
+        if d.action is Action.SAFE_STATE:
+            break
+    assert FaultCode.HEARTBEAT_LOST in [f.code for f in r.sup.latched]
+
+
+@pytest.mark.parametrize(
+    "timing", [CycleTiming(overran=False, gap_s=0.5), CycleTiming(overran=True, gap_s=0.003)]
+)
+def test_loop_overruns_latch(timing: CycleTiming) -> None:
+    r = Rig(max_consecutive_overruns=5)
+    r.armed()
+    for _ in range(6):
+        r.step(r.cmd(m.Heartbeat), timing=timing)
+    assert FaultCode.LOOP_OVERRUN in [f.code for f in r.sup.latched]
+
+
+def test_damped_safe_state_option() -> None:
+    r = Rig(safe_state=SafeStateKind.DAMPED)
+    r.armed()
+    d = r.step(m.EStop())
+    assert d.action is Action.COMMAND and d.command.kp_nm_per_rad == (0.0, 0.0)
+    assert d.command.kd_nms_per_rad == r.sup._sup.damped_kd_nms_per_rad
+    d = r.step(r.cmd(m.Recover))
+    assert d.action is Action.SAFE_STATE  # acknowledging goes limp and leaves motor mode
+
+
+def test_state_limits_fault_while_armed() -> None:
+    r = Rig()
+    r.armed()
+    d = r.step(r.cmd(m.Heartbeat), s=state(q=(math.radians(95.0), Q[1]), t=r.t))
+    assert d.action is Action.SAFE_STATE and r.sup.latched[0].code is FaultCode.JOINT_LIMIT
+
+
+def test_patient_limits_only_tighten() -> None:
+    clinic = SafetyLimits()
+    tight = clinic.tightened(PatientLimits(tau_max_nm=(5.0, 5.0), force_max_n=30.0))
+    assert tight.tau_max_nm == (5.0, 5.0) and tight.force_max_n == 30.0
+    with pytest.raises(LimitsError):
+        clinic.tightened(PatientLimits(kp_max_nm_per_rad=(600.0, 100.0)))
+    r = Rig()
+    r.step(r.cmd(m.Heartbeat))
+    r.step(r.cmd(m.SetLimits, limits=PatientLimits(force_max_n=1e9)))
+    assert r.sup.limits == clinic
+    assert any(e.kind is m.EventKind.COMMAND_REJECTED for e in r.events)
+
+
+finite_or_not = st.one_of(
+    st.floats(-1e3, 1e3), st.floats(allow_nan=True, allow_infinity=True), st.just(1e300)
+)
+pair = st.tuples(finite_or_not, finite_or_not)
+
+
+@settings(max_examples=150, deadline=None)
+@given(a=pair, b=pair, c=pair, d=pair, e=pair)
+def test_no_bad_command_is_ever_decided(a, b, c, d, e) -> None:  # type: ignore[no-untyped-def]
+    """Whatever the controller produces, the supervisor never lets it out unchecked."""
+    r = Rig()
+    r.armed()
+    bad = JointCommand(a, b, c, d, e)
+    r.modes.command = lambda state, now_s: bad  # type: ignore[method-assign]
+    dec = r.step(r.cmd(m.Heartbeat))
+    lim = r.sup.limits
+    if dec.action is Action.COMMAND:
+        out = dec.command
+        assert out.is_finite()
+        tau = out.torque_nm(Q, (0.0, 0.0))
+        for i in (0, 1):
+            assert 0 <= out.kp_nm_per_rad[i] <= lim.kp_max_nm_per_rad[i]
+            assert 0 <= out.kd_nms_per_rad[i] <= lim.kd_max_nms_per_rad[i]
+            assert abs(tau[i]) <= lim.tau_max_nm[i]
+    else:
+        assert dec.action is Action.SAFE_STATE and r.sup.latched
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    ka=st.tuples(st.floats(0, 500), st.floats(0, 500)),
+    kb=st.tuples(st.floats(0, 500), st.floats(0, 500)),
+    qa=st.tuples(st.floats(-1, 2), st.floats(-1, 2)),
+    qb=st.tuples(st.floats(-1, 2), st.floats(-1, 2)),
+    ff=st.tuples(st.floats(-20, 20), st.floats(-20, 20)),
+    s=st.floats(0, 1),
+    q=st.tuples(st.floats(-1, 2), st.floats(-1, 2)),
+)
+def test_blend_is_the_convex_combination_of_torques(ka, kb, qa, qb, ff, s, q) -> None:  # type: ignore[no-untyped-def]
+    a = JointCommand(q_des_rad=qa, kp_nm_per_rad=ka, kd_nms_per_rad=(0.5, 0.2), tau_ff_nm=ff)
+    b = JointCommand(q_des_rad=qb, kp_nm_per_rad=kb, kd_nms_per_rad=(0.1, 0.3))
+    got = blend(a, b, s).torque_nm(q, (0.3, -0.2))
+    ta, tb = a.torque_nm(q, (0.3, -0.2)), b.torque_nm(q, (0.3, -0.2))
+    for i in (0, 1):
+        assert got[i] == pytest.approx((1 - s) * ta[i] + s * tb[i], abs=1e-6)
+
+
+def test_mode_switch_ramps_from_zero_and_gain_change_from_old_law() -> None:
+    r = Rig()
+    r.armed()
+    r.step(r.cmd(m.SetPrescription, prescription=hybrid_prescription(1000.0)))
+    d = r.step()
+    assert d.command.kp_nm_per_rad[0] < 5.0  # HOLD is not carried over: ramp from zero
+    for _ in range(60):
+        d = r.step(r.cmd(m.Heartbeat))
+    kp_old = d.command.kp_nm_per_rad
+    r.step(r.cmd(m.SetPrescription, prescription=hybrid_prescription(2000.0)))
+    d = r.step()
+    assert d.command.kp_nm_per_rad[0] == pytest.approx(kp_old[0], rel=0.05)  # from the old law
+    for _ in range(60):
+        d = r.step(r.cmd(m.Heartbeat))
+    assert d.command.kp_nm_per_rad[0] == pytest.approx(2 * kp_old[0], rel=1e-6)
