@@ -9,6 +9,7 @@ zstd. Decoding gives :data:`RECORDING_DTYPE` rows.
 
 from __future__ import annotations
 
+import hashlib
 import io
 from collections.abc import Iterator, Sequence
 
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "CODEC",
+    "CODEC_ID",
     "RECORDING_DTYPE",
     "Chunker",
     "csv_header",
@@ -28,7 +30,7 @@ __all__ = [
 ]
 
 CODEC = "f32-delta-shuffle-zstd/1"
-_EXACT = {"t_monotonic_s", "cycle"}
+_EXACT = {"t_monotonic_s", "t_cycle_start_s", "cycle"}
 
 
 def recording_dtype(source: np.dtype) -> np.dtype:
@@ -51,6 +53,10 @@ def _blackbox_dtype() -> np.dtype:
 
 RECORDING_DTYPE = recording_dtype(_blackbox_dtype())
 """The dtype of decoded recording rows."""
+
+CODEC_ID = f"{CODEC};{hashlib.sha256(str(RECORDING_DTYPE.descr).encode()).hexdigest()[:12]}"
+"""Stored with every chunk: the codec and a digest of the column layout (a chunk written with
+another black-box layout is refused on reading, never misread)."""
 
 _UINT = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
 
@@ -79,12 +85,14 @@ def encode_chunk(rows: NDArray[np.void]) -> bytes:
     return zstandard.ZstdCompressor(level=3).compress(b"".join(parts))
 
 
-def decode_chunk(data: bytes, n_samples: int) -> NDArray[np.void]:
+def decode_chunk(data: bytes, n_samples: int, codec: str = CODEC_ID) -> NDArray[np.void]:
     """The rows of an encoded chunk (RECORDING_DTYPE).
 
     Raises:
-        ValueError: the data does not decode to ``n_samples`` rows.
+        ValueError: another codec or column layout, or not ``n_samples`` rows.
     """
+    if codec != CODEC_ID:
+        raise ValueError(f"chunk codec {codec!r} is not this build's {CODEC_ID!r}")
     try:
         raw = zstandard.ZstdDecompressor().decompress(data)
     except zstandard.ZstdError as exc:
@@ -176,8 +184,10 @@ def csv_lines(rows: NDArray[np.void]) -> str:
     return buf.getvalue()
 
 
-def iter_csv(chunks: Sequence[tuple[bytes, int]] | Iterator[tuple[bytes, int]]) -> Iterator[str]:
-    """CSV text, header first, of encoded chunks ``(data, n_samples)``."""
+def iter_csv(
+    chunks: Sequence[tuple[bytes, int, str]] | Iterator[tuple[bytes, int, str]],
+) -> Iterator[str]:
+    """CSV text, header first, of encoded chunks ``(data, n_samples, codec)``."""
     yield csv_header()
-    for data, n in chunks:
-        yield csv_lines(decode_chunk(data, n))
+    for data, n, codec in chunks:
+        yield csv_lines(decode_chunk(data, n, codec))

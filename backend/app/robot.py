@@ -11,6 +11,7 @@ simulated arm or real CAN) and :class:`DisabledRobot` (no arm: every action rais
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -380,6 +381,7 @@ def _control_config(settings: Settings) -> Any:
         CanArmConfig,
         ControlConfig,
         JointCalibration,
+        LoopConfig,
         SafetyLimits,
         SimArmConfig,
         SupervisorConfig,
@@ -389,8 +391,18 @@ def _control_config(settings: Settings) -> Any:
     supervisor = SupervisorConfig(
         heartbeat_timeout_s=max(0.5, 5 * settings.control_heartbeat_period_s)
     )
+    loop = LoopConfig(rate_hz=settings.control_rate_hz)
     if settings.robot is RobotMode.SIM:
-        return ControlConfig(arm=SimArmConfig(), geometry=geometry, supervisor=supervisor)
+        if settings.sim_tolerate_stalls:
+            supervisor = dataclasses.replace(
+                supervisor,
+                max_cycle_gap_s=1.0,
+                max_consecutive_overruns=10**9,
+                overrun_share_max=1.0,
+            )
+        return ControlConfig(
+            arm=SimArmConfig(), geometry=geometry, supervisor=supervisor, loop=loop
+        )
     assert settings.commissioning_file is not None  # the settings refuse robot=can without it
     data = _read_commissioning(settings.commissioning_file)
     joints = tuple(JointCalibration(**j) for j in data["calibration"])
@@ -400,7 +412,9 @@ def _control_config(settings: Settings) -> Any:
         channel=settings.can_channel,
         calibration=ArmCalibration(joints=(joints[0], joints[1])),
     )
-    return ControlConfig(arm=arm, geometry=geometry, limits=limits, supervisor=supervisor)
+    return ControlConfig(
+        arm=arm, geometry=geometry, limits=limits, supervisor=supervisor, loop=loop
+    )
 
 
 def _tuplify(v: Any) -> Any:

@@ -43,7 +43,7 @@ from backend.app.db.models import (
     TherapySession,
     utcnow,
 )
-from backend.app.recording import CODEC, Chunker, encode_chunk
+from backend.app.recording import CODEC_ID, Chunker, encode_chunk
 from backend.app.robot import (
     RobotEvent,
     RobotLimits,
@@ -463,7 +463,7 @@ class SessionManager:
             n_samples=len(rows),
             first_cycle=int(cycles[0]),
             t0_monotonic_s=float(rows["t_monotonic_s"][0]),
-            codec=CODEC,
+            codec=CODEC_ID,
             data=data,
         )
         self._writes.q.put(lambda s: s.add(chunk))

@@ -54,6 +54,10 @@ class Settings(BaseSettings):
         default=None,
         description="JSON with the arm's calibration and clinic limits; required for robot=can",
     )
+    control_rate_hz: Annotated[float, Field(ge=100, le=1000, allow_inf_nan=False)] = 500.0
+    sim_tolerate_stalls: bool = False
+    """Simulator only (tests on a loaded machine): loop stalls and overruns do not latch a fault.
+    Refused with robot=can."""
     control_heartbeat_period_s: PositiveFloat = 0.1
     lease_timeout_s: Annotated[float, Field(gt=0.5, le=60, allow_inf_nan=False)] = 5.0
     live_rate_hz: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
@@ -109,6 +113,8 @@ class Settings(BaseSettings):
                 "REHAB_SECRET_KEY is required outside the simulator (robot=sim generates an "
                 "ephemeral one)"
             )
+        if self.robot is RobotMode.CAN and self.sim_tolerate_stalls:
+            raise ValueError("sim_tolerate_stalls is for the simulator only")
         if self.robot is RobotMode.CAN and self.commissioning_file is None:
             raise ValueError(
                 "robot=can needs REHAB_COMMISSIONING_FILE (the arm's calibration and limits)"

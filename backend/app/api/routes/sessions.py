@@ -26,7 +26,7 @@ from backend.app.db.models import (
     TherapySession,
 )
 from backend.app.deps import AnyUser, Clinical, CtxDep, Principal, ReadDb, TherapistControl, Via
-from backend.app.recording import CODEC, csv_header, iter_csv
+from backend.app.recording import CODEC_ID, csv_header, iter_csv
 from backend.app.robot import RobotUnavailableError
 from backend.app.schemas.clinical import (
     ExternalForce,
@@ -287,7 +287,7 @@ def recording_metadata(
         versions=row.versions,
         events=[SessionEventPublic.model_validate(e) for e in evs],
         columns=csv_header().strip().split(","),
-        codec=CODEC,
+        codec=CODEC_ID,
     )
 
 
@@ -312,7 +312,7 @@ def recording_csv(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -
 
 
 def _stream_chunks(ctx: AppContext, session_id: uuid.UUID) -> Iterator[str]:
-    def chunks() -> Iterator[tuple[bytes, int]]:
+    def chunks() -> Iterator[tuple[bytes, int, str]]:
         with ctx.db.reader() as s:
             ids = s.scalars(
                 select(RecordingChunk.id)
@@ -322,7 +322,7 @@ def _stream_chunks(ctx: AppContext, session_id: uuid.UUID) -> Iterator[str]:
             for cid in ids:
                 c = s.get(RecordingChunk, cid)
                 if c is not None:
-                    yield c.data, c.n_samples
+                    yield c.data, c.n_samples, c.codec
                     s.expunge(c)
 
     yield from iter_csv(chunks())

@@ -1,0 +1,151 @@
+"""Sessions on the real simulated control process (spawned, as in production): the state
+machine, the lease, the e-stop, the live stream and the recording."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from backend.app.main import create_app
+from backend.app.settings import RobotMode
+from tests.backend.app.conftest import add_user, make_settings, new_patient, new_prescription
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
+    tmp = tmp_path_factory.mktemp("sim")
+    settings = make_settings(
+        tmp,
+        robot=RobotMode.SIM,
+        lease_timeout_s=1.5,
+        control_rate_hz=250.0,
+        sim_tolerate_stalls=True,
+    )
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+def _session(c: TestClient, h: dict[str, str]) -> str:
+    pid = new_patient(c, h)
+    rx = new_prescription(c, h, pid)
+    r = c.post(f"/api/patients/{pid}/sessions", json={"prescription_id": rx["id"]}, headers=h)
+    assert r.status_code == 201
+    return str(r.json()["id"])
+
+
+def _act(c: TestClient, h: dict[str, str], sid: str, action: str) -> Any:
+    r = c.post(f"/api/sessions/{sid}/{action}", headers=h)
+    assert r.status_code in (200, 409), r.text
+    return r
+
+
+def _ready(c: TestClient, h: dict[str, str], sid: str) -> None:
+    """calibrate, acknowledge whatever an earlier test latched, arm."""
+    assert _act(c, h, sid, "calibrate").json()["state"] == "calibrated"
+    assert _act(c, h, sid, "recover").status_code == 200
+    r = _act(c, h, sid, "arm")
+    assert r.status_code == 200, r.text
+
+
+def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
+    c = sim
+    h = add_user(c, "ther_full", "therapist")
+    sid = _session(c, h)
+    r = _act(c, h, sid, "start")
+    assert r.status_code == 409 and "allowed from: armed" in r.json()["detail"]
+    _ready(c, h, sid)
+    assert _act(c, h, sid, "arm").status_code == 409  # already armed
+    r = _act(c, h, sid, "start")
+    assert r.json().get("state") == "running", r.text
+    t0 = time.monotonic()
+    msgs: list[dict[str, Any]] = []
+    with c.websocket_connect(f"/api/sessions/{sid}/live", headers=h) as ws:
+        while time.monotonic() - t0 < 1.0:
+            msgs.append(ws.receive_json())
+    rate = len(msgs) / (time.monotonic() - t0)
+    assert rate > 35, rate
+    last = msgs[-1]
+    assert last["session_state"] == "running" and last["robot"]["armed"]
+    assert last["robot"]["mode"] == "stiffness_hybrid" and len(last["robot"]["q_rad"]) == 2
+    assert c.post(f"/api/sessions/{sid}/heartbeat", headers=h).status_code == 200
+    assert _act(c, h, sid, "pause").json()["state"] == "paused"
+    assert _act(c, h, sid, "resume").json()["state"] == "running"
+    time.sleep(1.2)
+    c.post(f"/api/sessions/{sid}/heartbeat", headers=h)
+    r = _act(c, h, sid, "end")
+    assert r.json()["state"] == "ended", r.text
+    c.app.state.ctx.sessions.flush_writes()  # type: ignore[attr-defined]
+    s = c.get(f"/api/sessions/{sid}", headers=h).json()
+    assert s["recording_chunks"] >= 2 and s["recording_samples"] > 100
+    csv = c.get(f"/api/sessions/{sid}/recording.csv", headers=h).text.splitlines()
+    assert csv[0].startswith("t_monotonic_s,") and ",cycle,q_rad_1," in csv[0]
+    assert len(csv) - 1 == s["recording_samples"]
+    col = csv[0].split(",").index("cycle")
+    cycles = [int(line.split(",")[col]) for line in csv[1:]]
+    assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))  # every cycle, in order
+    meta = c.get(f"/api/sessions/{sid}/recording/metadata", headers=h).json()
+    kinds = [e["kind"] for e in meta["events"]]
+    assert {"calibrate", "arm", "start", "pause", "resume", "end", "armed"} <= set(kinds)
+    assert meta["versions"]["robot"] == "simulated" and meta["prescription"]["version"] == 1
+
+
+def test_lease_loss_sends_the_arm_to_the_safe_state(sim: TestClient) -> None:
+    c = sim
+    h = add_user(c, "ther_lease", "therapist")
+    sid = _session(c, h)
+    _ready(c, h, sid)
+    # another log-in of the same therapist is not the controlling client
+    from tests.backend.app.conftest import login
+
+    other = login(c, "ther_lease")
+    assert _act(c, other, sid, "start").status_code == 409
+    assert c.post(f"/api/sessions/{sid}/heartbeat", headers=other).status_code == 409
+    time.sleep(2.5)  # no heartbeat for longer than the 1.5 s lease
+    s = c.get(f"/api/sessions/{sid}", headers=h).json()
+    assert s["state"] == "aborted" and "lease" in s["abort_reason"]
+    robot = c.app.state.ctx.robot  # type: ignore[attr-defined]
+    assert not robot.latest().armed
+
+
+def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
+    c = sim
+    h = add_user(c, "ther_estop", "therapist")
+    viewer = add_user(c, "res_estop", "researcher")
+    sid = _session(c, h)
+    _ready(c, h, sid)
+    r = c.post(f"/api/sessions/{sid}/estop", headers=viewer)
+    assert r.status_code == 200 and r.json()["state"] == "aborted"
+    robot = c.app.state.ctx.robot  # type: ignore[attr-defined]
+    deadline = time.monotonic() + 2
+    while time.monotonic() < deadline and not robot.latest().alarms:
+        time.sleep(0.02)
+    st = robot.latest()
+    assert not st.armed and any(a.code == "estop" for a in st.alarms)
+    # a new session cannot arm before the e-stop is acknowledged (no automatic resume)
+    sid2 = _session(c, h)
+    assert _act(c, h, sid2, "calibrate").status_code == 200
+    r = _act(c, h, sid2, "arm")
+    assert r.status_code == 409 and "estop" in r.json()["detail"]
+    assert _act(c, h, sid2, "end").json()["state"] == "ended"
+
+
+def test_live_stream_refuses_bad_origin_and_strangers(sim: TestClient) -> None:
+    c = sim
+    h = add_user(c, "ther_ws", "therapist")
+    stranger = add_user(c, "ther_ws2", "therapist")
+    sid = _session(c, h)
+    for headers in ({}, stranger, {**h, "Origin": "http://evil.example"}):
+        c.cookies.clear()
+        with pytest.raises(WebSocketDisconnect) as exc:
+            with c.websocket_connect(f"/api/sessions/{sid}/live", headers=headers) as ws:
+                ws.receive_text()
+        assert exc.value.code == 1008
+    ok = {**h, "Origin": "http://127.0.0.1:8000"}
+    with c.websocket_connect(f"/api/sessions/{sid}/live", headers=ok) as ws:
+        assert ws.receive_json()["controls_robot"] is False  # not holding the robot
