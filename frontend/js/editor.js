@@ -155,7 +155,7 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
       { x: smm, y: p.force_along_n, color: "#d9480f", label: "this prescription", points: true },
     ], { xlabel: "displacement along the predicted direction (mm)", ylabel: "holding force (N)" });
     $("ed-sides").innerHTML = `+ side ${fmt(p.k_plus_n_per_m, 0, "N/m")}, − side ${fmt(p.k_minus_n_per_m, 0, "N/m")}
-      (designated ${fmt(p.k_designated_n_per_m, 0, "N/m")}; asymmetry ${fmt(100 * p.asymmetry, 1, "%")}).
+      (designated ${fmt(p.k_designated_n_per_m, 0, "N/m")}; asymmetry ${fmt(Math.abs(p.asymmetry) < 5e-4 ? 0 : 100 * p.asymmetry, 1, "%")}).
       <span class="muted">Blue dashed: the requested spring; orange: what the joints give.</span>`;
   }
 

@@ -1,25 +1,59 @@
 // Entry point: a small hash router. Pages render into <main id="view">.
 
+import { currentUser, installExpiryRedirect, loadMe, logout, renderLogin } from "./auth.js";
 import { renderEditor } from "./editor.js";
+import { renderHistory } from "./history.js";
 import { renderMaps } from "./maps.js";
+import { renderPatient } from "./patient.js";
+import { esc, renderPatients } from "./patients.js";
+import { leaveSession, renderSession } from "./session.js";
 
 const view = document.getElementById("view");
+const nav = document.getElementById("nav");
+const who = document.getElementById("who");
+let expired = false;
+
+const canEdit = () => currentUser()?.role === "therapist";
 
 const routes = [
+  { path: /^#\/login$/, title: "Log in", open: true, render: () => renderLogin(view, {
+      expired, onDone: () => { expired = false; location.hash = "#/patients"; } }) },
+  { path: /^#\/patients$/, title: "Patients", render: () => renderPatients(view, { canEdit: canEdit() }) },
+  { path: /^#\/patients\/([0-9a-f-]+)$/, title: "Patient", render: (m) => renderPatient(view, m[1], { canEdit: canEdit() }) },
+  { path: /^#\/patients\/([0-9a-f-]+)\/history$/, title: "History", render: (m) => renderHistory(view, m[1]) },
+  { path: /^#\/sessions\/([0-9a-f-]+)$/, title: "Session", render: (m) => renderSession(view, m[1], { canControl: canEdit() }) },
   { path: /^#\/maps$/, title: "Maps", render: () => renderMaps(view) },
   { path: /^#\/calculator$/, title: "Calculator", render: () => {
-      view.innerHTML = `<h1>Stiffness calculator</h1><div id="calc"></div>`;
+      view.innerHTML = `<h1>Stiffness calculator</h1><p class="muted">Try a prescription without a patient: nothing is saved.</p><div id="calc"></div>`;
       renderEditor(view.querySelector("#calc"));
     } },
 ];
 
-function navigate() {
-  const hash = location.hash || "#/calculator";
-  const route = routes.find((r) => r.path.test(hash)) || routes[1];
+function drawChrome(hash) {
+  const me = currentUser();
+  const links = me ? [["#/patients", "Patients"], ["#/calculator", "Calculator"], ["#/maps", "Maps"]] : [];
+  nav.innerHTML = links.map(([h, t]) => `<a href="${h}" ${hash.startsWith(h) ? 'aria-current="page"' : ""}>${t}</a>`).join("");
+  who.innerHTML = me ? `<span>${esc(me.username)} · ${esc(me.role)}</span><button type="button" class="secondary" id="logout">Log out</button>` : "";
+  if (me) document.getElementById("logout").addEventListener("click", logout);
+}
+
+async function navigate() {
+  leaveSession();
+  const hash = location.hash || "#/patients";
+  const route = routes.find((r) => r.path.test(hash));
+  if (!route) { location.hash = "#/patients"; return; }
+  if (!route.open && !currentUser() && !(await loadMe())) {
+    location.hash = "#/login";
+    return;
+  }
   document.title = `${route.title} — Rehab stiffness`;
-  route.render(hash.match(route.path));
+  drawChrome(hash);
+  await route.render(hash.match(route.path));
   view.focus();
 }
 
+installExpiryRedirect(() => {
+  if (location.hash !== "#/login") { expired = true; location.hash = "#/login"; }
+});
 window.addEventListener("hashchange", navigate);
-navigate();
+loadMe().then(navigate);
