@@ -1,0 +1,68 @@
+"""Simulated-rig presets for the validation experiment (layer: backend validation, data).
+
+``ideal`` — rigid transmission, no backlash, no friction, a noiseless F/T sensor and a very
+stiff pin (2·10⁶ N/m, so the pin's own compliance costs < 0.2 % of the slope at 3000 N/m):
+what the mapper's exact-kinematics force profile should be reproduced against, through the
+firmware's quantised PD law.
+
+``nonideal`` — what the paper blames for its results (Section V): gear backlash, the
+structure's flexibility and friction, plus sensor noise. Parameters (estimates chosen to be of
+the order the paper's figures suggest, not identified on our arm):
+
+- backlash 0.004 rad total per gear (≈ 0.23°, a planetary gearbox of this class);
+- joint structure stiffness in series with the gear: 1500 N·m/rad on joint 1, 700 N·m/rad on
+  joint 2 (motor 2's torque passes the four-bar's input link and coupler, which the paper names
+  as the reason its X direction bends most);
+- Coulomb friction 0.5 N·m per joint on the gear side, tanh-smoothed at 0.005 rad/s (so it
+  creeps under the PD spring with a time constant of about 0.5 N·m / (Kp · 0.005 rad/s), 0.5-3 s:
+  longer than the protocol's settling time, as stiction would be), viscous 0.05 N·m·s/rad, link
+  bearings 0.02 N·m·s/rad;
+- F/T sensor noise 0.05 N (x, y), the rig's pin at the plant's default 2·10⁵ N/m.
+
+The structure's series compliance makes the rendered joint stiffness k_θ k_s/(k_θ + k_s),
+i.e. an experimental stiffness that falls further below the designated one as k grows: the
+curved designated-vs-experimental relation of Figs. 13-14. Friction (smoothed, so it relaxes
+slowly under the PD spring) and backlash make the out and back branches differ: hysteresis.
+"""
+
+from __future__ import annotations
+
+import enum
+
+from hardware.arm import DEFAULT_GEOMETRY, ArmGeometry
+from hardware.rig.sim import SimRigConfig
+from hardware.sim import FtSensorParams, PlantParams
+
+__all__ = ["SimPreset", "sim_rig_config"]
+
+
+class SimPreset(enum.StrEnum):
+    """A named simulated rig."""
+
+    IDEAL = "ideal"
+    NONIDEAL = "nonideal"
+
+
+def sim_rig_config(
+    preset: SimPreset, *, geometry: ArmGeometry = DEFAULT_GEOMETRY, seed: int = 0
+) -> SimRigConfig:
+    """The simulated rig of a preset (see the module docstring for the numbers)."""
+    if preset is SimPreset.IDEAL:
+        return SimRigConfig(
+            plant=PlantParams(geometry=geometry, pin_stiffness_n_per_m=2.0e6),
+            sensor=FtSensorParams(force_noise_std_n=(0.0, 0.0, 0.0), torque_noise_std_nm=(0, 0, 0)),
+            sensor_seed=seed,
+        )
+    return SimRigConfig(
+        plant=PlantParams(
+            geometry=geometry,
+            backlash_rad=(0.004, 0.004),
+            link_stiffness_nm_per_rad=(1500.0, 700.0),
+            coulomb_nm=(0.5, 0.5),
+            coulomb_smoothing_rad_per_s=0.005,
+            viscous_nm_s_per_rad=(0.05, 0.05),
+            link_viscous_nm_s_per_rad=(0.02, 0.02),
+        ),
+        sensor=FtSensorParams(force_noise_std_n=(0.05, 0.05, 0.1)),
+        sensor_seed=seed,
+    )
