@@ -3,6 +3,8 @@
 Every cycle's state goes into one row of :data:`BLACKBOX_DTYPE` (SAFETY.md rule 10); the loop
 publishes the rows in batches (a structured ``numpy`` array, every ``blackbox_period_s``) for
 the service to persist with the session. Units are in the field names; angles in radians.
+``t_monotonic_s`` is the time of the reading the cycle used, ``t_cycle_start_s`` when the cycle
+started (its exchange follows within ``work_s``).
 ``mode`` is the index of the :class:`~backend.control.controllers.ControlMode` in declaration
 order, ``action`` that of :class:`~backend.control.supervisor.Action`, ``fault_bits`` the
 latched :class:`~backend.control.messages.FaultCode` bits, ``limit_bits`` the cycle's
@@ -19,6 +21,7 @@ __all__ = ["BLACKBOX_DTYPE", "BlackBoxBatcher"]
 BLACKBOX_DTYPE = np.dtype(
     [
         ("t_monotonic_s", "f8"),
+        ("t_cycle_start_s", "f8"),
         ("cycle", "u8"),
         ("q_rad", "f8", (2,)),
         ("qd_rad_per_s", "f8", (2,)),

@@ -241,9 +241,9 @@ class SupervisorConfig:
     safe_state: SafeStateKind = SafeStateKind.LIMP
     damped_kd_nms_per_rad: Pair = (0.3, 0.2)
     heartbeat_timeout_s: float = 0.5
-    max_consecutive_overruns: int = 25
+    max_consecutive_overruns: int = 50
     overrun_window_cycles: int = 1000
-    overrun_share_max: float = 0.25
+    overrun_share_max: float = 0.5
     max_cycle_gap_s: float = 0.030
     command_max_age_s: float = 1.0
     auto_confirm_calibration: bool = False

@@ -211,7 +211,7 @@ class ControlLoop:
         self._work[i] = end - start_s
         self._starts[i] = start_s
         self.cycles += 1
-        self._record(state, decision, lateness_s, end - start_s)
+        self._record(state, decision, start_s, lateness_s, end - start_s)
         self._publish(state, end)
 
     def _execute(self, decision: Decision) -> ArmReading:
@@ -302,12 +302,18 @@ class ControlLoop:
     # ------------------------------------------------------------------ outputs
 
     def _record(
-        self, state: ArmState, decision: Decision, lateness_s: float, work_s: float
+        self,
+        state: ArmState,
+        decision: Decision,
+        start_s: float,
+        lateness_s: float,
+        work_s: float,
     ) -> None:
         row = self._batch.next_row()
         cmd = decision.command
         sup = self.supervisor
         row["t_monotonic_s"] = state.t_monotonic_s
+        row["t_cycle_start_s"] = start_s
         row["cycle"] = self.cycles
         row["q_rad"] = state.q_rad
         row["qd_rad_per_s"] = state.qd_rad_per_s

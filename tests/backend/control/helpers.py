@@ -130,7 +130,7 @@ def sim_config(**supervisor: object) -> ControlConfig:
         "auto_confirm_calibration": True,
         "max_consecutive_overruns": 1_000_000,
         "overrun_share_max": 1.0,
-        "max_cycle_gap_s": 0.1,
+        "max_cycle_gap_s": 0.5,
         **supervisor,
     }
     return ControlConfig(

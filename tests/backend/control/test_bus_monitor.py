@@ -48,16 +48,24 @@ def live() -> Iterator[tuple[ControlClient, BusMonitor]]:
 
 
 def ensure_armed(client: ControlClient) -> None:
-    s = client.latest_state()
-    if s is not None and s.armed:
-        return
-    client.send(m.SetExternalForce(f_on_arm_n=(0.0, 0.0)))
-    client.send(m.Recover(session_token=TOKEN))
-    wait(client, lambda s: not s.latched_faults and not s.motors_enabled)
-    client.send(m.InjectFault(reset_pose_rad=(math.radians(30), math.radians(30))))
-    time.sleep(0.02)
-    client.send(m.Arm(session_token=TOKEN))
-    wait(client, lambda s: s.armed)
+    """Recover, put the arm back at (30°, 30°) at rest, and arm (retried: under load a
+    snapshot may lag a cycle's worth of commands)."""
+    home = (math.radians(30), math.radians(30))
+    for _ in range(5):
+        s = client.latest_state()
+        if s is not None and s.armed:
+            return
+        client.send(m.SetExternalForce(f_on_arm_n=(0.0, 0.0)))
+        client.send(m.Recover(session_token=TOKEN))
+        wait(client, lambda s: not s.latched_faults and not s.motors_enabled)
+        client.send(m.InjectFault(reset_pose_rad=home))
+        wait(client, lambda s: max(abs(a - b) for a, b in zip(s.q_rad, home, strict=True)) < 0.01)
+        client.send(m.Arm(session_token=TOKEN))
+        try:
+            wait(client, lambda s: s.armed, 3.0)
+        except TimeoutError:
+            continue
+    raise AssertionError("could not re-arm")
 
 
 @settings(

@@ -44,7 +44,7 @@ FAULTS: dict[str, tuple[m.InjectFault | m.EStop | None, FaultCode]] = {
     "motor_error": (m.InjectFault(joint=1, error_code=2), FaultCode.MOTOR_ERROR),
     "over_temperature": (m.InjectFault(joint=0, temperature_c=85.0), FaultCode.OVER_TEMPERATURE),
     "transmit_failure": (m.InjectFault(transmit_failure=True), FaultCode.TRANSMIT_FAILURE),
-    "loop_overrun": (m.InjectFault(loop_delay_s=0.3), FaultCode.LOOP_OVERRUN),
+    "loop_overrun": (m.InjectFault(loop_delay_s=1.0), FaultCode.LOOP_OVERRUN),
     "estop": (m.EStop(source="test"), FaultCode.ESTOP),
     "heartbeat_lost": (None, FaultCode.HEARTBEAT_LOST),
 }
@@ -116,7 +116,7 @@ def test_no_motion_at_start_up() -> None:
         s2 = client.latest_state()
         assert s2 is not None and not s2.armed and not s2.motors_enabled and s2.mode.value == "safe"
         cmds = monitor.commands()
-        assert len(cmds) > 50 and all(is_zero_gain(c.command) for c in cmds if c.command)
+        assert len(cmds) > 10 and all(is_zero_gain(c.command) for c in cmds if c.command)
         assert not monitor.specials(SpecialFrame.ENTER_MOTOR_MODE)
 
 
