@@ -46,8 +46,13 @@ def test_spawned_process_end_to_end() -> None:
         client.send(m.EStop(source="test"))
         s = wait(client, lambda s: any(x.code is FaultCode.ESTOP for x in s.latched_faults))
         assert not s.armed
-        time.sleep(0.2)
-        batches = client.drain_blackbox()
+        batches: list[np.ndarray] = []
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:  # under load the batches may lag: wait for them
+            batches.extend(client.drain_blackbox())
+            if batches and np.sum(np.concatenate(batches)["t_monotonic_s"] > t_stop + 0.1) > 10:
+                break
+            time.sleep(0.05)
         rows = np.concatenate(batches)
         assert rows.dtype == BLACKBOX_DTYPE
         assert np.all(np.diff(rows["cycle"].astype(np.int64)) == 1)  # nothing lost
