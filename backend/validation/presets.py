@@ -10,9 +10,10 @@ structure's flexibility and friction, plus sensor noise. Parameters (estimates c
 the order the paper's figures suggest, not identified on our arm):
 
 - backlash 0.004 rad total per gear (≈ 0.23°, a planetary gearbox of this class);
-- joint structure stiffness in series with the gear: 1500 N·m/rad on joint 1, 700 N·m/rad on
-  joint 2 (motor 2's torque passes the four-bar's input link and coupler, which the paper names
-  as the reason its X direction bends most);
+- joint structure stiffness in series with the gear (5000 N·m/rad): 600 N·m/rad on joint 1,
+  400 N·m/rad on joint 2 (a 3D-printed structure, as the paper's; joint 2 is softer because
+  motor 2's torque passes the four-bar's input link and coupler, which the paper names as the
+  reason its X direction bends most);
 - Coulomb friction 0.5 N·m per joint on the gear side, tanh-smoothed at 0.005 rad/s (so it
   creeps under the PD spring with a time constant of about 0.5 N·m / (Kp · 0.005 rad/s), 0.5-3 s:
   longer than the protocol's settling time, as stiction would be), viscous 0.05 N·m·s/rad, link
@@ -57,7 +58,7 @@ def sim_rig_config(
         plant=PlantParams(
             geometry=geometry,
             backlash_rad=(0.004, 0.004),
-            link_stiffness_nm_per_rad=(1500.0, 700.0),
+            link_stiffness_nm_per_rad=(600.0, 400.0),
             coulomb_nm=(0.5, 0.5),
             coulomb_smoothing_rad_per_s=0.005,
             viscous_nm_s_per_rad=(0.05, 0.05),
