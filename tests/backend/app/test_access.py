@@ -87,7 +87,7 @@ def test_role_route_matrix(
     elif body == "MAP":
         body = {k: v for k, v in PRESCRIPTION.items() if k != "activate"}
     got = {}
-    for role, want in zip(ROLES, expected, strict=True):
+    for role in ROLES:
         client.cookies.clear()  # log-ins set the cookie; the matrix uses headers only
         r = client.request(method, url, json=body, headers=world["h"][role])
         got[role] = r.status_code

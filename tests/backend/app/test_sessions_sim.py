@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -142,9 +141,11 @@ def test_live_stream_refuses_bad_origin_and_strangers(sim: TestClient) -> None:
     sid = _session(c, h)
     for headers in ({}, stranger, {**h, "Origin": "http://evil.example"}):
         c.cookies.clear()
-        with pytest.raises(WebSocketDisconnect) as exc:
-            with c.websocket_connect(f"/api/sessions/{sid}/live", headers=headers) as ws:
-                ws.receive_text()
+        with (
+            pytest.raises(WebSocketDisconnect) as exc,
+            c.websocket_connect(f"/api/sessions/{sid}/live", headers=headers) as ws,
+        ):
+            ws.receive_text()
         assert exc.value.code == 1008
     ok = {**h, "Origin": "http://127.0.0.1:8000"}
     with c.websocket_connect(f"/api/sessions/{sid}/live", headers=ok) as ws:

@@ -162,7 +162,7 @@ def maps(body: MapsRequest, settings: SettingsDep) -> MapsResponse:
             motors=settings.motor_limits(),
             caps=settings.clinic_caps(),
         )
-    except ValueError as exc:
+    except (ValueError, OverflowError) as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
     return MapsResponse(
         method=m.method,
