@@ -209,8 +209,8 @@ def create_demo_app(
         try:
             yield
         finally:
+            await proxy.aclose()  # first: its keep-alive connection would hold viser's stop
             service.stop()
-            await proxy.aclose()
 
     app = Starlette(
         routes=[

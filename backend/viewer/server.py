@@ -134,7 +134,7 @@ class _ClientPanel:
         self.service = service
         self.client = client
         self.principal = principal
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()
         state = service.latest_state()
         self.values = (
             ControlValues()
@@ -252,6 +252,8 @@ class _ClientPanel:
                 handle.value = value
 
     def _on_input(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None:
+            return  # our own write-back: viser calls update callbacks synchronously on assignment
         principal = self.service.registry.principal_of(event.client_id)
         with self.lock:
             if principal is None or not self.service.holds_control_safe(principal):
@@ -702,7 +704,9 @@ class ViewerService:
         principal = self.registry.principal_of(client.client_id)
         if principal is None:
             return  # closed by _guard_connections
-        panel = _ClientPanel(self, client, principal)
+        # Atomic: the browser receives the controls only once their callbacks are attached.
+        with client.atomic():
+            panel = _ClientPanel(self, client, principal)
         with self._panels_lock:
             self._panels[client.client_id] = panel
         panel.refresh(self._latest)
