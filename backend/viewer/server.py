@@ -659,16 +659,17 @@ class ViewerService:
         with gui.add_folder("Live plots", order=20):
             s_mm, ideal, live = self._history.force_displacement(None)
             self._plot_fd = gui.add_uplot(
-                (s_mm, ideal, live),
+                (s_mm, live, ideal),
                 (
                     viser.uplot.Series(label="displacement (mm)"),
-                    viser.uplot.Series(label="requested K·s (N)", stroke="#195fe6", width=2),
                     viser.uplot.Series(
                         label="live (N)",
                         stroke="#f57d0a",
                         width=0,
                         points=viser.uplot.Series_Points(show=True, size=5),
                     ),
+                    # Drawn last, so the requested line stays visible over the live points.
+                    viser.uplot.Series(label="requested K·s (N)", stroke="#195fe6", width=2),
                 ),
                 title="Force vs displacement along the prescription's axis",
                 scales={"x": viser.uplot.Scale(time=False)},
@@ -862,6 +863,6 @@ class ViewerService:
         if server is None:
             return
         with server.atomic():
-            self._plot_fd.data = (s_mm, ideal, live)
+            self._plot_fd.data = (s_mm, live, ideal)
             self._plot_ft.data = (t, fa, fx, fy)
         self.stats.plot_updates += 1
