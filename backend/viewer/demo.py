@@ -160,7 +160,7 @@ def create_demo_app(
     demo: DemoArm,
     *,
     allowed_origins: tuple[str, ...],
-    frame_rate_hz: float = 30.0,
+    frame_rate_hz: float = 40.0,
     mount_path: str = "/viewer",
 ) -> tuple[Starlette, ViewerService, ViewerProxy]:
     """A small Starlette app wiring the viewer the way the service does (demo and tests).

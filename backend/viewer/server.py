@@ -533,7 +533,7 @@ class ViewerService:
         motors: tuple[MotorLimits, MotorLimits] = (AK70_10, AK70_10),
         caps: ClinicCaps | None = None,
         limits: ControlLimits | None = None,
-        frame_rate_hz: float = 30.0,
+        frame_rate_hz: float = 40.0,
         plot_rate_hz: float = 15.0,
         label: str = "Rehab arm — live view (research use only, not a medical device)",
     ) -> None:
