@@ -33,7 +33,7 @@ FAST = {
     "range_m": 0.030,
     "step_m": 0.010,
     "cycles": 1,
-    "settle_s": 0.1,
+    "settle_s": 0.06,
     "sample_s": 0.02,
     "carriage_speed_m_per_s": 0.060,
     "ramp_s": 0.2,
