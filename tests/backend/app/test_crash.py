@@ -5,6 +5,7 @@ was acknowledged is intact and contiguous, and at most about the last second is 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import signal
 import socket
@@ -128,7 +129,7 @@ def _crash_round(tmp: Path, db_url: str) -> None:
         assert [ch.seq for ch in chunks] == list(range(len(chunks)))
         cycles = [decode_chunk(ch.data, ch.n_samples, ch.codec)["cycle"] for ch in chunks]
     db.dispose()
-    for a, b in zip(cycles, cycles[1:], strict=False):
+    for a, b in itertools.pairwise(cycles):
         assert int(b[0]) == int(a[-1]) + 1  # contiguous: no gap inside what was written
     span_s = (chunks[-1].t0_monotonic_s - chunks[0].t0_monotonic_s) if chunks else 0.0
     assert span_s >= 1.0  # > 1 s of the ~3 s run survived: at most about the last second lost

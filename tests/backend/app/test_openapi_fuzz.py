@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 import schemathesis
-from schemathesis.checks import allow_header_conformance, positive_data_acceptance
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
+from schemathesis.checks import allow_header_conformance, positive_data_acceptance
 
 from backend.app.main import create_app
 from tests.backend.app.conftest import add_user, make_settings, new_patient
@@ -32,11 +32,12 @@ def fuzz_client() -> Iterator[tuple[TestClient, dict[str, str]]]:
 @schema.parametrize()
 @settings(max_examples=5, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_errors(
-    case: schemathesis.Case, fuzz_client: tuple[TestClient, dict[str, str]]
+    case: schemathesis.Case,  # type: ignore[type-arg]
+    fuzz_client: tuple[TestClient, dict[str, str]],
 ) -> None:
     c, auth = fuzz_client
     c.cookies.clear()
-    case.headers = {**(case.headers or {}), **auth}
+    case.headers.update(auth)
     response = case.call(session=c)
     assert response.status_code < 500, response.text
     # A schema-valid body may still break a clinical rule (a documented 409/422).

@@ -65,7 +65,7 @@ def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
     t0 = time.monotonic()
     msgs: list[dict[str, Any]] = []
     with c.websocket_connect(f"/api/sessions/{sid}/live", headers=h) as ws:
-        while time.monotonic() - t0 < 1.0:
+        while time.monotonic() - t0 < 0.8:
             msgs.append(ws.receive_json())
     rate = len(msgs) / (time.monotonic() - t0)
     assert rate > 35, rate
@@ -75,7 +75,9 @@ def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
     assert c.post(f"/api/sessions/{sid}/heartbeat", headers=h).status_code == 200
     assert _act(c, h, sid, "pause").json()["state"] == "paused"
     assert _act(c, h, sid, "resume").json()["state"] == "running"
-    time.sleep(1.2)
+    for _ in range(3):  # keep the (short, 1.5 s) lease alive while it runs
+        c.post(f"/api/sessions/{sid}/heartbeat", headers=h)
+        time.sleep(0.4)
     c.post(f"/api/sessions/{sid}/heartbeat", headers=h)
     r = _act(c, h, sid, "end")
     assert r.json()["state"] == "ended", r.text
