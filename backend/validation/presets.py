@@ -1,9 +1,10 @@
 """Simulated-rig presets for the validation experiment (layer: backend validation, data).
 
-``ideal`` — rigid transmission, no backlash, no friction, a noiseless F/T sensor and a very
-stiff pin (2·10⁶ N/m, so the pin's own compliance costs < 0.2 % of the slope at 3000 N/m):
-what the mapper's exact-kinematics force profile should be reproduced against, through the
-firmware's quantised PD law.
+``ideal`` — rigid transmission, no backlash, no friction, a noiseless F/T sensor, a very
+stiff pin (2·10⁶ N/m, so the pin's own compliance costs < 0.2 % of the slope at 3000 N/m) and
+no motor heating (the twins' thermal model would trip the 70 °C over-temperature fault after a
+few high-stiffness tests, see the runner's cool-down): what the mapper's exact-kinematics force
+profile should be reproduced against, through the firmware's quantised PD law.
 
 ``nonideal`` — what the paper blames for its results (Section V): gear backlash, the
 structure's flexibility and friction, plus sensor noise. Parameters (estimates chosen to be of
@@ -18,7 +19,11 @@ the order the paper's figures suggest, not identified on our arm):
   creeps under the PD spring with a time constant of about 0.5 N·m / (Kp · 0.005 rad/s), 0.5-3 s:
   longer than the protocol's settling time, as stiction would be), viscous 0.05 N·m·s/rad, link
   bearings 0.02 N·m·s/rad;
-- F/T sensor noise 0.05 N (x, y), the rig's pin at the plant's default 2·10⁵ N/m.
+- F/T sensor noise 0.05 N (x, y), the rig's pin at the plant's default 2·10⁵ N/m;
+- motor heating 0.0022 °C per (N·m)² per s in the twins' thermal model, so that the AK70-10's
+  rated continuous torque (8.3 N·m) settles at 70 °C with the twin's 300 s time constant (the
+  twin's default, 0.005, would overheat at the rated torque; the runner cools the motors down
+  between tests when they are warm).
 
 The structure's series compliance makes the rendered joint stiffness k_θ k_s/(k_θ + k_s),
 i.e. an experimental stiffness that falls further below the designated one as k grows: the
@@ -53,6 +58,7 @@ def sim_rig_config(
             plant=PlantParams(geometry=geometry, pin_stiffness_n_per_m=2.0e6),
             sensor=FtSensorParams(force_noise_std_n=(0.0, 0.0, 0.0), torque_noise_std_nm=(0, 0, 0)),
             sensor_seed=seed,
+            motor_heating_c_per_nm2_s=0.0,
         )
     return SimRigConfig(
         plant=PlantParams(
@@ -66,4 +72,5 @@ def sim_rig_config(
         ),
         sensor=FtSensorParams(force_noise_std_n=(0.05, 0.05, 0.1)),
         sensor_seed=seed,
+        motor_heating_c_per_nm2_s=0.0022,
     )

@@ -150,6 +150,9 @@ class ValidationProtocol:
         control_period_s: the arm's control period (2 ms = 500 Hz), s.
         ramp_s: gain ramp from the zero command into the prescription, s.
         force_limit_n: abort the test (safe state) above this interaction force, N.
+        cooldown_above_c: before a test, if a motor reports this temperature or more, wait in
+            the safe state until both report ``cooldown_to_c`` or less, °C.
+        cooldown_to_c: see ``cooldown_above_c``, °C.
     """
 
     name: str = "Table I"
@@ -168,8 +171,12 @@ class ValidationProtocol:
     control_period_s: float = 0.002
     ramp_s: float = 0.3
     force_limit_n: float = 150.0
+    cooldown_above_c: float = 55.0
+    cooldown_to_c: float = 40.0
 
     def __post_init__(self) -> None:
+        if not self.cooldown_to_c <= self.cooldown_above_c:
+            raise ValueError("cooldown_to_c must not exceed cooldown_above_c")
         if not self.poses_rad or not self.axes or not self.stiffnesses_n_per_m:
             raise ValueError("a protocol needs at least one pose, axis and stiffness")
         for k in (*self.stiffnesses_n_per_m, self.other_axis_stiffness_n_per_m or 1.0):

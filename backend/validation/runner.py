@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.control.arm import ArmReading
+from backend.control.arm import ArmReading, JointCommand
 from backend.control.config import ControllerConfig
 from backend.control.controllers import ModeManager, Prescription
 from backend.control.estimator import estimate_state
@@ -63,6 +63,9 @@ _TARE_S = 0.02
 _SETTLE_BEFORE_TARE_S = 0.01
 #: The carriage's status is polled at most this often (a serial round trip on the real rig), s.
 _ACTUATOR_POLL_S = 0.02
+#: While cooling down, the motors are asked for their temperature this often, s; at most this long.
+_COOLDOWN_POLL_S = 0.5
+_COOLDOWN_MAX_S = 3600.0
 
 
 class TestStatus(enum.StrEnum):
@@ -307,6 +310,7 @@ def _run_test(
     status, message = TestStatus.COMPLETE, ""
     u = spec.direction
     try:
+        _cool_down(rig, protocol, cancel)
         rig.prepare(spec.q0_rad, u)
         rig.actuator.set_speed(protocol.carriage_speed_m_per_s)
         reading = rig.arm.enable()
@@ -379,6 +383,30 @@ def _run_test(
         _safe(rig)
     samples = np.asarray(rows, dtype=np.float64).reshape(-1, len(RAW_COLUMNS))
     return status, message, done, samples
+
+
+def _hottest_c(reading: ArmReading) -> float:
+    temps = [t for t in reading.temperature_c if t is not None]
+    return max(temps, default=-math.inf)
+
+
+def _cool_down(rig: Rig, protocol: ValidationProtocol, cancel: Callable[[], bool]) -> None:
+    """Wait in the safe state (zero commands) until the motors are cool enough to start."""
+    reading = rig.arm.cycle(JointCommand.zero())
+    if _hottest_c(reading) < protocol.cooldown_above_c:
+        return
+    t0 = rig.now_s()
+    _log.warning(
+        "motors at %.0f °C: cooling down to %.0f °C", _hottest_c(reading), protocol.cooldown_to_c
+    )
+    while _hottest_c(reading) > protocol.cooldown_to_c:
+        if cancel():
+            raise _CancelledError("cancelled")
+        if rig.now_s() - t0 > _COOLDOWN_MAX_S:
+            raise _AbortError(f"the motors did not cool down within {_COOLDOWN_MAX_S:.0f} s")
+        rig.wait_next_cycle(_COOLDOWN_POLL_S)
+        reading = rig.arm.cycle(JointCommand.zero())
+    _log.info("cooled down in %.0f s", rig.now_s() - t0)
 
 
 def _safe(rig: Rig) -> None:

@@ -54,6 +54,8 @@ class SimRigConfig:
         carriage_speed_m_per_s: ball-screw carriage speed of every move, m/s.
         travel_m: soft travel limit of the carriage about its zero, m.
         motor_ids: CAN IDs of joint 1's and joint 2's motors.
+        motor_heating_c_per_nm2_s: the twins' thermal model (°C per (N·m)² per s); ``None``:
+            the twin's default; 0 switches motor heating off.
     """
 
     plant: PlantParams = field(default_factory=PlantParams)
@@ -62,6 +64,7 @@ class SimRigConfig:
     carriage_speed_m_per_s: float = 0.020
     travel_m: float = 0.040
     motor_ids: tuple[int, int] = (1, 2)
+    motor_heating_c_per_nm2_s: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.carriage_speed_m_per_s) and self.carriage_speed_m_per_s > 0):
@@ -108,7 +111,12 @@ class SimulatedRig:
         self.config = config or SimRigConfig()
         self.plant = ArmPlant(self.config.plant, q_rad=q_initial_rad)
         self._channel = f"rig-sim-{uuid.uuid4().hex[:12]}"
-        twins = [FirmwareTwin(TwinConfig(motor_id=i, seed=i)) for i in self.config.motor_ids]
+        heating = self.config.motor_heating_c_per_nm2_s
+        extra = {} if heating is None else {"heating_c_per_nm2_s": heating}
+        twins = [
+            FirmwareTwin(TwinConfig(motor_id=i, seed=i, **extra))  # type: ignore[arg-type]
+            for i in self.config.motor_ids
+        ]
         self.twins = FirmwareTwinGroup(
             twins,
             channel=self._channel,

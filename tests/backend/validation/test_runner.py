@@ -243,3 +243,22 @@ def test_infeasible_prescriptions_are_recorded_not_run(rig: SimRig) -> None:
     assert t.status is TestStatus.INFEASIBLE and "negative" in t.message
     assert result.status is RunStatus.INCOMPLETE
     assert rig.now_s() == t0
+
+
+def test_warm_motors_cool_down_in_the_safe_state_before_a_test(rig: SimRig) -> None:
+    p = ValidationProtocol(
+        poses_rad=POSES[:1],
+        axes=(Axis.X,),
+        stiffnesses_n_per_m=(800.0,),
+        cooldown_above_c=30.0,
+        cooldown_to_c=29.0,
+        **{**FAST, "step_m": 0.03},  # type: ignore[arg-type]
+    )
+    twin = rig.hw.twins.twins[2]
+    # replies carry whole degrees: 29.6 °C reads 30; it reads 29 below 29.5 °C, which takes
+    # 300 s * ln(4.6 / 4.5) = 6.6 s at the twin's cooling rate (ambient 25 °C)
+    twin.temperature_c = 29.6
+    result = run_protocol(p, rig)
+    assert result.status is RunStatus.COMPLETE
+    assert result.tests[0].rig_time_s > 6.5
+    assert twin.temperature_c < 29.5
