@@ -590,8 +590,8 @@ class SimulatedArm(CanArm):
         if err is not None:
             raise RuntimeError(f"firmware twin thread died: {err!r}")
         with self._lock:
-            state = self.plant.state
-        w = self._sensor.read(state)
+            f_on_arm_n = self.plant.endpoint_force_n()  # = state.f_endpoint_n, no snapshot
+        w = self._sensor.measure(f_on_arm_n)
         return (float(w.force_n[0]), float(w.force_n[1]))
 
     def close(self) -> None:

@@ -27,7 +27,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +52,8 @@ __all__ = [
     "MotorState",
     "MotorStatePlant",
     "MotorStatePlantAdapter",
+    "PairLawPlant",
+    "PairTorqueLaw",
     "Plant",
     "TwinConfig",
 ]
@@ -74,6 +76,26 @@ class Plant(Protocol):
     """
 
     def step(self, tau_nm: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]: ...
+
+
+PairTorqueLaw = Callable[[float, float, float, float], tuple[float, float]]
+"""Output-shaft torques from the output-shaft state: ``(tau1_nm, tau2_nm) = f(q1_rad, q2_rad,
+qd1_rad_per_s, qd2_rad_per_s)``, plain floats (``hardware.sim.plant.MotorTorqueLaw``)."""
+
+
+@runtime_checkable
+class PairLawPlant(Protocol):
+    """A two-motor plant with a hot path (the shape of ``hardware.sim.plant.ArmPlant.advance``).
+
+    ``advance(law, steps=n, dt_s=dt)`` runs n steps of dt seconds, each under the torques ``law``
+    returns for the state at its start, and returns the final ``(q1, q2, qd1, qd2)``: exactly n
+    :meth:`Plant.step` calls, with no arrays in between. A group of two twins whose plant (or
+    :class:`MotorStatePlantAdapter`'s plant) has it renders the firmware law through it.
+    """
+
+    def advance(
+        self, law: PairTorqueLaw, *, steps: int, dt_s: float
+    ) -> tuple[float, float, float, float]: ...
 
 
 class MotorStatePlant(Protocol):
@@ -382,6 +404,14 @@ class FirmwareTwin:
         self.temperature_c += d_temp * dt_s
 
 
+def _gains(c: CommandValues) -> tuple[float, float, float, float, float]:
+    return c.kp_nm_per_rad, c.p_des_rad, c.kd_nms_per_rad, c.v_des_rad_per_s, c.t_ff_nm
+
+
+def _thermal(cfg: TwinConfig) -> tuple[float, float, float]:
+    return cfg.heating_c_per_nm2_s, cfg.ambient_c, cfg.cooling_time_constant_s
+
+
 class FirmwareTwinGroup:
     """The twins of one bus, their virtual-bus connection and the plant they drive.
 
@@ -392,6 +422,8 @@ class FirmwareTwinGroup:
         physics_dt_s: physics sub-step, s (≤ 1e-4 s: the firmware renders its law at ≥ 10 kHz).
         clock: monotonic clock for real-time mode, s.
         port: an already opened frame port instead of opening ``channel`` (tests).
+        hot_path: render the law through a :class:`PairLawPlant`'s hot path when the plant has
+            one; False forces the per-sub-step reference path (benchmarks, equivalence tests).
     """
 
     def __init__(
@@ -403,6 +435,7 @@ class FirmwareTwinGroup:
         physics_dt_s: float = 1e-4,
         clock: Callable[[], float] = time.monotonic,
         port: FramePort | None = None,
+        hot_path: bool = True,
     ) -> None:
         ids = [t.motor_id for t in twins]
         if not ids or len(set(ids)) != len(ids):
@@ -412,6 +445,11 @@ class FirmwareTwinGroup:
         self._twins = list(twins)
         self._by_id: Mapping[int, FirmwareTwin] = {t.motor_id: t for t in twins}
         self._plant: Plant = plant or InertiaPlant([0.01] * len(ids))
+        inner = self._plant.plant if isinstance(self._plant, MotorStatePlantAdapter) else None
+        hot = inner if inner is not None else self._plant
+        self._pair_plant = hot if len(ids) == 2 and isinstance(hot, PairLawPlant) else None
+        self.hot_path = hot_path
+        """Use the plant's hot path when it has one (False: the per-sub-step reference path)."""
         initial = getattr(self._plant, "motor_state", None)
         if callable(initial):  # start the twins where the plant is, not at 0
             q0, qd0 = initial()
@@ -475,12 +513,17 @@ class FirmwareTwinGroup:
         """Advance physics by ``duration_s`` seconds in sub-steps of ``physics_dt_s``.
 
         Each sub-step: every twin's PD law at the current state → plant.step → new state;
-        thermal models advance; watchdogs are checked at ``now_s`` (default: sim time).
+        thermal models advance; watchdogs are checked at ``now_s`` (default: sim time). With a
+        :class:`PairLawPlant` the sub-steps run inside the plant's hot path, with the same
+        arithmetic.
         """
         n = max(round(duration_s / self._dt_s), 0)  # callers pass multiples of the sub-step
         with self.lock:
-            for _ in range(n):
-                self._substep()
+            if self.hot_path and self._pair_plant is not None and n > 0:
+                self._advance_pair(self._pair_plant, n)
+            else:
+                for _ in range(n):
+                    self._substep()
             for twin in self._twins:
                 twin.check_watchdog(self.sim_time_s if now_s is None else now_s)
 
@@ -497,6 +540,50 @@ class FirmwareTwinGroup:
             twin.state.tau_nm = float(tau[i])
             twin.advance_thermal(float(tau[i]), dt)
         self.sim_time_s += dt
+
+    def _advance_pair(self, plant: PairLawPlant, n: int) -> None:
+        """``n`` × :meth:`_substep` for two twins, the firmware law run by ``plant``'s hot path.
+
+        Commands, offsets and modes cannot change during an advance (the lock is held), so each
+        twin's law is read once; the closure repeats :meth:`FirmwareTwin.commanded_torque` and
+        :meth:`FirmwareTwin.advance_thermal` operation by operation (the same rounding).
+        """
+        dt = self._dt_s
+        first, second = self._twins
+        on1, on2 = first.in_motor_mode, second.in_motor_mode
+        c1, c2 = first.command, second.command
+        kp1, pd1, kd1, vd1, ff1 = _gains(c1)
+        kp2, pd2, kd2, vd2, ff2 = _gains(c2)
+        off1, off2 = first.zero_offset_rad, second.zero_offset_rad
+        lo1, hi1 = first.config.model.t_nm.min_value, first.config.model.t_nm.max_value
+        lo2, hi2 = second.config.model.t_nm.min_value, second.config.model.t_nm.max_value
+        heat1, amb1, tc1 = _thermal(first.config)
+        heat2, amb2, tc2 = _thermal(second.config)
+        temp1, temp2 = first.temperature_c, second.temperature_c
+        tau1 = tau2 = 0.0
+        calls = 0
+
+        def law(q1: float, q2: float, qd1: float, qd2: float) -> tuple[float, float]:
+            nonlocal tau1, tau2, temp1, temp2, calls
+            if on1:
+                tau1 = min(max(kp1 * (pd1 - (q1 - off1)) + kd1 * (vd1 - qd1) + ff1, lo1), hi1)
+            if on2:
+                tau2 = min(max(kp2 * (pd2 - (q2 - off2)) + kd2 * (vd2 - qd2) + ff2, lo2), hi2)
+            temp1 += (heat1 * tau1 * tau1 - (temp1 - amb1) / tc1) * dt
+            temp2 += (heat2 * tau2 * tau2 - (temp2 - amb2) / tc2) * dt
+            calls += 1
+            return tau1, tau2
+
+        try:
+            q1, q2, qd1, qd2 = plant.advance(law, steps=n, dt_s=dt)
+            first.state.q_rad, first.state.qd_rad_per_s = q1, qd1
+            second.state.q_rad, second.state.qd_rad_per_s = q2, qd2
+        finally:  # on a plant error, keep what the completed sub-steps did to the firmware
+            if calls:
+                first.state.tau_nm, second.state.tau_nm = tau1, tau2
+            first.temperature_c, second.temperature_c = temp1, temp2
+            for _ in range(calls):  # summed as by _substep (same rounding of sim time)
+                self.sim_time_s += dt
 
     def _dispatch(self, frame: RawFrame, now_s: float) -> int:
         twin = self._by_id.get(frame.arbitration_id)

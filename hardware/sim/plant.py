@@ -1,8 +1,10 @@
 """Dynamics of the 2-DOF planar arm: the simulated plant (layer: hardware, simulator; pure numpy).
 
-The plant is what the motor-firmware twins drive: each control period they call
+The plant is what the motor-firmware twins drive: each physics sub-step they call
 ``plant.step(tau_nm, dt_s)`` with the two output-shaft torques and read ``plant.motor_state()``,
-the angles and velocities the motor encoders report (output side of the 10:1 gear). Conventions
+the angles and velocities the motor encoders report (output side of the 10:1 gear), or, on the
+hot path, hand a plain-float torque law to ``plant.advance(law, steps=n, dt_s=dt)``, which runs
+the same arithmetic for n sub-steps without arrays or snapshots. Conventions
 are those of :mod:`hardware.arm.geometry`: base frame X right / Y forward, the horizontal plane
 (no gravity), SI units, and generalised coordinates q = (theta1, theta2), the two **absolute**
 joint angles (theta1 of link 1 from +X, theta2 of link 2 from +Y, both counter-clockwise).
@@ -94,6 +96,13 @@ TorqueFn = Callable[[float, FloatArray, FloatArray], ArrayLike]
 """A torque law ``tau_nm = f(time_s, q_motor_rad, qd_motor_rad_per_s)``: shapes (2,), N·m.
 
 Evaluated once per integration sub-step (zero-order hold across the sub-step's stages)."""
+MotorTorqueLaw = Callable[[float, float, float, float], tuple[float, float]]
+"""The hot path's torque law ``(tau1_nm, tau2_nm) = f(q1_rad, q2_rad, qd1, qd2)``, qd in rad/s.
+
+Motor side (gear output, what the encoders see), plain floats in and out; see
+:meth:`ArmPlant.advance`."""
+MotorPair = tuple[float, float, float, float]
+"""Motor-side state as plain floats: (q1_rad, q2_rad, qd1_rad_per_s, qd2_rad_per_s)."""
 
 
 class PlantError(RuntimeError):
@@ -586,6 +595,158 @@ class ArmPlant:
             raise PlantError("the plant state diverged (sub-step too long for the stiffnesses?)")
         return self.state
 
+    # ------------------------------------------------------------------------- hot path
+    def advance(self, law: MotorTorqueLaw, *, steps: int, dt_s: float) -> MotorPair:
+        """Hot path: ``steps`` steps of ``dt_s``, each under the torque ``law`` gives at its start.
+
+        The same arithmetic, bit for bit, as ``steps`` calls of :meth:`step` with the constant
+        torque ``law(*motor state)``, without the per-call checks, arrays and
+        :class:`PlantState`: a rigid transmission with the RK4 integrator runs a dedicated
+        plain-float kernel; other parameters run the reference integrator per sub-step.
+
+        Args:
+            law: motor torques from the motor state, see :data:`MotorTorqueLaw`; called once
+                per step, before the step. Its output is not checked (a non-finite torque shows
+                as divergence).
+            steps: number of steps (≥ 0).
+            dt_s: duration of each step, s (> 0); split as by :meth:`step`.
+
+        Returns:
+            The motor state after the last step, see :data:`MotorPair`.
+
+        Raises:
+            PlantError: the state diverged; the plant is left at (or just before) that step.
+        """
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s must be positive and finite, got {dt_s}")
+        if steps < 0:
+            raise ValueError(f"steps must be non-negative, got {steps}")
+        m = max(1, math.ceil(dt_s / self._p.substep_s - 1e-9))
+        if self._rigid and self._p.integrator == "rk4":
+            self._advance_rigid_rk4(law, steps, dt_s / m, m)
+        else:
+            self._advance_reference(law, steps, dt_s / m, m)
+        x = self._x
+        return (x[0], x[1], x[2], x[3]) if self._rigid else (x[4], x[5], x[6], x[7])
+
+    def _advance_reference(self, law: MotorTorqueLaw, steps: int, h: float, m: int) -> None:
+        """:meth:`advance` through the reference :meth:`_advance` (any transmission)."""
+        motor = 0 if self._rigid else 4
+        for _ in range(steps):
+            x = self._x
+            tau = law(x[motor], x[motor + 1], x[motor + 2], x[motor + 3])
+            t0 = self._t
+            try:
+                for i in range(m):
+                    self._x = self._advance(self._x, tau, h)
+                    self._pin = self._pin_at(self._pin, h)
+                    self._t = t0 + (i + 1) * h
+            except ValueError as exc:  # math.sin of an infinite angle, mid-step
+                raise PlantError("the plant state diverged") from exc
+            if not all(math.isfinite(v) for v in self._x):
+                raise PlantError("the plant state diverged (sub-step too long?)")
+
+    def _advance_rigid_rk4(self, law: MotorTorqueLaw, steps: int, h: float, m: int) -> None:
+        """:meth:`advance` for a rigid transmission and RK4, in local floats.
+
+        Mirrors :meth:`_derivative` and :meth:`_advance` operation by operation (the same
+        rounding, hence the same trajectory); ``tests/hardware/test_sim_fast_path.py`` holds
+        it to that.
+        """
+        p, ic = self._p, self._c
+        jr = p.reflected_rotor_inertia_kg_m2
+        m11, m22 = ic.a1_kg_m2 + jr[0], ic.a2_kg_m2 + jr[1]
+        m11_m22 = m11 * m22
+        hs, hc = ic.hs_kg_m2, ic.hc_kg_m2
+        b1, b2 = p.viscous_nm_s_per_rad
+        lb1, lb2 = p.link_viscous_nm_s_per_rad
+        sin, cos = math.sin, math.cos
+        pin = self._pin
+        forced = pin is not None or self._f_ext != (0.0, 0.0) or max(p.coulomb_nm) > 0.0
+
+        def free(
+            q1: float, q2: float, v1: float, v2: float, u1: float, u2: float, _x: float, _y: float
+        ) -> tuple[float, float]:
+            # No endpoint force, no Coulomb term: J^T f = 0 and friction = -b v exactly.
+            d = q1 - q2
+            sd, cd = sin(d), cos(d)
+            hh = hs * sd + hc * cd
+            hp = hs * cd - hc * sd
+            r1 = (-lb1 * v1 + hp * v2 * v2) + (u1 - b1 * v1)
+            r2 = (-lb2 * v2 - hp * v1 * v1) + (u2 - b2 * v2)
+            det = m11_m22 - hh * hh
+            return (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
+
+        l1, l2 = p.geometry.l1_m, p.geometry.l2_m
+        fe1, fe2 = self._f_ext
+        k_pin, c_pin = p.pin_stiffness_n_per_m, p.pin_damping_n_s_per_m
+        pvx, pvy = (0.0, 0.0) if pin is None else (pin[2], pin[3])
+        c1, c2 = p.coulomb_nm
+        ws = p.coulomb_smoothing_rad_per_s
+        tanh = math.tanh
+
+        def general(
+            q1: float, q2: float, v1: float, v2: float, u1: float, u2: float, px: float, py: float
+        ) -> tuple[float, float]:
+            s1, co1, s2, co2 = sin(q1), cos(q1), sin(q2), cos(q2)
+            fx, fy = fe1, fe2
+            if pin is not None:
+                ex = l1 * co1 - l2 * s2
+                ey = l1 * s1 + l2 * co2
+                evx = -l1 * s1 * v1 - l2 * co2 * v2
+                evy = l1 * co1 * v1 - l2 * s2 * v2
+                fx = fe1 + (-k_pin * (ex - px) - c_pin * (evx - pvx))
+                fy = fe2 + (-k_pin * (ey - py) - c_pin * (evy - pvy))
+            r1 = l1 * (-s1 * fx + co1 * fy) - lb1 * v1
+            r2 = -l2 * (co2 * fx + s2 * fy) - lb2 * v2
+            d = q1 - q2
+            sd, cd = sin(d), cos(d)
+            hh = hs * sd + hc * cd
+            hp = hs * cd - hc * sd
+            r1 += hp * v2 * v2
+            r2 -= hp * v1 * v1
+            r1 += u1 + (-b1 * v1 - c1 * tanh(v1 / ws))
+            r2 += u2 + (-b2 * v2 - c2 * tanh(v2 / ws))
+            det = m11_m22 - hh * hh
+            return (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
+
+        rhs = general if forced else free
+        half, sixth = 0.5 * h, h / 6.0
+        q1, q2, v1, v2 = self._x
+        px, py = (0.0, 0.0) if pin is None else (pin[0], pin[1])
+        t = self._t
+        try:
+            for _ in range(steps):
+                u1, u2 = law(q1, q2, v1, v2)
+                t0 = t
+                try:
+                    for i in range(m):
+                        # k_i = (position rates, velocity rates) of RK4's four stages
+                        a1, a2 = rhs(q1, q2, v1, v2, u1, u2, px, py)
+                        mx, my = px + pvx * half, py + pvy * half
+                        w1, w2 = v1 + half * a1, v2 + half * a2
+                        b1_, b2_ = rhs(q1 + half * v1, q2 + half * v2, w1, w2, u1, u2, mx, my)
+                        y1, y2 = v1 + half * b1_, v2 + half * b2_
+                        g1, g2 = rhs(q1 + half * w1, q2 + half * w2, y1, y2, u1, u2, mx, my)
+                        px, py = px + pvx * h, py + pvy * h
+                        z1, z2 = v1 + h * g1, v2 + h * g2
+                        e1, e2 = rhs(q1 + h * y1, q2 + h * y2, z1, z2, u1, u2, px, py)
+                        q1 = q1 + sixth * (v1 + 2.0 * w1 + 2.0 * y1 + z1)
+                        q2 = q2 + sixth * (v2 + 2.0 * w2 + 2.0 * y2 + z2)
+                        v1 = v1 + sixth * (a1 + 2.0 * b1_ + 2.0 * g1 + e1)
+                        v2 = v2 + sixth * (a2 + 2.0 * b2_ + 2.0 * g2 + e2)
+                        t = t0 + (i + 1) * h
+                except ValueError as exc:  # math.sin of an infinite angle, mid-step
+                    raise PlantError("the plant state diverged") from exc
+                s = q1 + q2 + v1 + v2
+                if s - s != 0.0:  # inf or NaN somewhere
+                    raise PlantError("the plant state diverged (sub-step too long?)")
+        finally:
+            self._x = [q1, q2, v1, v2]
+            self._t = t
+            if pin is not None:
+                self._pin = (px, py, pvx, pvy)
+
     # ---------------------------------------------------------------------------- readout
     def motor_state(self) -> tuple[FloatArray, FloatArray]:
         """What the encoders see: (q_motor_rad, qd_motor_rad_per_s), shapes (2,), gear output."""
@@ -597,28 +758,43 @@ class ArmPlant:
     @property
     def state(self) -> PlantState:
         """The current state as a frozen snapshot."""
-        # Plain floats: the firmware twins take a snapshot every 0.1 ms sub-step.
         x = self._x
         g = self._p.geometry
         s1, c1, s2, c2 = math.sin(x[0]), math.cos(x[0]), math.sin(x[1]), math.cos(x[1])
-        p = (g.l1_m * c1 - g.l2_m * s2, g.l1_m * s1 + g.l2_m * c2)
-        v = (
-            -g.l1_m * s1 * x[2] - g.l2_m * c2 * x[3],
-            g.l1_m * c1 * x[2] - g.l2_m * s2 * x[3],
-        )
         f_pin = self._pin_force(x, self._pin)
         motor = x[0:4] if self._rigid else x[4:8]
+        # One read-only buffer, viewed per field: a snapshot costs one array, not eight.
+        buf = np.array(
+            (
+                *x[0:4],
+                *motor,
+                g.l1_m * c1 - g.l2_m * s2,
+                g.l1_m * s1 + g.l2_m * c2,
+                -g.l1_m * s1 * x[2] - g.l2_m * c2 * x[3],
+                g.l1_m * c1 * x[2] - g.l2_m * s2 * x[3],
+                self._f_ext[0] + f_pin[0],
+                self._f_ext[1] + f_pin[1],
+                *f_pin,
+            ),
+            dtype=np.float64,
+        )
+        buf.flags.writeable = False
         return PlantState(
             time_s=self._t,
-            q_rad=_frozen(x[0:2]),
-            qd_rad_per_s=_frozen(x[2:4]),
-            q_motor_rad=_frozen(motor[0:2]),
-            qd_motor_rad_per_s=_frozen(motor[2:4]),
-            p_m=_frozen(p),
-            v_m_per_s=_frozen(v),
-            f_endpoint_n=_frozen((self._f_ext[0] + f_pin[0], self._f_ext[1] + f_pin[1])),
-            f_constraint_n=_frozen(f_pin),
+            q_rad=buf[0:2],
+            qd_rad_per_s=buf[2:4],
+            q_motor_rad=buf[4:6],
+            qd_motor_rad_per_s=buf[6:8],
+            p_m=buf[8:10],
+            v_m_per_s=buf[10:12],
+            f_endpoint_n=buf[12:14],
+            f_constraint_n=buf[14:16],
         )
+
+    def endpoint_force_n(self) -> Pair:
+        """``state.f_endpoint_n`` without the snapshot: force on the arm, base frame, N."""
+        f_pin = self._pin_force(self._x, self._pin)
+        return (self._f_ext[0] + f_pin[0], self._f_ext[1] + f_pin[1])
 
     def kinetic_energy_j(self) -> float:
         """Kinetic energy of links, four-bar and rotors, J."""
