@@ -4,10 +4,11 @@ WORKDIR /app
 COPY pyproject.toml constraints.txt README.md ./
 COPY hardware hardware
 COPY backend backend
+COPY frontend frontend
 RUN pip install --no-cache-dir -c constraints.txt . && useradd -r -u 10001 rehab \
     && mkdir /data && chown rehab /data
 USER rehab
-ENV REHAB_HOST=0.0.0.0 REHAB_DATA_DIR=/data
+ENV REHAB_HOST=0.0.0.0 REHAB_DATA_DIR=/data REHAB_FRONTEND_DIR=/app/frontend
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --retries=5 \
   CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health')"

@@ -138,13 +138,14 @@ class LiveHub:
         self.ticks += 1
         st = self._robot.latest()
         ctl = self._sessions.control()
+        last = self._sessions.last_holder()
         cache: dict[uuid.UUID, str] = {}
         for c in list(self._clients):
             msg = cache.get(c.session_id)
             if msg is None:
                 holds = ctl is not None and ctl.session_id == c.session_id
                 msg = state_message(
-                    st if holds else None,
+                    st if holds or c.session_id == last else None,
                     session_id=c.session_id,
                     session_state=str(ctl.state) if holds and ctl else None,
                     seq=self.ticks,

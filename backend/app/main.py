@@ -9,8 +9,11 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 
 from backend.app.api.routes import (
@@ -78,4 +81,18 @@ def create_app(settings: Settings) -> FastAPI:
     for r in (health, auth, users, patients, prescriptions, sessions, robot, audit, stiffness):
         app.include_router(r.router, prefix="/api")
     app.include_router(live.router, prefix="/api")
+    mount_dashboard(app, settings.frontend_dir)
     return app
+
+
+def mount_dashboard(app: FastAPI, frontend_dir: Path) -> None:
+    """The therapist dashboard: ``/`` is its page, ``/app/...`` its files (no build step)."""
+    index = frontend_dir / "index.html"
+    if not index.is_file():
+        raise RuntimeError(f"the dashboard is missing: {index} (REHAB_FRONTEND_DIR)")
+
+    @app.get("/", include_in_schema=False)
+    def dashboard() -> FileResponse:
+        return FileResponse(index, headers={"Cache-Control": "no-cache"})
+
+    app.mount("/app", StaticFiles(directory=frontend_dir), name="dashboard")

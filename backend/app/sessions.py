@@ -121,6 +121,7 @@ class SessionManager:
         self._robot = robot
         self._ctl_lock = threading.RLock()
         self._control: _Control | None = None
+        self._last_holder: uuid.UUID | None = None
         self._recent: collections.deque[RobotEvent] = collections.deque(maxlen=500)
         self._recent_lock = threading.Lock()
         self._bb_lock = threading.Lock()
@@ -162,6 +163,11 @@ class SessionManager:
         return ControlView(
             c.session_id, c.state, c.holder_user, max(0.0, c.lease_expires_s - time.monotonic())
         )
+
+    def last_holder(self) -> uuid.UUID | None:
+        """The session that held the robot most recently, while no session holds it (its page
+        keeps seeing the arm's state, e.g. the safe state after its e-stop); else None."""
+        return None if self._control is not None else self._last_holder
 
     def flush_writes(self, timeout_s: float = 5.0) -> None:
         """Wait until every queued write is done (tests, exports)."""
@@ -240,12 +246,24 @@ class SessionManager:
         """
         c = self._control
         self._robot.estop(c.token if c else "", f"service: {actor}")
+        self._wait_until_disarmed(timeout_s=0.5)
         with self._ctl_lock:
             c = self._control
             if c is not None and (session_id is None or c.session_id == session_id):
                 self._abort_locked(c, f"e-stop by {actor}", actor=actor, actor_id=user_id)
                 return True
         return False
+
+    def _wait_until_disarmed(self, *, timeout_s: float) -> None:
+        """Give the control process a moment to report the safe state, so that its events still
+        belong to the session and the e-stop's answer reflects the arm's real state."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            st = self._robot.latest()
+            if st is None or not st.armed:
+                return
+            time.sleep(0.01)
+        _log.error("the arm did not report the safe state within %.1f s of an e-stop", timeout_s)
 
     # ------------------------------------------------------------------ robot actions
 
@@ -445,6 +463,7 @@ class SessionManager:
         with self._bb_lock:
             self._queue_chunk(c, c.chunker.flush())
         self._control = None
+        self._last_holder = c.session_id
 
     def _queue_chunk(self, c: _Control, rows: NDArray[np.void]) -> None:
         if len(rows) == 0:

@@ -67,6 +67,9 @@ class Settings(BaseSettings):
     data_dir: Path = Path("data")
     database_url: SecretStr | None = None
 
+    # The dashboard's files (frontend/ of this repository; no build step).
+    frontend_dir: Path = Path(__file__).resolve().parents[2] / "frontend"
+
     # Accounts.
     secret_key: SecretStr | None = None
     admin_username: str = Field(default="admin", min_length=3, max_length=64)

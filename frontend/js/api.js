@@ -44,7 +44,10 @@ export async function api(method, path, body, { form = false, allow401 = false }
     throw new ApiError(0, "The service cannot be reached. Check the connection.", null);
   }
   if (res.status === 401 && !allow401) {
+    // The log-in has expired: go to the login page. The page that asked is abandoned (this
+    // promise never settles), so it cannot draw over the login page afterwards.
     onUnauthorized();
+    return new Promise(() => {});
   }
   const text = await res.text();
   let data = null;

@@ -185,7 +185,7 @@ export async function renderSession(root, id, { canControl }) {
         <dt>loop</dt><dd>${fmt(r.loop_rate_hz, 0)} Hz</dd>`;
       const alarms = r.alarms || [];
       $("ss-alarms").innerHTML = alarms.map((a) => `<div class="alarm" role="alert"><span><strong>${esc(a.code)}</strong>: ${esc(a.message)}</span>
-        ${canControl && state.session.state === "calibrated" ? `<button type="button" data-ack>Acknowledge</button>` : `<span>Acknowledge after the session is recovered.</span>`}</div>`).join("");
+        ${canControl && state.session.state === "calibrated" ? `<button type="button" data-ack>Acknowledge</button>` : `<span>${state.session.state === "aborted" || state.session.state === "ended" ? "Latched: check the patient, then start a new session, calibrate it and acknowledge the alarm there." : "Acknowledge once the session is calibrated."}</span>`}</div>`).join("");
       $("ss-alarms").querySelectorAll("[data-ack]").forEach((b) => b.addEventListener("click", () => act("recover")));
     }
     const h = state.hist;

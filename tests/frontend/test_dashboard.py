@@ -1,0 +1,165 @@
+"""The therapist's whole path through the dashboard, in headless Chromium, against a real
+service on the simulated arm. Screenshots of every page go to artifacts/dashboard/."""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+from collections.abc import Iterator
+
+import pytest
+from playwright.sync_api import Page, expect, sync_playwright
+
+from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS, LiveService
+
+# The simulated arm answers within a cycle, but a loaded 2-core CI machine may take seconds.
+expect.set_options(timeout=30_000)
+
+
+@pytest.fixture
+def page(chromium_path: str) -> Iterator[Page]:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
+        context = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+        pg = context.new_page()
+        errors: list[str] = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.set_default_timeout(20_000)
+        try:
+            yield pg
+        finally:
+            pg.screenshot(path=str(ARTIFACTS / "last.png"), full_page=True)
+            browser.close()
+        assert errors == [], errors
+
+
+def shot(page: Page, name: str) -> None:
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def _number(text: str, pattern: str) -> float:
+    m = re.search(pattern, text)
+    assert m, (pattern, text)
+    return float(m.group(1))
+
+
+def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> None:
+    user, password = live_service.therapist
+    page.goto(live_service.base_url + "/")
+    expect(page.locator("#login-user")).to_be_visible()
+    shot(page, "01-login")
+
+    # a wrong password is refused with the service's own words
+    page.fill("#login-user", user)
+    page.fill("#login-pass", "not-the-password")
+    page.click("#login-go")
+    expect(page.locator("#login-msg")).to_have_text("wrong user name or password")
+
+    page.fill("#login-pass", password)
+    page.click("#login-go")
+    expect(page.locator("h1")).to_have_text("Patients")
+
+    # create a patient
+    page.click("#pt-new")
+    page.select_option("#new-side", "left")
+    page.fill("#new-notes", "week 3, right-handed")
+    page.fill("#new-kmax", "2500")
+    shot(page, "02-patients-new")
+    page.click("#pt-save")
+    expect(page.locator("h1")).to_contain_text("Patient P-")
+    code = page.locator("h1").inner_text().removeprefix("Patient ")
+
+    # an infeasible prescription says why, with the limit and the bound
+    page.fill("#ed-kx", "9000")
+    violation = page.locator(".violations li[data-limit='endpoint_stiffness']")
+    expect(violation).to_contain_text("exceeds the cap")
+    expect(violation).to_contain_text("bound 5000.000 N/m")
+    expect(page.locator("#ed-activate")).to_be_disabled()
+    shot(page, "03-prescription-infeasible")
+
+    # a feasible one is activated
+    page.fill("#ed-kx", "1500")
+    page.fill("#ed-ky", "1500")
+    page.select_option("#ed-method", "hybrid")
+    expect(page.locator("#ed-feas")).to_have_class(re.compile("feasible"))
+    expect(page.locator("#ed-kt1")).to_have_text("113.4 N·m/rad")
+    expect(page.locator("#ed-activate")).to_be_enabled()
+    page.click("#ed-activate")
+    expect(page.locator("#ed-save-msg")).to_have_text("Saved and activated.")
+    expect(page.locator("#rx-rows")).to_contain_text("active")
+    shot(page, "04-patient")
+
+    # a session: calibrate, arm, run
+    page.click("#rx-start")
+    expect(page.locator("#ss-estop")).to_be_visible()
+    for action, state in (("calibrate", "calibrated"), ("arm", "armed"), ("start", "running")):
+        page.click(f"[data-action={action}]")
+        expect(page.locator("#ss-state")).to_have_text(state)
+    expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "stiffness_hybrid", timeout=30_000)
+    expect(page.locator("#ss-lease")).to_contain_text("holds control")
+
+    # live values change while the simulated patient hand pushes along +Y with 15 N
+    expect(page.locator("#ss-p")).to_be_visible()
+    y_before = _number(page.locator("#ss-p").inner_text(), r"y (-?[\d.]+) mm")
+    page.fill("#ss-push", "15")
+    page.click("#ss-push-go")
+    expect(page.locator("#ss-f")).to_contain_text("-15.", timeout=30_000)
+    page.wait_for_timeout(1000)
+    y_after = _number(page.locator("#ss-p").inner_text(), r"y (-?[\d.]+) mm")
+    # 15 N on 1500 N/m: 10 mm
+    assert y_after - y_before == pytest.approx(10.0, abs=2.0)
+    shot(page, "05-session-running")
+
+    # e-stop from the keyboard: the arm is in the safe state and the page says so
+    page.keyboard.press("Escape")
+    expect(page.locator("#ss-state")).to_have_text("aborted")
+    expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "safe", timeout=30_000)
+    expect(page.locator("#ss-mode")).to_contain_text("Safe state")
+    expect(page.locator("#ss-armed")).to_contain_text("not armed")
+    expect(page.locator("#ss-actions")).to_contain_text("e-stop")
+    shot(page, "06-session-estopped")
+
+    # the session is in the history, with a downloadable CSV
+    page.click("text=History")
+    expect(page.locator("h1")).to_have_text(f"History of {code}")
+    row = page.locator("#hs-rows tr").first
+    expect(row).to_contain_text("aborted")
+    with page.expect_download() as dl:
+        row.locator("a[data-csv]").click()
+    text = open(dl.value.path(), encoding="utf-8").read()  # noqa: SIM115
+    rows = list(csv.DictReader(io.StringIO(text)))
+    assert len(rows) > 100
+    assert "force_n_2" in rows[0]
+    assert min(float(r["force_n_2"]) for r in rows) < -10.0  # the push is in the recording
+    row.locator("[data-plot]").click()
+    expect(page.locator("#hs-plot-msg")).to_contain_text("samples recorded")
+    shot(page, "07-history")
+
+    # the workspace maps
+    page.click("nav >> text=Maps")
+    expect(page.locator("#mp-msg")).to_contain_text("Drawn:")
+    shot(page, "08-maps")
+
+    # log out: back to the login page, and nothing sensitive left in storage
+    page.click("#logout")
+    expect(page.locator("#login-user")).to_be_visible()
+    assert page.evaluate("localStorage.length + sessionStorage.length") == 0
+    page.goto(live_service.base_url + "/#/patients")
+    expect(page.locator("#login-user")).to_be_visible()
+
+
+def test_expired_session_returns_to_login(page: Page, live_service: LiveService) -> None:
+    user, password = live_service.therapist
+    page.goto(live_service.base_url + "/")
+    page.fill("#login-user", user)
+    page.fill("#login-pass", password)
+    page.click("#login-go")
+    expect(page.locator("h1")).to_have_text("Patients")
+    page.context.clear_cookies()  # as if the token expired
+    page.click("nav >> text=Patients")
+    page.evaluate("location.hash = '#/patients/00000000-0000-0000-0000-000000000000'")
+    expect(page.locator("#login-user")).to_be_visible()
+    expect(page.locator(".login")).to_contain_text("Your session has ended")
+    shot(page, "09-expired")
