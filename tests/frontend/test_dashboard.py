@@ -22,7 +22,9 @@ def page(chromium_path: str) -> Iterator[Page]:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
-        context = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+        context = browser.new_context(
+            viewport={"width": 1280, "height": 900}, accept_downloads=True
+        )
         pg = context.new_page()
         errors: list[str] = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
@@ -97,7 +99,7 @@ def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> 
     for action, state in (("calibrate", "calibrated"), ("arm", "armed"), ("start", "running")):
         page.click(f"[data-action={action}]")
         expect(page.locator("#ss-state")).to_have_text(state)
-    expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "stiffness_hybrid", timeout=30_000)
+    expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "stiffness_hybrid")
     expect(page.locator("#ss-lease")).to_contain_text("holds control")
 
     # live values change while the simulated patient hand pushes along +Y with 15 N
