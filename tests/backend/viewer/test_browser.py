@@ -5,6 +5,7 @@ show the arm and both stiffness ellipses in their distinct colours. The screensh
 from __future__ import annotations
 
 import asyncio
+import os
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,11 @@ PANEL_PX = 420  # the control panel floats on the right; the scene is judged lef
 
 pytestmark = [
     pytest.mark.timeout(120),
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium (apt chromium)"),
+    # Skipped on a developer machine without Chromium; in CI (.ci/run installs it) never.
+    pytest.mark.skipif(
+        not CHROMIUM.exists() and os.environ.get("CI") != "true",
+        reason="needs /usr/bin/chromium (apt-get install -y chromium)",
+    ),
 ]
 
 
