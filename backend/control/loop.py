@@ -20,8 +20,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import multiprocessing
 import queue
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -458,6 +460,28 @@ def run_control(
         channels.ready.set()
 
 
+def stop_when_parent_dies(stop: StopFlag) -> threading.Thread | None:
+    """Set ``stop`` when the process that spawned this one ends (even by kill -9).
+
+    The heartbeat watchdog already puts the arm in the safe state when the service goes
+    quiet; this also ends the control process, so that it does not keep the CAN bus while a
+    restarted service starts another one. Returns the watching thread (None: no parent).
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return None
+
+    def watch() -> None:
+        parent.join()  # returns when the parent's sentinel closes, i.e. when it has ended
+        if not stop.is_set():
+            _log.error("the service process ended: stopping the control loop (safe state)")
+            stop.set()
+
+    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    thread.start()
+    return thread
+
+
 def process_main(config: ControlConfig, channels: Channels) -> None:
     """Entry point of the spawned control process."""
     logging.basicConfig(
@@ -465,4 +489,5 @@ def process_main(config: ControlConfig, channels: Channels) -> None:
     )
     for q in (channels.snapshots, channels.events, channels.blackbox):
         q.cancel_join_thread()  # never hang at exit on a consumer that stopped reading
+    stop_when_parent_dies(channels.stop)
     run_control(config, channels)
