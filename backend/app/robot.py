@@ -400,8 +400,19 @@ def _control_config(settings: Settings) -> Any:
                 max_consecutive_overruns=10**9,
                 overrun_share_max=1.0,
             )
+        # The control process checks the same actuator limits the mapper checked the
+        # prescription against (on the real arm they come from the commissioning file).
+        motor = settings.motor_limits()[0]
+        limits = SafetyLimits(
+            tau_max_nm=(motor.torque_limit_nm, motor.torque_limit_nm),
+            kp_max_nm_per_rad=(motor.kp_max_nm_per_rad, motor.kp_max_nm_per_rad),
+            kd_max_nms_per_rad=(motor.kd_max_nms_per_rad, motor.kd_max_nms_per_rad),
+            q_min_rad=geometry.q_min_rad,
+            q_max_rad=geometry.q_max_rad,
+            force_max_n=settings.clinic_force_max_n,
+        )
         return ControlConfig(
-            arm=SimArmConfig(), geometry=geometry, supervisor=supervisor, loop=loop
+            arm=SimArmConfig(), geometry=geometry, limits=limits, supervisor=supervisor, loop=loop
         )
     assert settings.commissioning_file is not None  # the settings refuse robot=can without it
     data = _read_commissioning(settings.commissioning_file)
