@@ -423,6 +423,11 @@ def _control_config(settings: Settings) -> Any:
         channel=settings.can_channel,
         calibration=ArmCalibration(joints=(joints[0], joints[1])),
     )
+    # Homing: calibration is confirmed only at the reference pose (hardware/pi/README.md).
+    reference = data.get("homing_reference_rad", [0.0, 0.0])
+    supervisor = dataclasses.replace(
+        supervisor, calibration_reference_rad=(float(reference[0]), float(reference[1]))
+    )
     return ControlConfig(
         arm=arm, geometry=geometry, limits=limits, supervisor=supervisor, loop=loop
     )

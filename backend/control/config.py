@@ -236,6 +236,13 @@ class SupervisorConfig:
         command_max_age_s: a command older than this when it reaches the loop is discarded.
         auto_confirm_calibration: confirm calibration at start-up (simulator only; CanArm
             refuses it).
+        calibration_reference_rad: the homing reference pose (the real arm: the zero pose). After
+            power-up each motor's angle is known only modulo one motor turn through the gearbox
+            (36 deg at 10:1): calibration is confirmed only while every joint reads within
+            ``calibration_tolerance_rad`` of its reference, else it is refused with the
+            reading, so a joint off by a whole turn can never be confirmed. None: no check.
+        calibration_tolerance_rad: allowed distance from the reference per joint, rad (default
+            13.5 deg: three quarters of half a motor turn at 10:1).
     """
 
     safe_state: SafeStateKind = SafeStateKind.LIMP
@@ -247,6 +254,8 @@ class SupervisorConfig:
     max_cycle_gap_s: float = 0.030
     command_max_age_s: float = 1.0
     auto_confirm_calibration: bool = False
+    calibration_reference_rad: Pair | None = None
+    calibration_tolerance_rad: float = 0.75 * math.pi / 10.0
 
     def __post_init__(self) -> None:
         _finite("damped_kd_nms_per_rad", *self.damped_kd_nms_per_rad)

@@ -447,8 +447,11 @@ class Supervisor:
         elif isinstance(cmd, Recover):
             self._recover(now_s)
         elif isinstance(cmd, ConfirmCalibration):
+            off_reference = self._off_calibration_reference(state)
             if self.armed:
                 self._reject(cmd, "calibration can only be confirmed while disarmed", now_s)
+            elif off_reference is not None:
+                self._reject(cmd, off_reference, now_s)
             else:
                 self.calibrated = True
                 self._emit(EventKind.CALIBRATION_CONFIRMED, "calibration confirmed", now_s)
@@ -456,6 +459,22 @@ class Supervisor:
             self._set_limits(cmd, now_s)
         else:
             self._reject(cmd, "not a supervisor command", now_s)
+
+    def _off_calibration_reference(self, state: ArmState) -> str | None:
+        """Why the arm is not at its homing reference (None: it is, or there is no check)."""
+        ref = self._sup.calibration_reference_rad
+        if ref is None:
+            return None
+        tol = self._sup.calibration_tolerance_rad
+        for i in (0, 1):
+            q = float(state.q_rad[i])
+            if not (math.isfinite(q) and abs(q - ref[i]) <= tol):
+                return (
+                    f"calibration refused: joint {i + 1} reads {math.degrees(q):.1f} deg, more "
+                    f"than {math.degrees(tol):.1f} deg from its reference "
+                    f"{math.degrees(ref[i]):.1f} deg; bring the arm to the reference pose"
+                )
+        return None
 
     def _heartbeat(self, cmd: Heartbeat, now_s: float) -> None:
         if not cmd.session_token:

@@ -47,6 +47,7 @@ def test_example_commissioning_file_builds_the_real_arm_config(tmp_path: Path) -
     data = json.loads((PI / "commissioning.example.json").read_text())
     assert config.limits.tau_max_nm == tuple(data["limits"]["tau_max_nm"])
     assert config.limits.q_max_rad[0] == pytest.approx(math.pi / 2)
+    assert config.supervisor.calibration_reference_rad == (0.0, 0.0)
 
 
 def test_real_bus_refuses_to_start_without_commissioning(tmp_path: Path) -> None:
