@@ -9,7 +9,9 @@ firmware (DLC 6 or 8, reply arbitration ID 0 or the motor ID). It is pure: no bu
 
 :class:`FirmwareTwinGroup` owns the twins of one bus, one connection to the virtual bus (through
 :class:`hardware.can_driver.FramePort`, so no python-can here) and a pluggable :class:`Plant`,
-sub-stepped at ``physics_dt_s`` (10 kHz by default). Drive it either explicitly
+sub-stepped at ``physics_dt_s`` (10 kHz by default); with two twins and a :class:`PairLawPlant`
+(``ArmPlant``) the sub-steps of one advance run in the plant's plain-float hot path, with the
+same arithmetic as the per-sub-step reference path. Drive it either explicitly
 (:meth:`~FirmwareTwinGroup.poll` and :meth:`~FirmwareTwinGroup.advance`, deterministic) or in
 real time in its own thread (:meth:`~FirmwareTwinGroup.start` / :meth:`~FirmwareTwinGroup.stop`).
 
@@ -546,7 +548,9 @@ class FirmwareTwinGroup:
 
         Commands, offsets and modes cannot change during an advance (the lock is held), so each
         twin's law is read once; the closure repeats :meth:`FirmwareTwin.commanded_torque` and
-        :meth:`FirmwareTwin.advance_thermal` operation by operation (the same rounding).
+        :meth:`FirmwareTwin.advance_thermal` operation by operation (the same rounding). The law
+        reads the shaft state from the plant, which the twins' copies equal unless the plant
+        was moved alone.
         """
         dt = self._dt_s
         first, second = self._twins
