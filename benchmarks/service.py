@@ -1,0 +1,589 @@
+"""Load benchmark of the therapist service on loopback (bounded; starts and stops its own
+service: ``python -m backend`` with the simulated arm in a temporary data folder).
+
+With one simulated session running the whole time it measures phases of ``--seconds``:
+
+* **idle**: the session alone (its heartbeats and recording), no viewers, no REST load;
+* **load**: ``--clients`` live WebSocket viewers (50 Hz stream) and, at the same time,
+  ``--clients`` concurrent REST clients (one bounded asyncio httpx pool) sending a fixed
+  number of requests per endpoint, stopped at the end of the phase;
+* with ``--breakdown``, between them: the viewers alone (**ws**), the REST clients alone
+  (**rest**).
+
+It prints: REST p50/p99 latency per endpoint; per-client WebSocket delivered rate (min /
+median; messages the server stamped inside the window), latency from ``t_server_s`` to
+receipt (p50/p95) and sequence gaps; the CPU share
+of the service and control processes (``/proc/<pid>/stat``, 1.0 = one core); the recording
+samples persisted per second (``recording_samples`` of the session over each phase) and a
+micro-benchmark of the recording path (``encode_chunk`` + one committed insert per 1 kHz
+second into the service's SQLite file, after the service stopped: one writer at a time);
+and the control loop's missed-deadline share in each phase, from the session's black-box
+CSV (a cycle missed its deadline when ``period_error_s`` exceeds one period).
+
+The clients run in this process (one asyncio loop) on the same machine as the service: on a
+loaded machine their CPU competes with the service's, so the figures are upper bounds.
+
+Run: ``.venv/bin/python benchmarks/service.py [--seconds 10] [--clients 20] [--breakdown]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import websockets
+from numpy.typing import NDArray
+from sqlalchemy import select
+
+from backend.app.db import Database
+from backend.app.db.models import RecordingChunk
+from backend.app.recording import CODEC_ID, decode_chunk, encode_chunk
+
+ROOT = Path(__file__).resolve().parents[1]
+ADMIN_PASSWORD = "benchmark-admin-password"
+THERAPIST, PASSWORD = "bench.therapist", "benchmark-therapist-password"
+PRESCRIPTION = {
+    "q_rad": [0.5236, 0.5236],
+    "kx_n_per_m": 800.0,
+    "ky_n_per_m": 800.0,
+    "displacement_m": [0.0, 0.02],
+    "method": "hybrid",
+    "activate": True,
+}
+MAP_REQUEST = {k: v for k, v in PRESCRIPTION.items() if k != "activate"}
+NEED_HZ = 1000.0
+"""The recording rate the service must sustain (1 kHz control loop)."""
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+WS_GRACE_S = 2.0
+"""After a window, how long a message produced in it may still arrive and count."""
+
+
+# ---------------------------------------------------------------------------- the service
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def running_service(data_dir: Path, *, rate_hz: float) -> Iterator[tuple[str, int]]:
+    """``python -m backend`` on a free port: yields (base URL, pid); stopped on exit."""
+    port = _free_port()
+    env = {
+        **os.environ,
+        "REHAB_PORT": str(port),
+        "REHAB_DATA_DIR": str(data_dir),
+        "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
+        "REHAB_CONTROL_RATE_HZ": f"{rate_hz:g}",
+        "REHAB_SIM_TOLERATE_STALLS": "true",  # measure the misses, do not abort on them
+        "REHAB_ARGON2_MEMORY_KIB": "8192",
+        "REHAB_ARGON2_TIME_COST": "1",
+    }
+    log = data_dir / "service.log"
+    with open(log, "wb") as log_f:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "backend"], env=env, cwd=ROOT, stdout=log_f, stderr=log_f
+        )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            with contextlib.suppress(httpx.TransportError):
+                if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
+                    break
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the service did not start:\n{log.read_text()[-3000:]}")
+            time.sleep(0.2)
+        yield url, proc.pid
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (``/proc/<pid>/stat`` utime + stime)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def children(pid: int) -> list[int]:
+    """The direct children of ``pid`` (the control process is one)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, IndexError):
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(stat.parent.name))
+    return out
+
+
+def control_pid(service_pid: int) -> int:
+    """The control process: the child that has used the most CPU (it spins on deadlines)."""
+    kids = children(service_pid)
+    if not kids:
+        raise RuntimeError("the service has no control process")
+    return max(kids, key=cpu_s)
+
+
+# ---------------------------------------------------------------------------- measurements
+
+
+@dataclass
+class WsResult:
+    """What one live client received in a phase."""
+
+    messages: int = 0
+    latencies_s: list[float] = field(default_factory=list)
+    seq_gaps: int = 0
+    loop_rates_hz: list[float] = field(default_factory=list)
+
+
+@dataclass
+class Phase:
+    """What one phase measured (monotonic window, CPU seconds, recorded samples, clients)."""
+
+    name: str
+    with_ws: bool
+    with_rest: bool
+    t0_s: float = 0.0
+    t1_s: float = 0.0
+    cpu0: dict[str, float] = field(default_factory=dict)
+    cpu1: dict[str, float] = field(default_factory=dict)
+    samples0: int = 0
+    samples1: int = 0
+    rest: dict[str, list[float]] = field(default_factory=dict)
+    rest_errors: int = 0
+    ws: list[WsResult] = field(default_factory=list)
+    client_loop_lag_s: list[float] = field(default_factory=list)
+
+    @property
+    def wall_s(self) -> float:
+        return self.t1_s - self.t0_s
+
+    def cpu_share(self, who: str) -> float:
+        return (self.cpu1[who] - self.cpu0[who]) / self.wall_s
+
+    @property
+    def persisted_hz(self) -> float:
+        return (self.samples1 - self.samples0) / self.wall_s
+
+
+class Bench:
+    """One benchmark run against a started service."""
+
+    def __init__(
+        self, url: str, service_pid: int, *, clients: int, seconds: float, requests: int
+    ) -> None:
+        self.url = url
+        self.api = url + "/api"
+        self.ws_base = "ws://" + url.removeprefix("http://") + "/api"
+        self.requests = requests
+        self.lost: str | None = None
+        self.t_start_s = time.monotonic()
+        self.pids = {"service": service_pid, "control": control_pid(service_pid)}
+        self.clients = clients
+        self.seconds = seconds
+        self.headers: dict[str, str] = {}
+        self.sid = ""
+        self.pid = ""
+
+    def _cpu(self) -> dict[str, float]:
+        t = os.times()
+        return {
+            **{who: cpu_s(pid) for who, pid in self.pids.items()},
+            "bench": t.user + t.system,
+        }
+
+    async def setup(self, c: httpx.AsyncClient) -> None:
+        """A therapist, 20 patients, a prescription, and a running session."""
+        r = await c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
+        admin = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
+        user = {"username": THERAPIST, "password": PASSWORD, "role": "therapist"}
+        (await c.post("/users", json=user, headers=admin)).raise_for_status()
+        r = await c.post("/auth/token", data={"username": THERAPIST, "password": PASSWORD})
+        self.headers = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
+        h = self.headers
+        for _ in range(20):
+            r = await c.post("/patients", json={"affected_side": "left"}, headers=h)
+            self.pid = r.raise_for_status().json()["id"]
+        r = await c.post(f"/patients/{self.pid}/prescriptions", json=PRESCRIPTION, headers=h)
+        rx = r.raise_for_status().json()
+        r = await c.post(
+            f"/patients/{self.pid}/sessions", json={"prescription_id": rx["id"]}, headers=h
+        )
+        self.sid = r.raise_for_status().json()["id"]
+        for action in ("calibrate", "recover", "arm", "start"):
+            r = await c.post(f"/sessions/{self.sid}/{action}", headers=h)
+            if r.status_code != 200:
+                raise RuntimeError(f"{action}: {r.status_code} {r.text}")
+        self.t_start_s = time.monotonic()
+
+    async def samples(self, c: httpx.AsyncClient) -> int:
+        r = await c.get(f"/sessions/{self.sid}", headers=self.headers)
+        return int(r.raise_for_status().json()["recording_samples"])
+
+    async def heartbeats(self, c: httpx.AsyncClient, stop: asyncio.Event) -> None:
+        """Renew the lease every 0.5 s; a refusal ends the session's part of the run."""
+        while not stop.is_set():
+            r = await c.post(f"/sessions/{self.sid}/heartbeat", headers=self.headers)
+            if r.is_error:
+                s = (await c.get(f"/sessions/{self.sid}", headers=self.headers)).json()
+                self.lost = (
+                    f"at +{time.monotonic() - self.t_start_s:.1f} s the heartbeat got "
+                    f"{r.status_code}: session {s['state']}: {s['abort_reason']}"
+                )
+                return
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 0.5)
+
+    async def phase(self, c: httpx.AsyncClient, ph: Phase) -> Phase:
+        """Run one phase of ``seconds`` with the live viewers and/or the REST clients."""
+        ws: list[websockets.ClientConnection] = []
+        win = Window()
+        done = asyncio.Event()
+        readers = []
+        if ph.with_ws:  # connect and read first: the connection time is not in the window
+            for _ in range(self.clients):
+                w = await websockets.connect(
+                    f"{self.ws_base}/sessions/{self.sid}/live",
+                    additional_headers=self.headers,
+                    origin=websockets.Origin(self.url),
+                    open_timeout=20,
+                )
+                ws.append(w)
+                readers.append(asyncio.create_task(_read_ws(w, win, done)))
+            await asyncio.sleep(1.0)
+        ph.samples0, ph.cpu0 = await self.samples(c), self._cpu()
+        ph.t0_s, win.t0_wall_s = time.monotonic(), time.time()
+        t_end = ph.t0_s + self.seconds
+        lag = asyncio.create_task(_loop_lag(t_end))
+        if ph.with_rest:
+            await self.rest_load(ph, t_end)
+        await asyncio.sleep(max(0.0, t_end - time.monotonic()))
+        ph.t1_s, win.t1_wall_s, ph.cpu1 = time.monotonic(), time.time(), self._cpu()
+        ph.client_loop_lag_s = await lag
+        ph.samples1 = await self.samples(c)
+        await asyncio.sleep(WS_GRACE_S if ws else 0.0)  # late messages of the window arrive
+        done.set()
+        ph.ws = list(await asyncio.gather(*readers))
+        for w in ws:
+            await w.close()
+        return ph
+
+    async def rest_load(self, ph: Phase, t_end_s: float) -> None:
+        """``--requests`` per endpoint from ``clients`` concurrent workers, until ``t_end_s``."""
+        endpoints: list[tuple[str, str, dict[str, Any] | None]] = [
+            ("GET", "/patients", None),
+            ("GET", f"/patients/{self.pid}/prescriptions", None),
+            ("POST", "/stiffness/map", MAP_REQUEST),
+            ("GET", f"/sessions/{self.sid}", None),
+        ]
+        jobs: asyncio.Queue[tuple[str, str, dict[str, Any] | None]] = asyncio.Queue()
+        for _ in range(self.requests):
+            for e in endpoints:
+                jobs.put_nowait(e)
+        out: dict[str, list[float]] = {f"{m} {p}": [] for m, p, _ in endpoints}
+        ph.rest = out
+        limits = httpx.Limits(max_connections=self.clients, max_keepalive_connections=self.clients)
+        async with httpx.AsyncClient(
+            base_url=self.api, headers=self.headers, limits=limits, timeout=30
+        ) as c:
+
+            async def worker() -> None:
+                while time.monotonic() < t_end_s:
+                    try:
+                        method, path, body = jobs.get_nowait()
+                    except asyncio.QueueEmpty:
+                        return
+                    t0 = time.perf_counter()
+                    r = await c.request(method, path, json=body)
+                    out[f"{method} {path}"].append(time.perf_counter() - t0)
+                    ph.rest_errors += int(r.is_error)
+
+            await asyncio.gather(*(worker() for _ in range(self.clients)))
+
+
+@dataclass
+class Window:
+    """A phase's window in wall-clock time (the clock of ``t_server_s``)."""
+
+    t0_wall_s: float = math.inf
+    t1_wall_s: float = math.inf
+
+
+async def _read_ws(ws: websockets.ClientConnection, win: Window, done: asyncio.Event) -> WsResult:
+    """Read from the connection on (never let it back up); keep the messages the server
+    produced inside the window and received before ``done``."""
+    res = WsResult()
+    last_seq: int | None = None
+    while not done.is_set():
+        try:
+            raw = await asyncio.wait_for(ws.recv(), 0.2)  # recv() is cancellation-safe
+        except TimeoutError:
+            continue
+        t = time.time()
+        m = json.loads(raw)
+        t_server_s = float(m["t_server_s"])
+        if not win.t0_wall_s <= t_server_s < win.t1_wall_s:
+            continue
+        res.messages += 1
+        res.latencies_s.append(t - t_server_s)
+        seq = int(m["seq"])
+        if last_seq is not None and seq != last_seq + 1:
+            res.seq_gaps += 1
+        last_seq = seq
+        if m.get("robot"):
+            res.loop_rates_hz.append(float(m["robot"]["loop_rate_hz"]))
+    return res
+
+
+async def _loop_lag(t_end_s: float, period_s: float = 0.01) -> list[float]:
+    """How late this process's own event loop wakes up (the clients' share of the latency)."""
+    out = []
+    while time.monotonic() < t_end_s:
+        t0 = time.monotonic()
+        await asyncio.sleep(period_s)
+        out.append(time.monotonic() - t0 - period_s)
+    return out
+
+
+def loop_misses(
+    t_s: NDArray[np.float64], err_s: NDArray[np.float64], ph: Phase, period_s: float
+) -> str:
+    """Missed-deadline figures of the black-box rows inside a phase's window."""
+    inside = (t_s >= ph.t0_s) & (t_s < ph.t1_s)
+    n = int(inside.sum())
+    if n == 0:
+        return "no black-box rows in the window"
+    e = err_s[inside]
+    missed = int((e > period_s).sum())
+    return (
+        f"{100 * missed / n:5.2f} % of {n} cycles late by > 1 period; "
+        f"{n / ph.wall_s:6.1f} cycles/s of {1 / period_s:.0f}; "
+        f"period error p50 {1e3 * np.percentile(e, 50):.3f} ms, "
+        f"p99 {1e3 * np.percentile(e, 99):.2f} ms, max {1e3 * e.max():.1f} ms"
+    )
+
+
+def recording_microbench(db_url: str, session_id: str, *, seconds: int) -> str:
+    """``encode_chunk`` + one committed insert per second of 1 kHz rows (real rows reused)."""
+    db = Database(db_url)
+    sid = uuid.UUID(session_id)
+    with db.reader() as s:
+        stored = s.scalars(select(RecordingChunk).where(RecordingChunk.session_id == sid)).all()
+        rows = np.concatenate([decode_chunk(ch.data, ch.n_samples, ch.codec) for ch in stored])
+    n = int(NEED_HZ)
+    chunk_rows = np.resize(rows, max(n, len(rows)))[:n]
+    enc_s: list[float] = []
+    ins_s: list[float] = []
+    size = 0
+    for k in range(seconds):
+        t0 = time.perf_counter()
+        data = encode_chunk(chunk_rows)
+        t1 = time.perf_counter()
+        with db.writer() as s:
+            s.add(
+                RecordingChunk(
+                    session_id=sid,
+                    seq=1_000_000 + k,
+                    n_samples=n,
+                    first_cycle=0,
+                    t0_monotonic_s=0.0,
+                    codec=CODEC_ID,
+                    data=data,
+                )
+            )
+        t2 = time.perf_counter()
+        enc_s.append(t1 - t0)
+        ins_s.append(t2 - t1)
+        size += len(data)
+    db.dispose()
+    per_s = statistics.median(enc_s) + statistics.median(ins_s)
+    return (
+        f"{seconds} chunks of {n} rows: encode p50 {1e3 * statistics.median(enc_s):.2f} ms, "
+        f"insert+commit p50 {1e3 * statistics.median(ins_s):.2f} ms "
+        f"(max {1e3 * max(ins_s):.1f} ms), {size / seconds / 1e3:.1f} kB/chunk → "
+        f"{n / per_s:,.0f} samples/s on one writer = {n / per_s / NEED_HZ:.0f}× the 1 kHz need"
+    )
+
+
+# ---------------------------------------------------------------------------- report
+
+
+def _pct_ms(xs: list[float], q: float) -> float:
+    return 1e3 * float(np.percentile(np.array(xs), q)) if xs else float("nan")
+
+
+def _read_csv(text: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader)
+    it, ie = header.index("t_monotonic_s"), header.index("period_error_s")
+    cols = [(float(r[it]), float(r[ie])) for r in reader]
+    a = np.array(cols, dtype=np.float64).reshape(-1, 2)
+    return a[:, 0], a[:, 1]
+
+
+async def run(args: argparse.Namespace, data_dir: Path) -> None:
+    phases = [Phase("idle", with_ws=False, with_rest=False)]
+    if args.breakdown:
+        phases += [Phase("ws", with_ws=True, with_rest=False)]
+        phases += [Phase("rest", with_ws=False, with_rest=True)]
+    phases += [Phase("load", with_ws=True, with_rest=True)]
+    with running_service(data_dir, rate_hz=args.rate_hz) as (url, pid):
+        await asyncio.sleep(1.0)  # the control process is up: find it after start-up settled
+        bench = Bench(url, pid, clients=args.clients, seconds=args.seconds, requests=args.requests)
+        async with httpx.AsyncClient(base_url=bench.api, timeout=30) as c:
+            await bench.setup(c)
+            stop = asyncio.Event()
+            hb = asyncio.create_task(bench.heartbeats(c, stop))
+            await asyncio.sleep(1.0)  # the prescription ramps in
+            for ph in phases:
+                await bench.phase(c, ph)
+            stop.set()
+            await hb
+            r = await c.post(f"/sessions/{bench.sid}/end", headers=bench.headers)
+            if r.is_error and bench.lost is None:
+                r.raise_for_status()
+            await asyncio.sleep(1.0)  # the last chunk reaches the database
+            r = await c.get(f"/sessions/{bench.sid}/recording.csv", headers=bench.headers)
+            t_s, err_s = _read_csv(r.raise_for_status().text)
+    micro = recording_microbench(
+        f"sqlite:///{data_dir / 'rehab.sqlite3'}", bench.sid, seconds=args.micro_chunks
+    )
+    report(args, bench, phases, t_s, err_s, micro)
+
+
+def report(
+    args: argparse.Namespace,
+    bench: Bench,
+    phases: list[Phase],
+    t_s: NDArray[np.float64],
+    err_s: NDArray[np.float64],
+    micro: str,
+) -> None:
+    period_s = 1.0 / args.rate_hz
+    if bench.lost:
+        print(f"\nTHE SESSION WAS LOST {bench.lost} (the figures after that are partial)")
+    for ph in (p for p in phases if p.with_rest):
+        _report_rest(args, bench, ph)
+    for ph in (p for p in phases if p.with_ws):
+        _report_ws(ph)
+    print("\nCPU share (1.0 = one core):")
+    for ph in phases:
+        print(
+            f"  {ph.name:<5} service {ph.cpu_share('service'):.2f}, control process "
+            f"{ph.cpu_share('control'):.2f}, benchmark clients {ph.cpu_share('bench'):.2f}"
+        )
+    print(f"\nRecording (control loop {args.rate_hz:g} Hz; the need is {NEED_HZ:.0f} samples/s):")
+    for ph in phases:
+        print(f"  {ph.name:<5} persisted {ph.persisted_hz:6.1f} samples/s (recording_samples)")
+    print(f"  micro-benchmark: {micro}")
+    print(f"\nControl loop missed deadlines (black-box period_error_s > {1e3 * period_s:g} ms):")
+    for ph in phases:
+        print(f"  {ph.name:<5} {loop_misses(t_s, err_s, ph, period_s)}")
+    print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+def _report_rest(args: argparse.Namespace, bench: Bench, ph: Phase) -> None:
+    with_ws = f" + {args.clients} live viewers" if ph.with_ws else ""
+    print(f"\nREST, {args.clients} concurrent clients{with_ws} (phase {ph.name}), ms:")
+    print(f"  {'endpoint':<46} {'n':>5} {'p50':>7} {'p99':>7} {'max':>7}")
+    for name, lat in ph.rest.items():
+        shown = name.replace(bench.sid, "{sid}").replace(bench.pid, "{pid}")
+        print(
+            f"  {shown:<46} {len(lat):>5} {_pct_ms(lat, 50):>7.1f} {_pct_ms(lat, 99):>7.1f} "
+            f"{_pct_ms(lat, 100):>7.1f}"
+        )
+    n = sum(len(v) for v in ph.rest.values())
+    print(
+        f"  {n} of {4 * args.requests} requests in the {ph.wall_s:.1f} s window "
+        f"({n / ph.wall_s:.0f}/s), {ph.rest_errors} errors; target p99 < 50 ms"
+    )
+
+
+def _report_ws(ph: Phase) -> None:
+    rates = [w.messages / ph.wall_s for w in ph.ws]
+    lat = [x for w in ph.ws for x in w.latencies_s]
+    loop_hz = [x for w in ph.ws for x in w.loop_rates_hz]
+    rest = " + the REST clients" if ph.with_rest else ""
+    print(f"\nWebSocket live stream, {len(ph.ws)} clients{rest} (phase {ph.name}):")
+    print(
+        f"  delivered rate per client (sent in the window, received ≤ {WS_GRACE_S:g} s after "
+        f"it): min {min(rates):.1f} Hz, median {statistics.median(rates):.1f} Hz "
+        "(stream 50 Hz; target ≥ 45 Hz each)"
+    )
+    print(
+        f"  latency t_server_s → receipt: p50 {_pct_ms(lat, 50):.1f} ms, p95 "
+        f"{_pct_ms(lat, 95):.1f} ms, max {_pct_ms(lat, 100):.1f} ms; "
+        f"sequence gaps {sum(w.seq_gaps for w in ph.ws)}"
+    )
+    lag = ph.client_loop_lag_s
+    print(
+        f"  the clients' own event-loop lag: p50 {_pct_ms(lag, 50):.1f} ms, p95 "
+        f"{_pct_ms(lag, 95):.1f} ms, max {_pct_ms(lag, 100):.1f} ms"
+    )
+    if loop_hz:
+        print(
+            f"  loop_rate_hz in the messages: min {min(loop_hz):.0f}, median "
+            f"{statistics.median(loop_hz):.0f}"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="per phase (2 ... 120)")
+    ap.add_argument("--clients", type=int, default=20, help="WebSocket and REST clients")
+    ap.add_argument("--requests", type=int, default=200, help="REST requests per endpoint")
+    ap.add_argument("--rate-hz", type=float, default=500.0, help="control loop rate (≤ 1000)")
+    ap.add_argument("--micro-chunks", type=int, default=30, help="chunks in the micro-benchmark")
+    ap.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also a viewers-only and a REST-only phase (which load costs the loop what)",
+    )
+    args = ap.parse_args()
+    args.seconds = min(max(args.seconds, 2.0), 120.0)
+    args.clients = min(max(args.clients, 1), 200)
+    print("service benchmark (loopback; the clients share the machine with the service)")
+    print(f"  machine: {platform.platform()}, {platform.processor() or platform.machine()}")
+    print(f"  python {platform.python_version()}, os.cpu_count() = {os.cpu_count()}")
+    print(f"  load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        up = subprocess.run(["uptime"], capture_output=True, text=True, timeout=5).stdout
+        print(f"  uptime: {up.strip()}")
+    print(
+        f"  {args.seconds:g} s idle, then {args.seconds:g} s with {args.clients} WebSocket "
+        f"viewers + {args.clients} REST clients ({args.requests} requests per endpoint at "
+        f"most); control loop {args.rate_hz:g} Hz"
+    )
+    with tempfile.TemporaryDirectory(prefix="rehab-bench-") as tmp:
+        asyncio.run(run(args, Path(tmp)))
+
+
+if __name__ == "__main__":
+    main()
