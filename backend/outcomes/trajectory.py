@@ -1,0 +1,93 @@
+"""A recorded endpoint trajectory and its speed (layer: backend outcomes, pure numpy).
+
+Frame: the arm's base frame (x, y in metres), the frame of the control process's black box.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: Relative spread of the sample intervals under which a recording counts as uniformly sampled.
+UNIFORM_SAMPLING_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True, slots=True)
+class EndpointTrajectory:
+    """An endpoint recording, as the control process's black box stores it.
+
+    Attributes:
+        t_s: monotonic sample times, shape (n,), strictly increasing, seconds.
+        p_m: endpoint position in the base frame, shape (n, 2), metres.
+        force_n: interaction force measured at the endpoint, shape (n, 2), newtons; or None.
+        assisted: per-sample flag "the reference was leading the patient" (the exercise
+            runner's ``ReferenceCommand.assisted``), shape (n,); or None.
+    """
+
+    t_s: FloatArray
+    p_m: FloatArray
+    force_n: FloatArray | None = None
+    assisted: BoolArray | None = None
+
+    def __post_init__(self) -> None:
+        n = self.t_s.shape[0] if self.t_s.ndim == 1 else -1
+        if n < 2:
+            raise ValueError("t_s must be 1-D with at least 2 samples")
+        if self.p_m.shape != (n, 2):
+            raise ValueError(f"p_m must have shape ({n}, 2), got {self.p_m.shape}")
+        if self.force_n is not None and self.force_n.shape != (n, 2):
+            raise ValueError(f"force_n must have shape ({n}, 2), got {self.force_n.shape}")
+        if self.assisted is not None and self.assisted.shape != (n,):
+            raise ValueError(f"assisted must have shape ({n},), got {self.assisted.shape}")
+        arrays = [self.t_s, self.p_m] + ([] if self.force_n is None else [self.force_n])
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise ValueError("trajectory contains NaN or infinite values")
+        if not np.all(np.diff(self.t_s) > 0.0):
+            raise ValueError("t_s must be strictly increasing")
+
+    @classmethod
+    def from_arrays(
+        cls,
+        t_s: ArrayLike,
+        p_m: ArrayLike,
+        *,
+        force_n: ArrayLike | None = None,
+        assisted: ArrayLike | None = None,
+    ) -> EndpointTrajectory:
+        """Build from array-likes (copied to float64 / bool arrays)."""
+        return cls(
+            t_s=np.array(t_s, dtype=np.float64),
+            p_m=np.array(p_m, dtype=np.float64),
+            force_n=None if force_n is None else np.array(force_n, dtype=np.float64),
+            assisted=None if assisted is None else np.array(assisted, dtype=np.bool_),
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return int(self.t_s.shape[0])
+
+    def speed_m_per_s(self) -> FloatArray:
+        """Endpoint speed |dp/dt|, shape (n,), m/s (central differences, one-sided at the ends)."""
+        v = np.gradient(self.p_m, self.t_s, axis=0)
+        return np.hypot(v[:, 0], v[:, 1])
+
+
+def uniform_speed(t_s: FloatArray, speed_m_per_s: FloatArray) -> tuple[FloatArray, float]:
+    """The speed profile on a uniform grid and its sampling rate, for SPARC and LDLJ.
+
+    Returned as is when the sample intervals agree within UNIFORM_SAMPLING_TOLERANCE (fs from the
+    mean interval); otherwise linearly interpolated onto a grid with the median interval.
+    """
+    dt_s = np.diff(t_s)
+    median_dt_s = float(np.median(dt_s))
+    if float(np.max(np.abs(dt_s - median_dt_s))) <= UNIFORM_SAMPLING_TOLERANCE * median_dt_s:
+        return speed_m_per_s, (t_s.shape[0] - 1) / float(t_s[-1] - t_s[0])
+    n = int(np.floor((t_s[-1] - t_s[0]) / median_dt_s)) + 1
+    grid_s = t_s[0] + median_dt_s * np.arange(n, dtype=np.float64)
+    return np.interp(grid_s, t_s, speed_m_per_s), 1.0 / median_dt_s
