@@ -148,7 +148,8 @@ class Chunker:
         return out
 
 
-_CSV_SCALARS = ("t_monotonic_s", "cycle")
+#: Monotonic times keep microseconds after days of uptime: all 17 significant digits.
+_CSV_TIMES = ("t_monotonic_s", "t_cycle_start_s")
 
 
 def csv_header() -> str:
@@ -172,7 +173,7 @@ def csv_lines(rows: NDArray[np.void]) -> str:
         for j in range(col.shape[1]):
             if base.kind == "f":
                 cols.append(col[:, j].astype(np.float64))
-                fmts.append("%.9g" if name in _CSV_SCALARS else "%.7g")
+                fmts.append("%.17g" if name in _CSV_TIMES else "%.7g")
             else:
                 cols.append(col[:, j].astype(np.int64))
                 fmts.append("%d")

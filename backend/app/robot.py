@@ -389,7 +389,9 @@ def _control_config(settings: Settings) -> Any:
 
     geometry = settings.geometry()
     supervisor = SupervisorConfig(
-        heartbeat_timeout_s=max(0.5, 5 * settings.control_heartbeat_period_s)
+        # 10 missed heartbeats, at least 1 s: a busy service (many requests on one process)
+        # must not look dead; a dead one is noticed at once (the control process watches it).
+        heartbeat_timeout_s=max(1.0, 10 * settings.control_heartbeat_period_s)
     )
     loop = LoopConfig(rate_hz=settings.control_rate_hz)
     if settings.robot is RobotMode.SIM:
