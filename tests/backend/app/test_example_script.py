@@ -6,82 +6,28 @@ from __future__ import annotations
 
 import csv
 import os
-import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
 
 from backend.app.recording import csv_header
-from tests.backend.app.conftest import ADMIN_PASSWORD, PASSWORD
+from tests.backend.app.conftest import PASSWORD
+from tests.live_service import running_service
 
 ROOT = Path(__file__).resolve().parents[3]
 EXAMPLE = ROOT / "examples" / "01_session.py"
 THERAPIST = "t.example"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """The service's base URL, with a therapist account ``THERAPIST`` / ``PASSWORD``."""
     tmp = tmp_path_factory.mktemp("service")
-    port = _free_port()
-    env = {
-        **os.environ,
-        "REHAB_PORT": str(port),
-        "REHAB_DATA_DIR": str(tmp),
-        "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
-        "REHAB_SIM_TOLERATE_STALLS": "true",  # the test machine may be loaded
-        "REHAB_ARGON2_MEMORY_KIB": "8192",
-        "REHAB_ARGON2_TIME_COST": "1",
-    }
-    log = tmp / "service.log"
-    with open(log, "wb") as log_f:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "backend"],
-            env=env,
-            cwd=ROOT,
-            stdout=log_f,
-            stderr=subprocess.STDOUT,
-        )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None, f"the service exited:\n{log.read_text()}"
-            assert time.monotonic() < deadline, f"the service did not start:\n{log.read_text()}"
-            time.sleep(0.2)
-        with httpx.Client(base_url=f"{url}/api", timeout=30) as c:
-            r = c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
-            assert r.status_code == 200, r.text
-            r = c.post(
-                "/users",
-                json={"username": THERAPIST, "password": PASSWORD, "role": "therapist"},
-                headers={"Authorization": f"Bearer {r.json()['access_token']}"},
-            )
-            assert r.status_code == 201, r.text
+    with running_service(tmp, users=[(THERAPIST, PASSWORD, "therapist")]) as url:
         yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
 
 
 def _run_example(url: str, password: str, out: Path) -> subprocess.CompletedProcess[str]:

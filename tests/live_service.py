@@ -1,0 +1,92 @@
+"""A real service for tests: ``python -m backend`` (the README's run command's process) on a
+free 127.0.0.1 port, with the simulated arm, a temporary data folder and cheap password
+hashing; the given accounts are created through the admin."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+ADMIN_PASSWORD = "admin-password-for-tests"
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def running_service(
+    data_dir: Path,
+    *,
+    users: Sequence[tuple[str, str, str]] = (),
+    env: dict[str, str] | None = None,
+    start_timeout_s: float = 90.0,
+) -> Iterator[str]:
+    """Start the service, create ``users`` ((name, password, role)), yield its base URL; stop
+    it afterwards. The service's log is ``data_dir / "service.log"``."""
+    port = free_port()
+    full_env = {
+        **os.environ,
+        "REHAB_PORT": str(port),
+        "REHAB_DATA_DIR": str(data_dir),
+        "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
+        "REHAB_SIM_TOLERATE_STALLS": "true",  # a loaded test machine misses deadlines
+        "REHAB_ARGON2_MEMORY_KIB": "8192",
+        "REHAB_ARGON2_TIME_COST": "1",
+        **(env or {}),
+    }
+    log = data_dir / "service.log"
+    with open(log, "wb") as log_f:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "backend"],
+            env=full_env,
+            cwd=ROOT,
+            stdout=log_f,
+            stderr=subprocess.STDOUT,
+        )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + start_timeout_s
+        while True:
+            try:
+                if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if proc.poll() is not None:
+                raise RuntimeError(f"the service exited:\n{log.read_text()}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the service did not start:\n{log.read_text()}")
+            time.sleep(0.2)
+        if users:
+            with httpx.Client(base_url=f"{url}/api", timeout=30) as c:
+                r = c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
+                r.raise_for_status()
+                auth = {"Authorization": f"Bearer {r.json()['access_token']}"}
+                for name, password, role in users:
+                    r = c.post(
+                        "/users",
+                        json={"username": name, "password": password, "role": role},
+                        headers=auth,
+                    )
+                    r.raise_for_status()
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
