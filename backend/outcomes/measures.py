@@ -85,7 +85,7 @@ MEASURES_V1 = MeasureParams(
 )
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class Trial:
     """One target of an exercise: when it appeared, where it is, and the path to follow.
 

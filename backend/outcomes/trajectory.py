@@ -17,7 +17,7 @@ BoolArray = NDArray[np.bool_]
 UNIFORM_SAMPLING_TOLERANCE = 1e-3
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class EndpointTrajectory:
     """An endpoint recording, as the control process's black box stores it.
 
