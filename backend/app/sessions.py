@@ -37,6 +37,7 @@ from backend.app.db import Database
 from backend.app.db.models import (
     Patient,
     Prescription,
+    PrescriptionStatus,
     RecordingChunk,
     SessionEvent,
     SessionState,
@@ -94,6 +95,7 @@ class _Control:
     chunks: int = 0
     dropped_gaps: int = 0
     last_cycle: int | None = None
+    prescription_id: uuid.UUID | None = None
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,8 @@ class ControlView:
     state: SessionState
     holder_user: uuid.UUID
     lease_remaining_s: float
+    prescription_id: uuid.UUID | None = None
+    """The session's current prescription version (changes with :meth:`change_prescription`)."""
 
 
 @dataclass
@@ -161,8 +165,18 @@ class SessionManager:
         if c is None:
             return None
         return ControlView(
-            c.session_id, c.state, c.holder_user, max(0.0, c.lease_expires_s - time.monotonic())
+            c.session_id,
+            c.state,
+            c.holder_user,
+            max(0.0, c.lease_expires_s - time.monotonic()),
+            c.prescription_id,
         )
+
+    def holds_lease(self, holder: str) -> bool:
+        """Whether the client ``holder`` (a principal's credential id) holds the control lease
+        of the session that holds the robot now (cheap, thread-safe, no database)."""
+        c = self._control
+        return c is not None and c.holder == holder and time.monotonic() <= c.lease_expires_s
 
     def last_holder(self) -> uuid.UUID | None:
         """The session that held the robot most recently, while no session holds it (its page
@@ -206,6 +220,7 @@ class SessionManager:
             if action == "calibrate":
                 assert patient is not None
                 c = self._calibrate(session_id, patient, holder=holder, user_id=user_id)
+                c.prescription_id = None if rx is None else rx.id
             elif action == "end" and state is S.CREATED:
                 c = None
             else:
@@ -216,7 +231,11 @@ class SessionManager:
                 c.state = target
                 if target is S.ENDED:
                     self._release_locked(c)
-            return target
+        if target is S.ENDED:
+            # The session's last chunk is written before "end" answers: a download started
+            # right after it has the whole recording.
+            self.flush_writes()
+        return target
 
     def heartbeat(self, session_id: uuid.UUID, *, holder: str) -> float:
         """Renew the lease; returns the seconds it now runs.
@@ -236,6 +255,150 @@ class SessionManager:
         with self._ctl_lock:
             c = self._holder_control(session_id, holder)
             self._robot.set_external_force(c.token, f_n)
+
+    def change_prescription(
+        self,
+        session_id: uuid.UUID,
+        *,
+        holder: str,
+        user_id: uuid.UUID,
+        actor: str,
+        request: dict[str, Any],
+        result: dict[str, Any],
+    ) -> Prescription:
+        """Make a new, feasible prescription version the patient's active one and the session's.
+
+        ``request`` / ``result`` are the mapper's request and its result under the patient's
+        caps (JSON, as stored). A session that holds the robot may only be changed by the
+        client holding its lease; while it is running, the control process gets the new
+        prescription first (it ramps to it) and the version is written only once it accepted
+        it. While armed (HOLD) or paused the arm keeps holding: the next ``start`` / ``resume``
+        renders the new version (no motion without the therapist's explicit action).
+
+        Raises:
+            SessionConflictError: the session ended, another client holds its lease, or the
+                control process refused the prescription; nothing was written.
+            RobotUnavailableError: no control process.
+        """
+        with self._ctl_lock:
+            with self._db.reader() as s:
+                row = s.get(TherapySession, session_id)
+                if row is None:
+                    raise SessionConflictError("the session no longer exists")
+                state, patient_id = row.state, row.patient_id
+            if state in (S.ENDED, S.ABORTED):
+                raise SessionConflictError(f"the session is {state}: its prescription is final")
+            c = self._holder_control(session_id, holder) if state in ACTIVE else None
+            new = Prescription(
+                patient_id=patient_id,
+                status=PrescriptionStatus.ACTIVE,
+                request=request,
+                result=result,
+                feasible=True,
+                created_by=user_id,
+            )
+            sent = c is not None and c.state is S.RUNNING
+            if c is not None and sent:
+                t = time.monotonic()
+                self._robot.set_prescription(c.token, robot_prescription(new))
+                self._await_event(t, "prescription", "the control process refused the prescription")
+            try:
+                previous = self._write_prescription(
+                    session_id, new, state=state, actor=actor, user_id=user_id, sent=sent
+                )
+            except BaseException:
+                if c is not None and sent:
+                    self._restore_prescription(c)
+                raise
+            if c is not None:
+                c.prescription_id = new.id
+            _log.info("session %s: prescription v%s -> v%s", session_id, previous, new.version)
+            return new
+
+    def _write_prescription(
+        self,
+        session_id: uuid.UUID,
+        new: Prescription,
+        *,
+        state: SessionState,
+        actor: str,
+        user_id: uuid.UUID,
+        sent: bool,
+    ) -> int | None:
+        """Write ``new`` as the active version (the previous one retired), point the session
+        at it, log and audit it; returns the previous session prescription's version."""
+        with self._db.writer() as s:
+            row = s.get(TherapySession, session_id)
+            if row is None or row.state is not state:
+                raise SessionConflictError("the session changed meanwhile (aborted?)")
+            old = s.get(Prescription, row.prescription_id)
+            new.version = (
+                s.scalar(
+                    select(func.coalesce(func.max(Prescription.version), 0)).where(
+                        Prescription.patient_id == new.patient_id
+                    )
+                )
+                or 0
+            ) + 1
+            retired = s.scalars(
+                select(Prescription).where(
+                    Prescription.patient_id == new.patient_id,
+                    Prescription.status == PrescriptionStatus.ACTIVE,
+                )
+            ).all()
+            for r in retired:
+                r.status = PrescriptionStatus.RETIRED
+            s.add(new)
+            s.flush()
+            row.prescription_id = new.id
+            version = None if old is None else old.version
+            s.add(
+                SessionEvent(
+                    session_id=session_id,
+                    source="service",
+                    kind="prescription",
+                    message=f"prescription v{version} → v{new.version} "
+                    f"({new.request['method']}) by {actor}"
+                    + ("; sent to the control process (ramped)" if sent else ""),
+                )
+            )
+            audit.record(
+                s,
+                actor_id=user_id,
+                actor=actor,
+                action="prescription.create",
+                patient_id=new.patient_id,
+                target=f"prescription {new.id}",
+                to_value={
+                    "version": new.version,
+                    "status": str(new.status),
+                    "feasible": new.feasible,
+                    "request": new.request,
+                    "session": str(session_id),
+                },
+            )
+            audit.record(
+                s,
+                actor_id=user_id,
+                actor=actor,
+                action="prescription.activate",
+                patient_id=new.patient_id,
+                target=f"prescription {new.id}",
+                from_value={"active_versions": sorted(r.version for r in retired)},
+                to_value={"status": str(new.status), "version": new.version},
+            )
+            return version
+
+    def _restore_prescription(self, c: _Control) -> None:
+        """Best effort after a failed write: render the session's stored version again."""
+        try:
+            with self._db.reader() as s:
+                row = s.get(TherapySession, c.session_id)
+                rx = None if row is None else s.get(Prescription, row.prescription_id)
+            if rx is not None:
+                self._robot.set_prescription(c.token, robot_prescription(rx))
+        except Exception:
+            _log.exception("could not restore the stored prescription of session %s", c.session_id)
 
     def estop(self, session_id: uuid.UUID | None, *, actor: str, user_id: uuid.UUID) -> bool:
         """Software e-stop from anyone allowed to see the session: the control process goes
@@ -373,6 +536,19 @@ class SessionManager:
             time.sleep(0.01)
         raise SessionConflictError(f"{what}: no answer from the control process in {_WAIT_S:.0f} s")
 
+    def _await_event(self, t_sent: float, kind: str, what: str) -> None:
+        """Wait for the control process's ``kind`` event after ``t_sent`` (or its refusal)."""
+        deadline = t_sent + _WAIT_S
+        while time.monotonic() < deadline:
+            events = self._events_since(t_sent)
+            for e in events:
+                if e.kind in ("command_rejected", "fault"):
+                    raise SessionConflictError(f"{what}: {e.message}")
+                if e.kind == kind:
+                    return
+            time.sleep(0.01)
+        raise SessionConflictError(f"{what}: no answer from the control process in {_WAIT_S:.0f} s")
+
     def _events_since(self, t: float) -> list[RobotEvent]:
         self._drain_events()
         with self._recent_lock:
@@ -462,6 +638,9 @@ class SessionManager:
         self._drain_blackbox(c)
         with self._bb_lock:
             self._queue_chunk(c, c.chunker.flush())
+        if self._robot.simulated:
+            with _Quiet():  # the virtual patient's hand lets go with the session
+                self._robot.set_external_force(c.token, (0.0, 0.0))
         self._control = None
         self._last_holder = c.session_id
 

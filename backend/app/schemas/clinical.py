@@ -103,6 +103,26 @@ class PrescriptionCreate(MapRequest):
     activate: Annotated[bool, Field(strict=True)] = False
 
 
+class SessionPrescriptionCreate(MapRequest):
+    """A new prescription for a session's patient (the mapper's request; it is always activated,
+    so it must be feasible)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "q_rad": [0.5235987755982988, 0.5235987755982988],
+                    "kx_n_per_m": 1200.0,
+                    "ky_n_per_m": 600.0,
+                    "displacement_m": [0.0, 0.02],
+                    "method": "hybrid",
+                }
+            ]
+        },
+    )
+
+
 class PrescriptionPublic(BaseModel):
     id: uuid.UUID
     patient_id: uuid.UUID

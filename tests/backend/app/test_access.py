@@ -64,6 +64,7 @@ MATRIX: list[tuple[str, str, Any, tuple[int, int, int, int, int]]] = [
     ("POST", "/api/sessions/{sid}/arm", None, (401, 403, 409, 404, 403)),
     ("POST", "/api/sessions/{sid}/heartbeat", None, (401, 403, 409, 404, 403)),
     ("POST", "/api/sessions/{sid}/estop", None, (401, 503, 503, 404, 503)),
+    ("POST", "/api/sessions/{sid}/prescription", "MAP", (401, 403, 201, 404, 403)),
     ("GET", "/api/robot", None, (401, 200, 200, 200, 200)),
     ("POST", "/api/robot/estop", None, (401, 503, 503, 503, 503)),
     ("POST", "/api/stiffness/map", "MAP", (200, 200, 200, 200, 200)),

@@ -1,5 +1,6 @@
-"""Therapy sessions: create, transitions, lease heartbeat, e-stop, recording export (layer:
-backend app). See :mod:`backend.app.sessions` for the state machine and the lease.
+"""Therapy sessions: create, transitions, lease heartbeat, e-stop, prescription changes,
+recording export (layer: backend app). See :mod:`backend.app.sessions` for the state machine and
+the lease. :func:`change_session_prescription` is shared with the 3D view's Apply button.
 """
 
 from __future__ import annotations
@@ -15,25 +16,39 @@ from sqlalchemy import select
 from backend.app import audit
 from backend.app.access import patient_for, session_for
 from backend.app.api.convert import prescription_public, session_public
+from backend.app.api.routes.prescriptions import map_for_patient
 from backend.app.context import AppContext
 from backend.app.db.models import (
     Patient,
     Prescription,
     PrescriptionStatus,
     RecordingChunk,
+    Role,
     SessionEvent,
     SessionState,
     TherapySession,
 )
-from backend.app.deps import AnyUser, Clinical, CtxDep, Principal, ReadDb, TherapistControl, Via
+from backend.app.deps import (
+    AnyUser,
+    Clinical,
+    CtxDep,
+    Principal,
+    ReadDb,
+    Scope,
+    TherapistControl,
+    Via,
+)
 from backend.app.recording import CODEC_ID, csv_header, iter_csv
 from backend.app.robot import RobotUnavailableError
 from backend.app.schemas.clinical import (
     ExternalForce,
     LeasePublic,
+    PrescriptionCreate,
+    PrescriptionPublic,
     RecordingMetadata,
     SessionCreate,
     SessionEventPublic,
+    SessionPrescriptionCreate,
     SessionPublic,
 )
 from backend.app.schemas.common import errors
@@ -208,6 +223,75 @@ def external_force(
     except RobotUnavailableError as exc:
         raise _unavailable(exc) from exc
     return session_public(ctx, db, row)
+
+
+def change_session_prescription(
+    ctx: AppContext, p: Principal, session_id: uuid.UUID, body: SessionPrescriptionCreate
+) -> PrescriptionPublic:
+    """A new prescription version for the session's patient, mapped under the patient's caps,
+    activated (the previous active one retired, audited) and made the session's; while the
+    session runs on the robot the control process ramps to it. The REST route and the 3D view's
+    Apply both call this.
+
+    Raises:
+        HTTPException: 403 (not a therapist with the control scope), 404 (not the caller's
+            session), 409 (infeasible — with the violations —, the session ended, another client
+            holds its lease, or the control process refused it; nothing written), 422, 503.
+    """
+    if p.role is not Role.THERAPIST or Scope.CONTROL not in p.scopes:
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN, detail="only a therapist with control may do this"
+        )
+    with ctx.db.reader() as s:
+        row = session_for(ctx, s, p, session_id, write=True)
+        patient = s.get(Patient, row.patient_id)
+    if patient is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
+    create = PrescriptionCreate.model_validate({**body.model_dump(), "activate": True})
+    result = map_for_patient(ctx, patient, create)
+    if not result.feasible:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            detail={
+                "message": "the prescription is infeasible under the patient's caps: "
+                "nothing was changed",
+                "violations": [v.model_dump() for v in result.violations],
+            },
+        )
+    try:
+        rx = ctx.sessions.change_prescription(
+            session_id,
+            holder=p.credential_id,
+            user_id=p.user_id,
+            actor=p.username,
+            request=body.model_dump(mode="json"),
+            result=result.model_dump(mode="json"),
+        )
+    except SessionConflictError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
+    except RobotUnavailableError as exc:
+        raise _unavailable(exc) from exc
+    return prescription_public(rx)
+
+
+@router.post(
+    "/sessions/{session_id}/prescription",
+    response_model=PrescriptionPublic,
+    status_code=status.HTTP_201_CREATED,
+    responses=errors(401, 403, 404, 409, 422, 503),
+    summary="Change the session's prescription (new active version; ramped while running)",
+)
+def session_prescription(
+    session_id: uuid.UUID, body: SessionPrescriptionCreate, p: TherapistControl, ctx: CtxDep
+) -> PrescriptionPublic:
+    """Creates a new prescription version for the session's patient, mapped with the patient's
+    caps, and activates it (the previous active version is retired; both are audited). An
+    infeasible prescription is a 409 with the violations and nothing is written. While the
+    session holds the robot only the client holding its control lease may do this (409
+    otherwise); while it is **running** the control process ramps to the new prescription
+    before the version is written; while armed or paused the arm keeps holding and the next
+    ``start`` / ``resume`` renders it. An ended or aborted session is a 409."""
+    return change_session_prescription(ctx, p, session_id, body)
 
 
 @router.post(
