@@ -1,9 +1,9 @@
 """The running service's context and its start-up / shut-down (layer: backend app).
 
 :func:`lifespan_context` builds, in order: the secret key, the database (migrated), the first
-admin, the control process (the robot), the session manager (lease heartbeats, recordings) and
-the live hub (WebSocket fan-out); it stops them in reverse order. Everything is passed down
-from the settings read once at start-up.
+admin, the control process (the robot), the session manager (lease heartbeats, recordings), the
+live hub (WebSocket fan-out) and the 3D view (when given); it stops them in reverse order.
+Everything is passed down from the settings read once at start-up.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from backend.app.settings import RobotMode, Settings
 if TYPE_CHECKING:
     from backend.app.live import LiveHub
     from backend.app.sessions import SessionManager
+    from backend.app.viewer import ServiceViewer
 
 __all__ = ["AppContext", "lifespan_context"]
 
@@ -44,6 +45,7 @@ class AppContext:
     robot: RobotPort
     sessions: SessionManager
     live: LiveHub
+    viewer: ServiceViewer | None = None
 
 
 def _secret_key(settings: Settings) -> str:
@@ -119,8 +121,13 @@ def mark_interrupted(db: Database) -> int:
 
 
 @contextlib.asynccontextmanager
-async def lifespan_context(settings: Settings) -> AsyncIterator[AppContext]:
-    """Start everything, yield the context, stop everything in reverse order."""
+async def lifespan_context(
+    settings: Settings, *, viewer: ServiceViewer | None = None
+) -> AsyncIterator[AppContext]:
+    """Start everything, yield the context, stop everything in reverse order.
+
+    ``viewer`` (built and mounted by the app factory) is started last and stopped first.
+    """
     from backend.app.live import LiveHub
     from backend.app.sessions import SessionManager
 
@@ -143,7 +150,7 @@ async def lifespan_context(settings: Settings) -> AsyncIterator[AppContext]:
             hub = LiveHub(settings, robot, manager)
             await hub.start()
             try:
-                yield AppContext(
+                ctx = AppContext(
                     settings=settings,
                     secret_key=secret,
                     db=db,
@@ -152,7 +159,15 @@ async def lifespan_context(settings: Settings) -> AsyncIterator[AppContext]:
                     robot=robot,
                     sessions=manager,
                     live=hub,
+                    viewer=viewer,
                 )
+                if viewer is not None:
+                    viewer.start(ctx)
+                try:
+                    yield ctx
+                finally:
+                    if viewer is not None:
+                        await viewer.stop()
             finally:
                 await hub.stop()
         finally:

@@ -30,7 +30,7 @@ from backend.app.api.routes import (
 )
 from backend.app.context import lifespan_context
 from backend.app.errors import install_error_handlers
-from backend.app.settings import Settings
+from backend.app.settings import RobotMode, Settings
 
 DESCRIPTION = """
 REST API of the rehabilitation robot's therapist service.
@@ -63,9 +63,15 @@ TAGS = [
 def create_app(settings: Settings) -> FastAPI:
     """Build the application from ``settings`` (documentation served offline at /docs)."""
 
+    viewer = None
+    if settings.viewer and settings.robot is not RobotMode.DISABLED:
+        from backend.app.viewer import ServiceViewer
+
+        viewer = ServiceViewer(settings)
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        async with lifespan_context(settings) as ctx:
+        async with lifespan_context(settings, viewer=viewer) as ctx:
             app.state.ctx = ctx
             yield
 
@@ -81,6 +87,9 @@ def create_app(settings: Settings) -> FastAPI:
     for r in (health, auth, users, patients, prescriptions, sessions, robot, audit, stiffness):
         app.include_router(r.router, prefix="/api")
     app.include_router(live.router, prefix="/api")
+    if viewer is not None:
+        # The live 3D view behind the dashboard's log-in (the session page embeds /viewer/).
+        app.mount("/viewer", viewer.proxy, name="viewer")
     mount_dashboard(app, settings.frontend_dir)
     return app
 

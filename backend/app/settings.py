@@ -62,6 +62,10 @@ class Settings(BaseSettings):
     lease_timeout_s: Annotated[float, Field(gt=0.5, le=60, allow_inf_nan=False)] = 5.0
     live_rate_hz: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
     chunk_period_s: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] = 1.0
+    viewer: bool = True
+    """Serve the live 3D view at ``/viewer/`` (viser on loopback, behind the login). It runs
+    only when there is a robot (``robot`` sim or can)."""
+    viewer_frame_rate_hz: Annotated[float, Field(ge=30, le=60, allow_inf_nan=False)] = 40.0
 
     # Persistence: SQLite in data_dir unless database_url is given (postgresql+psycopg://...).
     data_dir: Path = Path("data")

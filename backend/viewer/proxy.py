@@ -103,6 +103,8 @@ class ViewerProxy:
         registry: shared with the :class:`~backend.viewer.server.ViewerService`.
         max_connections: concurrent websocket connections (more are closed with 1013).
         revalidate_s: how often an open websocket's login is re-checked.
+        same_origin_frames: let pages of the same origin embed the view in an iframe (the
+            service's dashboard does); by default no page may frame it.
     """
 
     def __init__(
@@ -114,6 +116,7 @@ class ViewerProxy:
         registry: ConnectionRegistry,
         max_connections: int = 32,
         revalidate_s: float = 5.0,
+        same_origin_frames: bool = False,
     ) -> None:
         if not allowed_origins:
             raise ValueError("allowed_origins must name at least one origin")
@@ -128,6 +131,10 @@ class ViewerProxy:
         self.connections = 0
         self.dropped_messages = 0
         self._http: httpx.AsyncClient | None = None
+        self._headers = dict(_SECURITY_HEADERS)
+        if same_origin_frames:
+            self._headers["X-Frame-Options"] = "SAMEORIGIN"
+            self._headers["Content-Security-Policy"] = "frame-ancestors 'self'"
         self.app = Starlette(
             routes=[
                 Route("/", self._index, methods=["GET", "HEAD"]),
@@ -165,8 +172,8 @@ class ViewerProxy:
     # -- HTTP --------------------------------------------------------------------------------
     async def _index(self, request: Request) -> Response:
         if await self._principal(request) is None:
-            return PlainTextResponse("not authenticated", 401, headers=_SECURITY_HEADERS)
-        return RedirectResponse("view", 307, headers=_SECURITY_HEADERS)
+            return PlainTextResponse("not authenticated", 401, headers=self._headers)
+        return RedirectResponse("view", 307, headers=self._headers)
 
     async def _page(self, request: Request) -> Response:
         return await self._forward(request, "/")
@@ -176,10 +183,10 @@ class ViewerProxy:
 
     async def _forward(self, request: Request, path: str) -> Response:
         if await self._principal(request) is None:
-            return PlainTextResponse("not authenticated", 401, headers=_SECURITY_HEADERS)
+            return PlainTextResponse("not authenticated", 401, headers=self._headers)
         port = self._upstream_port()
         if port is None:
-            return PlainTextResponse("the viewer is not running", 503, headers=_SECURITY_HEADERS)
+            return PlainTextResponse("the viewer is not running", 503, headers=self._headers)
         if self._http is None:
             self._http = httpx.AsyncClient(timeout=10.0, trust_env=False)
         # Only what viser needs goes upstream: never the cookie or any credential. Identity
@@ -191,8 +198,8 @@ class ViewerProxy:
             )
         except httpx.HTTPError as exc:
             _log.warning("viewer proxy: upstream HTTP failed: %s", exc)
-            return PlainTextResponse("the viewer is not reachable", 502, headers=_SECURITY_HEADERS)
-        out_headers = dict(_SECURITY_HEADERS)
+            return PlainTextResponse("the viewer is not reachable", 502, headers=self._headers)
+        out_headers = dict(self._headers)
         for name in _PASSED_RESPONSE_HEADERS:
             if name in upstream.headers:
                 out_headers[name] = upstream.headers[name]
