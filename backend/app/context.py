@@ -22,6 +22,7 @@ from backend.app.db.models import Role, SessionState, TherapySession, User
 from backend.app.robot import RobotPort, make_robot
 from backend.app.security import LoginLimiter, Passwords
 from backend.app.settings import RobotMode, Settings
+from backend.app.validation_runs import ValidationRuns
 
 if TYPE_CHECKING:
     from backend.app.live import LiveHub
@@ -45,6 +46,7 @@ class AppContext:
     robot: RobotPort
     sessions: SessionManager
     live: LiveHub
+    validation: ValidationRuns
     viewer: ServiceViewer | None = None
 
 
@@ -149,6 +151,7 @@ async def lifespan_context(
         try:
             hub = LiveHub(settings, robot, manager)
             await hub.start()
+            validation = ValidationRuns(settings.data_dir / "validation")
             try:
                 ctx = AppContext(
                     settings=settings,
@@ -159,6 +162,7 @@ async def lifespan_context(
                     robot=robot,
                     sessions=manager,
                     live=hub,
+                    validation=validation,
                     viewer=viewer,
                 )
                 if viewer is not None:
@@ -169,6 +173,7 @@ async def lifespan_context(
                     if viewer is not None:
                         await viewer.stop()
             finally:
+                validation.stop()
                 await hub.stop()
         finally:
             manager.stop()

@@ -27,6 +27,7 @@ from backend.app.api.routes import (
     sessions,
     stiffness,
     users,
+    validation,
 )
 from backend.app.context import lifespan_context
 from backend.app.errors import install_error_handlers
@@ -57,6 +58,7 @@ TAGS = [
     {"name": "robot", "description": "Robot status and the software e-stop."},
     {"name": "audit", "description": "Append-only audit log (admins)."},
     {"name": "stiffness", "description": "The stiffness mapper: pure computation."},
+    {"name": "validation", "description": "The stiffness validation experiment (simulated rig)."},
 ]
 
 
@@ -84,7 +86,18 @@ def create_app(settings: Settings) -> FastAPI:
     )
     app.state.settings = settings
     install_error_handlers(app)
-    for r in (health, auth, users, patients, prescriptions, sessions, robot, audit, stiffness):
+    for r in (
+        health,
+        auth,
+        users,
+        patients,
+        prescriptions,
+        sessions,
+        robot,
+        audit,
+        stiffness,
+        validation,
+    ):
         app.include_router(r.router, prefix="/api")
     app.include_router(live.router, prefix="/api")
     if viewer is not None:

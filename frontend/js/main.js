@@ -7,6 +7,7 @@ import { renderMaps } from "./maps.js";
 import { renderPatient } from "./patient.js";
 import { esc, renderPatients } from "./patients.js";
 import { leaveSession, renderSession } from "./session.js";
+import { leaveValidation, renderValidation } from "./validation.js";
 
 const view = document.getElementById("view");
 const nav = document.getElementById("nav");
@@ -23,6 +24,7 @@ const routes = [
   { path: /^#\/patients\/([0-9a-f-]+)\/history$/, title: "History", render: (m) => renderHistory(view, m[1]) },
   { path: /^#\/sessions\/([0-9a-f-]+)$/, title: "Session", render: (m) => renderSession(view, m[1], { canControl: canEdit() }) },
   { path: /^#\/maps$/, title: "Maps", render: () => renderMaps(view) },
+  { path: /^#\/validation$/, title: "Validation", render: () => renderValidation(view) },
   { path: /^#\/calculator$/, title: "Calculator", render: () => {
       view.innerHTML = `<h1>Stiffness calculator</h1><p class="muted">Try a prescription without a patient: nothing is saved.</p><div id="calc"></div>`;
       renderEditor(view.querySelector("#calc"));
@@ -31,7 +33,7 @@ const routes = [
 
 function drawChrome(hash) {
   const me = currentUser();
-  const links = me ? [["#/patients", "Patients"], ["#/calculator", "Calculator"], ["#/maps", "Maps"]] : [];
+  const links = me ? [["#/patients", "Patients"], ["#/calculator", "Calculator"], ["#/maps", "Maps"], ["#/validation", "Validation"]] : [];
   nav.innerHTML = links.map(([h, t]) => `<a href="${h}" ${hash.startsWith(h) ? 'aria-current="page"' : ""}>${t}</a>`).join("");
   who.innerHTML = me ? `<span>${esc(me.username)} · ${esc(me.role)}</span><button type="button" class="secondary" id="logout">Log out</button>` : "";
   if (me) document.getElementById("logout").addEventListener("click", logout);
@@ -39,6 +41,7 @@ function drawChrome(hash) {
 
 async function navigate() {
   leaveSession();
+  leaveValidation();
   const hash = location.hash || "#/patients";
   const route = routes.find((r) => r.path.test(hash));
   if (!route) { location.hash = "#/patients"; return; }

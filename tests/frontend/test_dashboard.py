@@ -165,3 +165,30 @@ def test_expired_session_returns_to_login(page: Page, live_service: LiveService)
     expect(page.locator("#login-user")).to_be_visible()
     expect(page.locator(".login")).to_contain_text("Your session has ended")
     shot(page, "09-expired")
+
+
+def test_validation_run_from_the_dashboard(page: Page, live_service: LiveService) -> None:
+    user, password = live_service.therapist
+    page.goto(live_service.base_url + "/")
+    page.fill("#login-user", user)
+    page.fill("#login-pass", password)
+    page.click("#login-go")
+    expect(page.locator("h1")).to_have_text("Patients")
+    page.click("nav >> text=Validation")
+    expect(page.locator("h1")).to_have_text("Stiffness validation")
+    page.select_option("#vl-method", "hybrid")
+    page.fill("#vl-k", "1500")
+    page.fill("#vl-poses", "30 30")
+    page.fill("#vl-step", "10")
+    page.fill("#vl-cycles", "1")
+    page.click("#vl-start")
+    row = page.locator("#vl-rows tr").first
+    expect(row.locator("[data-status]")).to_have_text("complete", timeout=240_000)
+    expect(row.locator("progress")).to_have_attribute("value", "1")
+    shot(page, "10-validation")
+    with page.context.expect_page() as report_page:
+        row.locator("[data-report]").click()
+    report = report_page.value
+    report.wait_for_load_state()
+    assert "data:image/png;base64," in report.content()
+    report.screenshot(path=str(ARTIFACTS / "11-validation-report.png"), full_page=True)
