@@ -294,7 +294,21 @@ class ServiceViewer:
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self, ctx: AppContext) -> None:
-        """Start viser on loopback and the hand thread (inside the service's running loop)."""
+        """Start viser on loopback and the hand thread (inside the service's running loop).
+
+        The view is not in the safety path: when it cannot start, the service runs without it
+        (logged; ``/viewer/`` then answers 503 and the dashboard hides it).
+        """
+        try:
+            self._start(ctx)
+        except Exception:
+            _log.exception("the 3D view did not start; the service runs without it")
+            self.service = None
+            if self.hand is not None:
+                self.hand.stop()
+                self.hand = None
+
+    def _start(self, ctx: AppContext) -> None:
         s = self._settings
         self._ctx = ctx
         if ctx.robot.simulated:
@@ -306,7 +320,7 @@ class ServiceViewer:
                 clinic_force_max_n=s.clinic_force_max_n,
             )
             self.hand.start()
-        self.service = ViewerService(
+        service = ViewerService(
             geometry=s.geometry(),
             get_state=self.get_state,
             apply_prescription=self.apply_prescription,
@@ -318,7 +332,8 @@ class ServiceViewer:
             caps=s.clinic_caps(),
             frame_rate_hz=s.viewer_frame_rate_hz,
         )
-        self.service.start()
+        service.start()
+        self.service = service
 
     async def stop(self) -> None:
         """Close the proxy's upstream client, then stop viser and the hand (this order)."""
