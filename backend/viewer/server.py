@@ -120,6 +120,7 @@ class ViewerStats:
     plot_updates: int = 0
     frame_time_s: list[float] = field(default_factory=list)
     overruns: int = 0
+    failed_frames: int = 0
 
 
 def _refuse_share(*_args: object, **_kwargs: object) -> None:
@@ -803,15 +804,25 @@ class ViewerService:
             except Exception:
                 _log.exception("viewer: get_state failed")
                 state = None
+            # A failed frame is logged and the next one is drawn: the render thread must never
+            # die silently and leave a frozen picture on the therapist's screen.
             if state is not None and state is not self._latest:
-                self._draw(state)
-                axis = tuple(axis_of(state).tolist())
-                if axis != last_axis:
-                    self._history.clear()
-                    last_axis = axis
-                self._history.add(self.geometry, state)
+                try:
+                    self._draw(state)
+                    axis = tuple(axis_of(state).tolist())
+                    if axis != last_axis:
+                        self._history.clear()
+                        last_axis = axis
+                    self._history.add(self.geometry, state)
+                except Exception:
+                    self.stats.failed_frames += 1
+                    _log.exception("viewer: drawing a frame failed (continuing)")
             if now >= next_plot:
-                self._update_plots()
+                try:
+                    self._update_plots()
+                except Exception:
+                    self.stats.failed_frames += 1
+                    _log.exception("viewer: updating the plots failed (continuing)")
                 next_plot += self.plot_period_s
                 next_plot = max(next_plot, now)
             if now >= next_refresh:
