@@ -9,21 +9,20 @@ from __future__ import annotations
 
 import uuid
 
-import numpy as np
 from fastapi import APIRouter, HTTPException, status
 from sqlalchemy import func, select
 
 from backend.app import audit
 from backend.app.access import patient_for, prescription_for
 from backend.app.api.convert import prescription_public
-from backend.app.api.routes.stiffness import to_response
+from backend.app.api.routes.stiffness import map_request, to_response
 from backend.app.context import AppContext
 from backend.app.db.models import Patient, Prescription, PrescriptionStatus
 from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite
 from backend.app.schemas.clinical import PrescriptionCreate, PrescriptionPublic
 from backend.app.schemas.common import errors
 from backend.app.schemas.stiffness import MapResponse, ViolationOut
-from backend.stiffness import ClinicCaps, map_stiffness, stiffness_from_ellipse, stiffness_matrix
+from backend.stiffness import ClinicCaps
 
 router = APIRouter(tags=["prescriptions"])
 
@@ -37,27 +36,7 @@ def map_for_patient(ctx: AppContext, patient: Patient, body: PrescriptionCreate)
         force_max_n=min(clinic.force_max_n, patient.force_max_n or clinic.force_max_n),
         min_singularity_margin_rad=clinic.min_singularity_margin_rad,
     )
-    try:
-        if body.ellipse is not None:
-            k = stiffness_from_ellipse(
-                body.ellipse.k_major_n_per_m, body.ellipse.k_minor_n_per_m, body.ellipse.angle_rad
-            )
-        else:
-            assert body.kx_n_per_m is not None and body.ky_n_per_m is not None  # validated
-            k = stiffness_matrix(body.kx_n_per_m, body.ky_n_per_m, body.kxy_n_per_m)
-        result = map_stiffness(
-            s.geometry(),
-            np.array(body.q_rad),
-            k,
-            np.array(body.displacement_m),
-            body.method,
-            kd_nms_per_rad=None if body.kd_nms_per_rad is None else np.array(body.kd_nms_per_rad),
-            motors=s.motor_limits(),
-            caps=caps,
-        )
-    except ValueError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
-    out = to_response(result)
+    out = to_response(map_request(s, body, caps))
     extra: list[ViolationOut] = []
     for i in (0, 1):
         q = body.q_rad[i]

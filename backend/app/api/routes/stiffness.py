@@ -24,7 +24,9 @@ from backend.app.schemas.stiffness import (
     ViolationOut,
     finite_or_none,
 )
+from backend.app.settings import Settings
 from backend.stiffness import (
+    ClinicCaps,
     Ellipse,
     MappingResult,
     grid_over_limits,
@@ -108,6 +110,15 @@ def to_response(r: MappingResult) -> MapResponse:
 def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
     """Joint stiffnesses for the chosen method, the stiffness the endpoint really gets, the
     force along the predicted path (+ and - side), and feasibility with every violated limit."""
+    return to_response(map_request(settings, body, settings.clinic_caps()))
+
+
+def map_request(settings: Settings, body: MapRequest, caps: ClinicCaps) -> MappingResult:
+    """Map a request under ``caps`` (the clinic's, or a patient's tighter ones).
+
+    Raises:
+        HTTPException: 422 with the mapper's message for input it cannot map.
+    """
     try:
         if body.ellipse is not None:
             k = stiffness_from_ellipse(
@@ -116,7 +127,7 @@ def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
         else:
             assert body.kx_n_per_m is not None and body.ky_n_per_m is not None  # validated
             k = stiffness_matrix(body.kx_n_per_m, body.ky_n_per_m, body.kxy_n_per_m)
-        result = map_stiffness(
+        return map_stiffness(
             settings.geometry(),
             np.array(body.q_rad),
             k,
@@ -124,11 +135,10 @@ def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
             body.method,
             kd_nms_per_rad=None if body.kd_nms_per_rad is None else np.array(body.kd_nms_per_rad),
             motors=settings.motor_limits(),
-            caps=settings.clinic_caps(),
+            caps=caps,
         )
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
-    return to_response(result)
 
 
 @router.post(
