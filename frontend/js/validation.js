@@ -60,7 +60,8 @@ export async function renderValidation(root) {
           ${running && p.test_position ? `<div class="muted">test ${p.test_position} of ${p.tests_to_run}${p.eta_s != null ? `, about ${fmt(p.eta_s / 60, 1)} min left` : ""}</div>` : ""}</td>
         <td>${running ? `<button class="danger" type="button" data-cancel="${r.id}">Cancel</button>` : ""}
           ${["cancelled", "incomplete", "interrupted", "failed"].includes(r.status) ? `<button class="secondary" type="button" data-resume="${r.id}">Resume</button>` : ""}
-          ${!running ? `<a href="/api/validation/runs/${r.id}/report" target="_blank" rel="noopener" data-report>Report</a>` : ""}</td></tr>`;
+          ${!running ? `<a href="/api/validation/runs/${r.id}/report" target="_blank" rel="noopener" data-report>Report</a>
+            · <a href="/api/validation/runs/${r.id}/report" download="validation-${r.id}.html" data-report-download>Download</a>` : ""}</td></tr>`;
     }).join("") : `<tr><td colspan="5" class="muted">No runs yet.</td></tr>`;
     root.querySelectorAll("[data-cancel]").forEach((b) => b.addEventListener("click", () => act(`/api/validation/runs/${b.dataset.cancel}/cancel`)));
     root.querySelectorAll("[data-resume]").forEach((b) => b.addEventListener("click", () => act(`/api/validation/runs/${b.dataset.resume}/resume`)));
