@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from backend.stiffness import (
@@ -71,24 +71,26 @@ def test_paper_reproduces_the_closed_form_symbolically(
     np.testing.assert_allclose(ours.k_theta_nm_per_rad, _sympy_paper(q0_deg, kx, ky, d), rtol=1e-9)
 
 
+Case = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+@st.composite
+def cases(draw: st.DrawFn) -> Case:
+    """A reference pose away from the singular band, an SPD target (any k_xy) and a 30 mm
+    predicted displacement in any direction: (q0_rad, k_n_per_m, d_m)."""
+    q0 = np.array([draw(st.floats(-0.4, 1.4)), draw(st.floats(-0.4, 1.4))])
+    assume(singularity_margin_rad(q0) >= 0.2)
+    kx, ky = draw(st.floats(200, 4000)), draw(st.floats(200, 4000))
+    k = stiffness_matrix(kx, ky, draw(st.floats(-0.9, 0.9)) * math.sqrt(kx * ky))
+    phi = draw(st.floats(0, 2 * math.pi))
+    return q0, k, 0.03 * np.array([math.cos(phi), math.sin(phi)])
+
+
 @settings(max_examples=60, deadline=None)
-@given(
-    st.floats(-0.4, 1.4),
-    st.floats(-0.4, 1.4),
-    st.floats(200, 4000),
-    st.floats(200, 4000),
-    st.floats(-0.9, 0.9),
-    st.floats(0, 2 * math.pi),
-)
-def test_paper_kq_equals_finite_differences_of_the_torque(
-    t1: float, t2: float, kx: float, ky: float, rho: float, phi: float
-) -> None:
+@given(cases())
+def test_paper_kq_equals_finite_differences_of_the_torque(case: Case) -> None:
     """K_q of eq. (9) is the derivative of tau(q) = J(q)^T K (p(q) - p0 + d) at q0."""
-    q0 = np.array([t1, t2])
-    if singularity_margin_rad(q0) < 0.2:
-        return
-    k = stiffness_matrix(kx, ky, rho * math.sqrt(kx * ky))
-    d = 0.03 * np.array([math.cos(phi), math.sin(phi)])
+    q0, k, d = case
     p0 = forward_kinematics(G, q0)
 
     def tau(q: np.ndarray) -> np.ndarray:
@@ -116,22 +118,9 @@ def _numeric_holding_force(q: np.ndarray, tau_nm: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=80, deadline=None)
-@given(
-    st.floats(-0.4, 1.4),
-    st.floats(-0.4, 1.4),
-    st.floats(200, 4000),
-    st.floats(200, 4000),
-    st.floats(-0.9, 0.9),
-    st.floats(0, 2 * math.pi),
-)
-def test_secant_force_at_the_predicted_point_is_k_d(
-    t1: float, t2: float, kx: float, ky: float, rho: float, phi: float
-) -> None:
-    q0 = np.array([t1, t2])
-    if singularity_margin_rad(q0) < 0.2:
-        return
-    k = stiffness_matrix(kx, ky, rho * math.sqrt(kx * ky))
-    d = 0.03 * np.array([math.cos(phi), math.sin(phi)])
+@given(cases())
+def test_secant_force_at_the_predicted_point_is_k_d(case: Case) -> None:
+    q0, k, d = case
     try:
         q1 = inverse_kinematics(G, forward_kinematics(G, q0) + d, q_near_rad=q0)
     except ValueError:
