@@ -15,6 +15,7 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.app import audit
+from backend.app.context import AppContext
 from backend.app.db.models import Role
 from backend.app.deps import AnyUser, CtxDep, Principal, Scope, require
 from backend.app.schemas.common import errors
@@ -109,7 +110,7 @@ def _conflict(exc: ValidationConflictError) -> HTTPException:
     return HTTPException(status.HTTP_409_CONFLICT, detail=str(exc))
 
 
-def _run(ctx: Any, run_id: str) -> RunState:
+def _run(ctx: AppContext, run_id: str) -> RunState:
     r = ctx.validation.get(run_id)
     if r is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail="validation run not found")
