@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, object_session
 
 from backend.app.context import AppContext
-from backend.app.db.models import Patient, Prescription, Role, TherapySession
+from backend.app.db.models import Patient, Prescription, Role, TherapySession, User
 from backend.app.deps import Principal
 from backend.app.schemas.clinical import (
     PatientCaps,
@@ -37,7 +37,11 @@ def patient_public(row: Patient, p: Principal) -> PatientPublic:
 
 
 def prescription_public(row: Prescription) -> PrescriptionPublic:
+    """The public form of a prescription version, with the user name of who saved it."""
+    db = object_session(row)
+    author = db.get(User, row.created_by) if db is not None else None
     return PrescriptionPublic(
+        created_by=None if author is None else author.username,
         id=row.id,
         patient_id=row.patient_id,
         version=row.version,

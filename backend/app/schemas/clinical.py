@@ -132,6 +132,9 @@ class PrescriptionPublic(BaseModel):
     request: dict[str, Any]
     result: MapResponse
     created_at: dt.datetime
+    created_by: str | None = Field(
+        default=None, description="user name of the therapist who saved this version"
+    )
 
 
 class SessionCreate(BaseModel):
