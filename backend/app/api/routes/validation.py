@@ -110,6 +110,15 @@ def _conflict(exc: ValidationConflictError) -> HTTPException:
     return HTTPException(status.HTTP_409_CONFLICT, detail=str(exc))
 
 
+def _refuse_during_therapy(ctx: AppContext) -> None:
+    """A run would compete with the control loop for the processor: none during a session."""
+    if ctx.sessions.control() is not None:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            detail="a therapy session holds the robot: run the validation when it has ended",
+        )
+
+
 def _run(ctx: AppContext, run_id: str) -> RunState:
     r = ctx.validation.get(run_id)
     if r is None:
@@ -132,11 +141,7 @@ def start_run(body: RunCreate, p: AnyWriter, ctx: CtxDep) -> RunPublic:
         protocol = body.protocol_json()
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
-    if ctx.sessions.control() is not None:
-        raise HTTPException(
-            status.HTTP_409_CONFLICT,
-            detail="a therapy session holds the robot: run the validation when it has ended",
-        )
+    _refuse_during_therapy(ctx)
     try:
         r = ctx.validation.start(preset=body.preset, protocol=protocol, user=p.username)
     except ValidationConflictError as exc:
@@ -194,11 +199,7 @@ def cancel_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
 )
 def resume_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
     _run(ctx, run_id)
-    if ctx.sessions.control() is not None:
-        raise HTTPException(
-            status.HTTP_409_CONFLICT,
-            detail="a therapy session holds the robot: resume the validation when it has ended",
-        )
+    _refuse_during_therapy(ctx)
     try:
         return _public(ctx.validation.resume(run_id))
     except ValidationConflictError as exc:
