@@ -54,9 +54,27 @@ def _blackbox_dtype() -> np.dtype:
 RECORDING_DTYPE = recording_dtype(_blackbox_dtype())
 """The dtype of decoded recording rows."""
 
-CODEC_ID = f"{CODEC};{hashlib.sha256(str(RECORDING_DTYPE.descr).encode()).hexdigest()[:12]}"
+
+def _codec_id(dtype: np.dtype) -> str:
+    return f"{CODEC};{hashlib.sha256(str(dtype.descr).encode()).hexdigest()[:12]}"
+
+
+CODEC_ID = _codec_id(RECORDING_DTYPE)
 """Stored with every chunk: the codec and a digest of the column layout (a chunk written with
-another black-box layout is refused on reading, never misread)."""
+an unknown black-box layout is refused on reading, never misread)."""
+
+_LAYOUT_V1 = np.dtype(
+    [
+        (name, RECORDING_DTYPE.fields[name][0])  # type: ignore[index]
+        for name in (RECORDING_DTYPE.names or ())
+        if name not in ("p_ref_m", "p_cue_m", "k_scale", "assisted", "trial_index")
+    ]
+)
+"""The layout before the exercise columns (recordings of earlier builds)."""
+
+_LAYOUTS: dict[str, np.dtype] = {CODEC_ID: RECORDING_DTYPE, _codec_id(_LAYOUT_V1): _LAYOUT_V1}
+"""Every layout this build reads; older ones decode with the missing columns at their
+no-exercise values (``NO_EXERCISE_ROW``)."""
 
 _UINT = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
 
@@ -69,14 +87,15 @@ def _columns(dtype: np.dtype) -> list[tuple[str, np.dtype, tuple[int, ...]]]:
     return out
 
 
-def encode_chunk(rows: NDArray[np.void]) -> bytes:
-    """Compress black-box rows (any dtype whose fields match RECORDING_DTYPE's names)."""
-    stored = np.zeros(len(rows), dtype=RECORDING_DTYPE)
-    for name in RECORDING_DTYPE.names or ():
+def encode_chunk(rows: NDArray[np.void], *, layout: np.dtype = RECORDING_DTYPE) -> bytes:
+    """Compress black-box rows (any dtype with the layout's field names; ``layout`` other
+    than this build's only to write test data of an older layout)."""
+    stored = np.zeros(len(rows), dtype=layout)
+    for name in layout.names or ():
         stored[name] = rows[name]
     n = len(stored)
     parts: list[bytes] = []
-    for name, base, shape in _columns(RECORDING_DTYPE):
+    for name, base, shape in _columns(layout):
         col = np.ascontiguousarray(stored[name]).reshape(n, -1) if shape else stored[name]
         col = np.ascontiguousarray(col).reshape(n, -1)
         u = col.view(_UINT[base.itemsize])
@@ -91,17 +110,23 @@ def decode_chunk(data: bytes, n_samples: int, codec: str = CODEC_ID) -> NDArray[
     Raises:
         ValueError: another codec or column layout, or not ``n_samples`` rows.
     """
-    if codec != CODEC_ID:
-        raise ValueError(f"chunk codec {codec!r} is not this build's {CODEC_ID!r}")
+    layout = _LAYOUTS.get(codec)
+    if layout is None:
+        raise ValueError(f"chunk codec {codec!r} is not one this build reads ({CODEC_ID!r})")
     try:
         raw = zstandard.ZstdDecompressor().decompress(data)
     except zstandard.ZstdError as exc:
         raise ValueError(f"corrupt chunk: {exc}") from exc
-    if len(raw) != n_samples * RECORDING_DTYPE.itemsize:
+    if len(raw) != n_samples * layout.itemsize:
         raise ValueError(f"chunk size {len(raw)} does not match {n_samples} samples")
     out = np.zeros(n_samples, dtype=RECORDING_DTYPE)
+    if layout is not RECORDING_DTYPE:
+        from backend.control.blackbox import NO_EXERCISE_ROW
+
+        for name, value in NO_EXERCISE_ROW.items():
+            out[name] = value
     off = 0
-    for name, base, shape in _columns(RECORDING_DTYPE):
+    for name, base, shape in _columns(layout):
         width = int(np.prod(shape)) if shape else 1
         nbytes = n_samples * width * base.itemsize
         block = np.frombuffer(raw, dtype=np.uint8, count=nbytes, offset=off)

@@ -9,6 +9,11 @@ started (its exchange follows within ``work_s``).
 order, ``action`` that of :class:`~backend.control.supervisor.Action`, ``fault_bits`` the
 latched :class:`~backend.control.messages.FaultCode` bits, ``limit_bits`` the cycle's
 :class:`~backend.control.supervisor.LimitFlag` bits.
+
+Exercise columns (:data:`NO_EXERCISE_ROW` without one): ``p_ref_m`` the spring's reference
+point the exercise commanded, ``p_cue_m`` what the patient was shown (target or moving cue;
+NaN: nothing), ``k_scale`` the stiffness scale (1: the prescription as set), ``assisted`` the
+reference led the patient, ``trial_index`` the current trial (-1: none).
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BLACKBOX_DTYPE", "BlackBoxBatcher"]
+__all__ = ["BLACKBOX_DTYPE", "NO_EXERCISE_ROW", "BlackBoxBatcher"]
 
 BLACKBOX_DTYPE = np.dtype(
     [
@@ -43,9 +48,23 @@ BLACKBOX_DTYPE = np.dtype(
         ("limit_bits", "u2"),
         ("period_error_s", "f4"),
         ("work_s", "f4"),
+        ("p_ref_m", "f8", (2,)),
+        ("p_cue_m", "f8", (2,)),
+        ("k_scale", "f4"),
+        ("assisted", "?"),
+        ("trial_index", "i2"),
     ]
 )
 """One black-box row per control cycle."""
+
+NO_EXERCISE_ROW = {
+    "p_ref_m": (np.nan, np.nan),
+    "p_cue_m": (np.nan, np.nan),
+    "k_scale": 1.0,
+    "assisted": False,
+    "trial_index": -1,
+}
+"""The exercise columns of a cycle without an exercise (and of recordings made before them)."""
 
 
 class BlackBoxBatcher:

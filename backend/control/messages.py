@@ -26,6 +26,7 @@ from backend.control.arm import ArmFaultKind, JointCommand
 from backend.control.config import Pair, PatientLimits, SafetyLimits
 from backend.control.controllers import ControlMode, Prescription
 from backend.control.estimator import ForceSource
+from backend.exercises import ExerciseKind, ExerciseMode, ExerciseSpec, VirtualPatientParams
 
 __all__ = [
     "Arm",
@@ -35,6 +36,7 @@ __all__ = [
     "EStop",
     "Event",
     "EventKind",
+    "ExerciseStatus",
     "FaultCode",
     "Heartbeat",
     "Hold",
@@ -46,7 +48,9 @@ __all__ = [
     "SetExternalForce",
     "SetLimits",
     "SetPrescription",
+    "StartExercise",
     "StateSnapshot",
+    "StopExercise",
 ]
 
 
@@ -85,6 +89,28 @@ class SetPrescription(_CommandBase):
     """Run a mapped prescription (ramped). Needs the lease, ARMED and a confirmed calibration."""
 
     prescription: Prescription
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StartExercise(_CommandBase):
+    """Run an exercise on the active stiffness prescription: the spring's reference point moves
+    (and, assist-as-needed, its stiffness scales 0..1) as the exercise runner commands, through
+    the same limits and ramps. Needs the lease, ARMED and a stiffness mode.
+
+    Attributes:
+        spec: the exercise (built again here; refused with an event when it cannot run).
+        virtual_patient: simulation only: a virtual patient performs the exercise (its hand
+            force drives the plant); None: the real (or dragged) hand.
+    """
+
+    spec: ExerciseSpec
+    virtual_patient: VirtualPatientParams | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StopExercise(_CommandBase):
+    """End the running exercise: ramp (from zero) into HOLD where the arm is (never a pull
+    back to the prescription's reference pose). Needs the lease."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -156,6 +182,8 @@ Command = (
     | Disarm
     | Hold
     | SetPrescription
+    | StartExercise
+    | StopExercise
     | EStop
     | Recover
     | ConfirmCalibration
@@ -238,6 +266,7 @@ class EventKind(enum.StrEnum):
     COMMAND_REJECTED = "command_rejected"
     COMMANDS_DISCARDED = "commands_discarded"
     SIMULATION = "simulation"
+    EXERCISE = "exercise"
 
 
 @dataclass(frozen=True, slots=True)
@@ -287,6 +316,50 @@ class LoopStats:
 
 
 @dataclass(frozen=True, slots=True)
+class ExerciseStatus:
+    """The running exercise, as of the latest cycle (base frame, SI).
+
+    Attributes:
+        spec: what is running.
+        elapsed_s: time since it started, s. duration_s: its nominal length, s.
+        p_ref_m: the spring's reference point now, m.
+        p_cue_m: what the patient is shown (target, or the moving point of a traced path).
+        k_scale: the stiffness scale commanded now (0..1 of the prescription).
+        assistance_k_scale: the assist-as-needed level (the ramp's target), 0..1.
+        mean_k_scale: time-mean of the commanded scale so far.
+        assisted: the reference is leading the patient now.
+        trial_index: the current trial (0-based), None between trials.
+        n_trials / trials_ended / trials_succeeded: progress through the trials.
+        finished: all trials done (the reference holds at the last target).
+        virtual_patient: a simulated patient performs it.
+    """
+
+    spec: ExerciseSpec
+    elapsed_s: float
+    duration_s: float
+    p_ref_m: Pair
+    p_cue_m: Pair | None
+    k_scale: float
+    assistance_k_scale: float
+    mean_k_scale: float
+    assisted: bool
+    trial_index: int | None
+    n_trials: int
+    trials_ended: int
+    trials_succeeded: int
+    finished: bool
+    virtual_patient: bool
+
+    @property
+    def kind(self) -> ExerciseKind:
+        return self.spec.kind
+
+    @property
+    def mode(self) -> ExerciseMode:
+        return self.spec.mode
+
+
+@dataclass(frozen=True, slots=True)
 class StateSnapshot:
     """The latest state of the control process (for the UI; never in the safety path).
 
@@ -314,3 +387,4 @@ class StateSnapshot:
     prescription: Prescription | None
     simulated: bool
     stats: LoopStats
+    exercise: ExerciseStatus | None = None

@@ -48,6 +48,7 @@ from backend.exercises.runner import (
     ReferenceCommand,
     check_limits,
 )
+from backend.exercises.spec import ExerciseSpec, PathShape, exercise_geometry
 from backend.exercises.virtual_patient import PatientOutput, VirtualPatient, VirtualPatientParams
 
 __all__ = [
@@ -58,8 +59,10 @@ __all__ = [
     "ExerciseKind",
     "ExerciseMode",
     "ExerciseRunner",
+    "ExerciseSpec",
     "Leg",
     "Path",
+    "PathShape",
     "PatientOutput",
     "Prescription",
     "RampLimiter",
@@ -74,6 +77,7 @@ __all__ = [
     "centre_out_targets_m",
     "check_limits",
     "circle_path",
+    "exercise_geometry",
     "figure_eight_path",
     "free_exploration",
     "line_path",
