@@ -9,7 +9,9 @@ the loopback :class:`~backend.viewer.ViewerService` and the simulated patient's 
 The callbacks it gives the viewer:
 
 - ``get_state``: the control process's latest state plus the session holding the robot (or the
-  one that held it last) and its prescription, as a :class:`~backend.viewer.ViewerState`. The
+  one that held it last), its prescription and the running exercise (its targets and paths
+  built once per spec with :func:`backend.exercises.exercise_geometry`, cached), as a
+  :class:`~backend.viewer.ViewerState`. The
   prescription is read from the database once per (session, version) and cached; an unchanged
   state is returned as the same object (the render thread then skips the frame), and so is
   the last one while no viewer is connected (the view costs next to nothing unwatched).
@@ -49,10 +51,13 @@ from backend.app.robot import RobotState, RobotUnavailableError
 from backend.app.schemas.clinical import SessionPrescriptionCreate
 from backend.app.sessions import SessionConflictError
 from backend.app.settings import Settings
+from backend.control.messages import ExerciseStatus
+from backend.exercises import ExerciseError, ExerciseSpec, exercise_geometry
 from backend.stiffness import Method
 from backend.viewer import (
     ApplyResult,
     ConnectionRegistry,
+    ExerciseView,
     PrescriptionRequest,
     ViewerProxy,
     ViewerService,
@@ -66,7 +71,7 @@ if TYPE_CHECKING:
     from backend.app.robot import RobotPort
     from backend.app.sessions import SessionManager
 
-__all__ = ["HAND_FORCE_MAX_N", "ServiceViewer", "VirtualHand"]
+__all__ = ["HAND_FORCE_MAX_N", "ExerciseGeometryCache", "ServiceViewer", "VirtualHand"]
 
 _log = logging.getLogger(__name__)
 
@@ -108,6 +113,73 @@ def _rx_of(rx: Prescription, patient: Patient | None) -> _Rx:
         d_m=np.array(req["displacement_m"], dtype=np.float64),
         force_max_n=None if patient is None else patient.force_max_n,
     )
+
+
+@dataclass(frozen=True, slots=True)
+class _Geometry:
+    """What is drawn of an exercise spec (base frame, metres)."""
+
+    targets_m: np.ndarray
+    paths_m: tuple[np.ndarray, ...]
+
+
+class ExerciseGeometryCache:
+    """The drawn targets and paths per exercise spec, built once each with
+    ``exercise_geometry(spec.build(lambda x, y: True))`` (the control process has already
+    checked the workspace; a spec that cannot be built draws nothing but its progress)."""
+
+    def __init__(self, max_entries: int = _CACHE_MAX) -> None:
+        self._max = max_entries
+        self._cache: dict[ExerciseSpec, _Geometry] = {}
+        self._lock = threading.Lock()
+
+    def get(self, spec: ExerciseSpec) -> _Geometry:
+        with self._lock:
+            hit = self._cache.get(spec)
+        if hit is not None:
+            return hit
+        try:
+            geo = exercise_geometry(spec.build(lambda x, y: True))
+            targets = np.array(geo["targets_m"], dtype=np.float64).reshape(-1, 2)
+            paths_raw = geo["paths_m"]
+            paths = tuple(
+                np.array(p, dtype=np.float64).reshape(-1, 2)
+                for p in (paths_raw if isinstance(paths_raw, list) else [])
+            )
+            value = _Geometry(targets, tuple(p for p in paths if p.shape[0] >= 2))
+        except ExerciseError:
+            _log.exception("viewer: the exercise geometry could not be built")
+            value = _Geometry(np.zeros((0, 2)), ())
+        with self._lock:
+            if len(self._cache) >= self._max:
+                self._cache.clear()
+            self._cache[spec] = value
+        return value
+
+    def view(self, status: ExerciseStatus) -> ExerciseView:
+        """The view's value of ``status`` (the control process's ExerciseStatus)."""
+        geo = self.get(status.spec)
+        return ExerciseView(
+            kind=status.spec.kind,
+            mode=status.spec.mode,
+            targets_m=geo.targets_m,
+            paths_m=geo.paths_m,
+            target_radius_m=status.spec.reach_tolerance_m,
+            p_ref_m=np.array(status.p_ref_m),
+            p_cue_m=None if status.p_cue_m is None else np.array(status.p_cue_m),
+            elapsed_s=status.elapsed_s,
+            duration_s=status.duration_s,
+            k_scale=status.k_scale,
+            assistance_k_scale=status.assistance_k_scale,
+            mean_k_scale=status.mean_k_scale,
+            assisted=status.assisted,
+            trial_index=status.trial_index,
+            n_trials=status.n_trials,
+            trials_ended=status.trials_ended,
+            trials_succeeded=status.trials_succeeded,
+            finished=status.finished,
+            virtual_patient=status.virtual_patient,
+        )
 
 
 def _view_session_state(st: RobotState, state: SessionState | None) -> ViewSessionState:
@@ -284,6 +356,7 @@ class ServiceViewer:
         self._cache_lock = threading.Lock()
         self._key: tuple[object, ...] | None = None
         self._state: ViewerState | None = None
+        self._exercises = ExerciseGeometryCache()
         self.proxy = ViewerProxy(
             upstream_port=lambda: None if self.service is None else self.service.port,
             authenticate=self.principal_from_cookie,
@@ -414,7 +487,8 @@ class ServiceViewer:
         else:
             sid, rx_id, state = ctx.sessions.last_holder(), None, None
         hand = None if self.hand is None else self.hand.target_m
-        key = (st.t_monotonic_s, st.cycle, sid, rx_id, state, hand)
+        status: ExerciseStatus | None = getattr(st, "exercise", None)
+        key = (st.t_monotonic_s, st.cycle, sid, rx_id, state, hand, status)
         if key == self._key and self._state is not None:
             return self._state
         rx = None if sid is None else self._prescription(sid, rx_id)
@@ -435,6 +509,7 @@ class ServiceViewer:
             alarms=tuple(f"{a.code}: {a.message}" for a in st.alarms),
             hand_target_m=None if hand is None else np.array(hand),
             simulated=st.simulated,
+            exercise=None if status is None else self._exercises.view(status),
         )
         self._key, self._state = key, view
         return view

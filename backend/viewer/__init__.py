@@ -15,6 +15,7 @@ from backend.viewer.registry import ConnectionRegistry
 from backend.viewer.server import ViewerService
 from backend.viewer.state import (
     ApplyResult,
+    ExerciseView,
     ForceSource,
     PrescriptionRequest,
     SessionState,
@@ -25,6 +26,7 @@ __all__ = [
     "ApplyResult",
     "ConnectionRegistry",
     "ControlLimits",
+    "ExerciseView",
     "ForceSource",
     "PrescriptionRequest",
     "SessionState",

@@ -17,6 +17,12 @@ Drawing conventions (written once):
   The force is the one the patient applies on the endpoint (see
   :mod:`backend.stiffness.target`).
 - **Predicted displacement** (paper/secant only) is drawn at true scale from p0 to p0 + d.
+- **Exercise** (when one runs): each path is drawn as given (the service's geometry, metres);
+  each target as a ring of the reach tolerance (at least ``TARGET_MIN_RADIUS_M``) about its
+  centre; the cue (the current target, or the moving point of a traced path) as a highlighted
+  disc of the same radius; the spring's moving reference point as a small sphere in its own
+  colour. The legend and the banner say the progress (trial k of n), the commanded stiffness
+  scale and whether the reference is leading the patient now.
 - **Four-bar** (geometric assumption, not measured from the CAD): a parallelogram O-E-C-A.
   Motor 2 at the base O turns the input link O->A of length ``input_link_m``; a crank E->C of the
   same length is rigidly fixed to link 2 at the elbow E, and the coupler A->C is parallel to
@@ -34,8 +40,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.exercises import ExerciseKind, ExerciseMode
 from backend.stiffness import Ellipse, Method, ellipse_of
-from backend.viewer.state import SessionState, ViewerState
+from backend.viewer.state import ExerciseView, SessionState, ViewerState
 from hardware.arm import ArmGeometry, forward_kinematics
 
 FloatArray = NDArray[np.float64]
@@ -49,6 +56,20 @@ FORCE_M_PER_N = 0.004
 FORCE_MIN_DRAWN_N = 0.05
 """Forces smaller than this are not drawn (an arrow of zero length has no direction)."""
 ELLIPSE_SAMPLES = 96
+TARGET_MIN_RADIUS_M = 0.008
+"""Smallest drawn target radius (a target must stay visible with a tight tolerance)."""
+TARGET_SAMPLES = 48
+
+KIND_TEXT = {
+    ExerciseKind.REACH: "Reaching",
+    ExerciseKind.TRACE: "Path tracing",
+    ExerciseKind.FREE: "Free exploration",
+}
+MODE_TEXT = {
+    ExerciseMode.PASSIVE: "passive",
+    ExerciseMode.ASSIST_AS_NEEDED: "assist-as-needed",
+    ExerciseMode.ACTIVE: "active",
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,6 +136,33 @@ class ArrowDrawing:
     label: str
 
 
+@dataclass(frozen=True, slots=True)
+class ExerciseDrawing:
+    """The running exercise as drawn (base frame, metres).
+
+    Attributes:
+        paths_m: the paths, each shape (n, 2), equal to the exercise's geometry.
+        targets_m: target centres, shape (k, 2), equal to the exercise's geometry.
+        target_radius_m: radius of the target rings and the cue disc.
+        target_rings_m: ring outlines, shape (k, TARGET_SAMPLES + 1, 2) (closed).
+        cue_m: the highlighted cue (2,), or None between trials / in free exploration.
+        cue_index: the target the cue is on (within the radius), or None.
+        reference_m: the spring's moving reference point (2,).
+        progress_text: one line for the banner (trial k of n, assistance, assisted now).
+        legend_md: the exercise's legend lines (markdown).
+    """
+
+    paths_m: tuple[FloatArray, ...]
+    targets_m: FloatArray
+    target_radius_m: float
+    target_rings_m: FloatArray
+    cue_m: FloatArray | None
+    cue_index: int | None
+    reference_m: FloatArray
+    progress_text: str
+    legend_md: str
+
+
 class BannerLevel(enum.StrEnum):
     """Colour of the session banner."""
 
@@ -145,6 +193,7 @@ class Scene:
         hand_target_m: the simulated hand, shape (2,), or None.
         banner: the session banner.
         legend_md: the legend (markdown, principal values in N/m).
+        exercise: the running exercise, or None.
     """
 
     arm: ArmDrawing
@@ -156,6 +205,7 @@ class Scene:
     hand_target_m: FloatArray | None
     banner: Banner
     legend_md: str
+    exercise: ExerciseDrawing | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,6 +294,70 @@ def legend_markdown(
     return "  \n".join(lines)
 
 
+def exercise_progress_text(ex: ExerciseView) -> str:
+    """One line: kind and mode, trial k of n (or time), the stiffness scale, assisted now."""
+    head = f"{KIND_TEXT[ex.kind]} ({MODE_TEXT[ex.mode]})"
+    if ex.kind is ExerciseKind.FREE:
+        progress = f"{ex.elapsed_s:.0f} of {ex.duration_s:.0f} s"
+    elif ex.finished:
+        progress = f"finished: {ex.trials_succeeded} of {ex.n_trials} trials succeeded"
+    else:
+        k = ex.trials_ended + 1 if ex.trial_index is None else ex.trial_index + 1
+        progress = f"trial {min(k, ex.n_trials)} of {ex.n_trials}"
+    parts = [head, progress, f"stiffness {100.0 * ex.k_scale:.0f} %"]
+    if ex.assisted:
+        parts.append("assisted now")
+    return " · ".join(parts)
+
+
+def exercise_legend(ex: ExerciseView) -> str:
+    """The exercise's legend lines: progress, assistance level, what each colour is."""
+    who = " — virtual patient" if ex.virtual_patient else ""
+    lines = [
+        f"**Exercise**: {exercise_progress_text(ex)}{who}",
+        f"Trials ended {ex.trials_ended} of {ex.n_trials}, succeeded {ex.trials_succeeded}; "
+        f"{ex.elapsed_s:.0f} of {ex.duration_s:.0f} s",
+        f"Assistance: stiffness scale now {ex.k_scale:.2f}, level {ex.assistance_k_scale:.2f}, "
+        f"mean {ex.mean_k_scale:.2f} (1 = the prescription); "
+        + ("**assisted now** (the reference leads)" if ex.assisted else "not assisted now"),
+        "**Path** (teal), **targets** (rings), **current target** (gold), "
+        "**moving reference** (cyan)",
+    ]
+    return "  \n".join(lines)
+
+
+def _rings_m(centres_m: FloatArray, radius_m: float) -> FloatArray:
+    t = np.linspace(0.0, 2.0 * math.pi, TARGET_SAMPLES + 1)
+    circle = radius_m * np.stack((np.cos(t), np.sin(t)), axis=-1)
+    rings: FloatArray = centres_m[:, None, :] + circle[None, :, :]
+    rings[:, -1] = rings[:, 0]
+    return rings
+
+
+def exercise_drawing(ex: ExerciseView) -> ExerciseDrawing:
+    """Draw the exercise (see the module's conventions)."""
+    radius = max(ex.target_radius_m, TARGET_MIN_RADIUS_M)
+    targets = ex.targets_m.copy()
+    cue = None if ex.p_cue_m is None or ex.finished else ex.p_cue_m.copy()
+    cue_index = None
+    if cue is not None and targets.shape[0]:
+        dist = np.hypot(*(targets - cue).T)
+        nearest = int(np.argmin(dist))
+        if dist[nearest] <= radius:
+            cue_index = nearest
+    return ExerciseDrawing(
+        paths_m=tuple(p.copy() for p in ex.paths_m),
+        targets_m=targets,
+        target_radius_m=radius,
+        target_rings_m=_rings_m(targets, radius),
+        cue_m=cue,
+        cue_index=cue_index,
+        reference_m=ex.p_ref_m.copy(),
+        progress_text=exercise_progress_text(ex),
+        legend_md=exercise_legend(ex),
+    )
+
+
 def banner_of(state: ViewerState) -> Banner:
     """Banner colour and text: red for e-stop, fault or any alarm; green when armed."""
     labels = {
@@ -256,6 +370,8 @@ def banner_of(state: ViewerState) -> Banner:
     text = labels[state.session_state]
     if state.simulated:
         text += " (simulator)"
+    if state.exercise is not None:
+        text += " — " + exercise_progress_text(state.exercise)
     if state.alarms:
         text += " — ALARM: " + "; ".join(state.alarms)
     if state.alarms or state.session_state in (SessionState.ESTOPPED, SessionState.FAULT):
@@ -297,6 +413,10 @@ def build_scene(geometry: ArmGeometry, state: ViewerState) -> Scene:
                 label=f"predicted displacement {np.hypot(*state.d_m) * 1e3:.0f} mm",
             )
     force = force_arrow(arm.endpoint_m, state.force_n, state.force_source)
+    exercise = None if state.exercise is None else exercise_drawing(state.exercise)
+    legend = legend_markdown(requested, achieved, force)
+    if exercise is not None:
+        legend += "  \n" + exercise.legend_md
     return Scene(
         arm=arm,
         reference_m=reference,
@@ -306,7 +426,8 @@ def build_scene(geometry: ArmGeometry, state: ViewerState) -> Scene:
         displacement=displacement,
         hand_target_m=None if state.hand_target_m is None else state.hand_target_m.copy(),
         banner=banner_of(state),
-        legend_md=legend_markdown(requested, achieved, force),
+        legend_md=legend,
+        exercise=exercise,
     )
 
 

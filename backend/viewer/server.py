@@ -50,6 +50,7 @@ from backend.viewer.registry import TOKEN_HEADER, ConnectionRegistry
 from backend.viewer.scene import (
     BannerLevel,
     EllipseDrawing,
+    ExerciseDrawing,
     Scene,
     build_scene,
     polyline_segments,
@@ -97,6 +98,10 @@ COLOR_DISPLACEMENT = (135, 60, 205)
 COLOR_WORKSPACE = (200, 203, 208)
 COLOR_LIMITS = (150, 155, 162)
 COLOR_HAND = (220, 40, 120)
+COLOR_PATH = (40, 150, 150)
+COLOR_TARGET = (30, 95, 100)
+COLOR_CUE = (240, 190, 20)
+COLOR_EXERCISE_REFERENCE = (0, 175, 230)
 BANNER_COLORS = {
     BannerLevel.INFO: ("#e9ecef", "#212529"),
     BannerLevel.ACTIVE: ("#2b8a3e", "#ffffff"),
@@ -110,6 +115,13 @@ _Z_ACHIEVED = 0.020
 _Z_REQUESTED = 0.022
 _Z_ARROWS = 0.026
 _Z_REFERENCE = 0.030
+# The exercise lies under the ellipses; its moving reference point above everything.
+_Z_PATH = 0.010
+_Z_TARGETS = 0.012
+_Z_CUE = 0.008
+_Z_EXERCISE_REFERENCE = 0.034
+_DISC_HEIGHT_M = 0.002
+_X_TO_Z = (0.7071068, 0.7071068, 0.0, 0.0)  # a cylinder's axis (viser: +Y) turned onto +Z
 
 
 @dataclass
@@ -434,6 +446,18 @@ class _SharedScene:
         self.hand = s.add_icosphere(
             "/hand", radius=0.014, color=COLOR_HAND, opacity=0.6, visible=False
         )
+        self._scene_api = s
+        empty = np.zeros((1, 2, 3), dtype=np.float32)
+        self.exercise_paths = s.add_line_segments(
+            "/exercise/paths", empty, COLOR_PATH, thickness=0.004, visible=False
+        )
+        self.exercise_targets = s.add_line_segments(
+            "/exercise/targets", empty, COLOR_TARGET, thickness=0.003, visible=False
+        )
+        self.exercise_cue: Any = None
+        self.exercise_reference = s.add_icosphere(
+            "/exercise/reference", radius=0.009, color=COLOR_EXERCISE_REFERENCE, visible=False
+        )
         self._last: dict[str, object] = {}
 
     def _changed(self, key: str, value: object) -> bool:
@@ -501,6 +525,62 @@ class _SharedScene:
         self._visible("hand", self.hand, scene.hand_target_m is not None)
         if scene.hand_target_m is not None:
             self._position("hand", self.hand, scene.hand_target_m, _Z_ARROWS)
+        self.apply_exercise(scene.exercise)
+
+    def _segments_node(
+        self, key: str, handle: Any, segments: np.ndarray, color: tuple[int, int, int]
+    ) -> Any:
+        """Set a line-segments node's points; a new count of segments re-adds the node (same
+        name, so it replaces the old one in the same atomic frame) with matching colours."""
+        if not self._changed(key, segments):
+            return handle
+        if handle.points.shape == segments.shape:
+            handle.points = segments
+            return handle
+        return self._scene_api.add_line_segments(
+            handle.name, segments, color, thickness=handle.thickness, visible=handle.visible
+        )
+
+    def apply_exercise(self, ex: ExerciseDrawing | None) -> None:
+        """The exercise's path, target rings, cue disc and moving reference point."""
+        has_paths = ex is not None and len(ex.paths_m) > 0
+        has_targets = ex is not None and ex.targets_m.shape[0] > 0
+        if ex is not None and has_paths:
+            paths = np.concatenate([polyline_segments(p, z_m=_Z_PATH) for p in ex.paths_m])
+            self.exercise_paths = self._segments_node(
+                "exercise.paths", self.exercise_paths, paths, COLOR_PATH
+            )
+        if ex is not None and has_targets:
+            rings = np.concatenate(
+                [polyline_segments(r, z_m=_Z_TARGETS) for r in ex.target_rings_m]
+            )
+            self.exercise_targets = self._segments_node(
+                "exercise.targets", self.exercise_targets, rings, COLOR_TARGET
+            )
+        self._visible("exercise.paths", self.exercise_paths, has_paths)
+        self._visible("exercise.targets", self.exercise_targets, has_targets)
+        cue = None if ex is None else ex.cue_m
+        if ex is not None and cue is not None:
+            radius_changed = self._changed("exercise.cue.radius", ex.target_radius_m)
+            if self.exercise_cue is None or radius_changed:
+                self.exercise_cue = self._scene_api.add_cylinder(
+                    "/exercise/cue",
+                    radius=ex.target_radius_m,
+                    height=_DISC_HEIGHT_M,
+                    color=COLOR_CUE,
+                    wxyz=_X_TO_Z,
+                    position=(float(cue[0]), float(cue[1]), _Z_CUE),
+                )
+                self._last["exercise.cue.visible"] = True
+                self._last["exercise.cue.position"] = (float(cue[0]), float(cue[1]), _Z_CUE)
+            self._position("exercise.cue", self.exercise_cue, cue, _Z_CUE)
+        if self.exercise_cue is not None:
+            self._visible("exercise.cue", self.exercise_cue, cue is not None)
+        self._visible("exercise.reference", self.exercise_reference, ex is not None)
+        if ex is not None:
+            self._position(
+                "exercise.reference", self.exercise_reference, ex.reference_m, _Z_EXERCISE_REFERENCE
+            )
 
 
 class ViewerService:

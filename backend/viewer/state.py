@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.exercises import ExerciseKind, ExerciseMode
 from backend.stiffness import Method
 
 FloatArray = NDArray[np.float64]
@@ -50,6 +51,86 @@ def _matrix(value: object, name: str) -> FloatArray:
     return arr
 
 
+def _points(value: object, name: str) -> FloatArray:
+    arr = np.array(value, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must hold finite numbers")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class ExerciseView:
+    """The running exercise as the view draws it (base frame, metres; from the control
+    process's ``ExerciseStatus`` and the geometry the service builds from its spec).
+
+    Attributes:
+        kind: reach, trace or free exploration.
+        mode: passive, assist-as-needed or active.
+        targets_m: the distinct targets (reach) or the path's start (trace), shape (k, 2);
+            (0, 2) for free exploration.
+        paths_m: the drawn paths, each shape (n, 2) (n >= 2).
+        target_radius_m: radius of a target disc (the reach tolerance), metres.
+        p_ref_m: the spring's reference point now (2,), metres.
+        p_cue_m: what the patient is shown now (the current target or the moving point of a
+            traced path) (2,), or None between trials.
+        elapsed_s / duration_s: time since the start and nominal length, seconds.
+        k_scale: the stiffness scale commanded now, 0..1 of the prescription.
+        assistance_k_scale: the assist-as-needed level (the ramp's target), 0..1.
+        mean_k_scale: time-mean of the commanded scale so far, 0..1.
+        assisted: the reference is leading the patient now.
+        trial_index: the current trial (0-based), or None between trials.
+        n_trials / trials_ended / trials_succeeded: progress through the trials.
+        finished: all trials done.
+        virtual_patient: a simulated patient performs it.
+    """
+
+    kind: ExerciseKind
+    mode: ExerciseMode
+    targets_m: FloatArray
+    paths_m: tuple[FloatArray, ...]
+    target_radius_m: float
+    p_ref_m: FloatArray
+    p_cue_m: FloatArray | None
+    elapsed_s: float
+    duration_s: float
+    k_scale: float
+    assistance_k_scale: float
+    mean_k_scale: float
+    assisted: bool
+    trial_index: int | None
+    n_trials: int
+    trials_ended: int
+    trials_succeeded: int
+    finished: bool
+    virtual_patient: bool
+
+    def __post_init__(self) -> None:
+        setter = object.__setattr__
+        setter(self, "kind", ExerciseKind(self.kind))
+        setter(self, "mode", ExerciseMode(self.mode))
+        setter(self, "targets_m", _points(self.targets_m, "targets_m"))
+        paths = tuple(_points(p, "paths_m") for p in self.paths_m)
+        if any(p.shape[0] < 2 for p in paths):
+            raise ValueError("every path in paths_m needs at least two points")
+        setter(self, "paths_m", paths)
+        setter(self, "p_ref_m", _pair(self.p_ref_m, "p_ref_m"))
+        if self.p_cue_m is not None:
+            setter(self, "p_cue_m", _pair(self.p_cue_m, "p_cue_m"))
+        for name in (
+            "target_radius_m",
+            "elapsed_s",
+            "duration_s",
+            "k_scale",
+            "assistance_k_scale",
+            "mean_k_scale",
+        ):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
+        if self.target_radius_m <= 0.0:
+            raise ValueError("target_radius_m must be positive")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class ViewerState:
     """One snapshot of everything the view shows.
@@ -69,6 +150,7 @@ class ViewerState:
         alarms: active alarm texts (latched faults etc.), shown in the banner.
         hand_target_m: simulated patient's hand position (2,), metres, or None.
         simulated: True when the arm is the simulator (enables the draggable hand).
+        exercise: the running (or last finished) exercise of the session, or None.
     """
 
     t_monotonic_s: float
@@ -84,6 +166,7 @@ class ViewerState:
     alarms: tuple[str, ...] = ()
     hand_target_m: FloatArray | None = None
     simulated: bool = False
+    exercise: ExerciseView | None = None
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.t_monotonic_s):
