@@ -18,12 +18,16 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from backend.app.settings import RobotMode, Settings
+from backend.exercises import ExerciseSpec, VirtualPatientParams
+
+if TYPE_CHECKING:
+    from backend.control.messages import ExerciseStatus
 
 __all__ = [
     "ControlRobot",
@@ -99,6 +103,8 @@ class RobotState:
     loop_rate_hz: float
     loop_overruns: int
     loop_cycles: int
+    exercise: ExerciseStatus | None = None
+    """The running exercise (the control process's own status value), or None."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +154,17 @@ class RobotPort(Protocol):
 
     def set_external_force(self, token: str, f_on_arm_n: Pair) -> None: ...
 
+    def start_exercise(
+        self, token: str, spec: ExerciseSpec, virtual_patient: VirtualPatientParams | None
+    ) -> None:
+        """Run ``spec`` on the active stiffness prescription (``virtual_patient``: simulated
+        arm only). The control process answers with an EXERCISE event or a rejection."""
+        ...
+
+    def stop_exercise(self, token: str) -> None:
+        """End the running exercise (the arm holds where it is)."""
+        ...
+
     def latest(self) -> RobotState | None: ...
 
     def drain_events(self) -> list[RobotEvent]: ...
@@ -172,8 +189,8 @@ class DisabledRobot:
     def _no(self, *_args: object) -> None:
         raise RobotUnavailableError("the robot is disabled in this installation")
 
-    heartbeat = confirm_calibration = arm = hold = disarm = recover = _no
-    set_limits = set_prescription = estop = set_external_force = _no
+    heartbeat = confirm_calibration = arm = hold = disarm = recover = stop_exercise = _no
+    set_limits = set_prescription = estop = set_external_force = start_exercise = _no
 
     def latest(self) -> RobotState | None:
         return None
@@ -308,6 +325,20 @@ class ControlRobot:
             )
         self._send(m.SetExternalForce(session_token=token, f_on_arm_n=f_on_arm_n))
 
+    def start_exercise(
+        self, token: str, spec: ExerciseSpec, virtual_patient: VirtualPatientParams | None
+    ) -> None:
+        from backend.control import messages as m
+
+        if virtual_patient is not None and not self.simulated:
+            raise RobotUnavailableError("a virtual patient can only run on the simulated arm")
+        self._send(m.StartExercise(session_token=token, spec=spec, virtual_patient=virtual_patient))
+
+    def stop_exercise(self, token: str) -> None:
+        from backend.control import messages as m
+
+        self._send(m.StopExercise(session_token=token))
+
     def latest(self) -> RobotState | None:
         if not self._started:
             return None
@@ -338,6 +369,7 @@ class ControlRobot:
             loop_rate_hz=float(s.stats.rate_hz),
             loop_overruns=int(s.stats.overruns),
             loop_cycles=int(s.stats.cycles),
+            exercise=s.exercise,
         )
 
     def drain_events(self) -> list[RobotEvent]:

@@ -1,8 +1,9 @@
 """The ORM models (layer: backend app persistence; SQLAlchemy 2 typed declarative).
 
 Clinical data carries random UUIDs and a pseudonym code only; nothing here re-identifies a
-patient. Deleting a patient cascades to prescriptions, sessions, events and recording chunks;
-the audit log keeps only ids (append-only, never payloads or secrets).
+patient. Deleting a patient cascades to prescriptions, sessions, events, recording chunks,
+exercise runs and session measures; the audit log keeps only ids (append-only, never payloads
+or secrets).
 """
 
 from __future__ import annotations
@@ -259,3 +260,52 @@ class AuditEntry(Base):
     target: Mapped[str | None] = mapped_column(String(200))
     from_value: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     to_value: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+
+
+class ExerciseRun(Base):
+    """One exercise run in a session: the spec and geometry as started (SI), and how it ended.
+
+    ``spec`` is the :class:`backend.exercises.ExerciseSpec` as JSON, ``geometry`` the drawn
+    targets and paths (``backend.exercises.exercise_geometry``), ``virtual_patient`` the
+    simulated patient's parameters (or null). ``t_started_monotonic_s`` is the control
+    process's clock when it was sent (the recording's time axis; rows of this run follow it).
+    """
+
+    __tablename__ = "exercises"
+
+    id: Mapped[uuid.UUID] = mapped_column(Uuid, primary_key=True, default=uuid.uuid4)
+    session_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("therapy_sessions.id", ondelete="CASCADE"), index=True
+    )
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    geometry: Mapped[dict[str, Any]] = mapped_column(JSON)
+    virtual_patient: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    started_by: Mapped[uuid.UUID] = mapped_column(ForeignKey("users.id"))
+    started_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    t_started_monotonic_s: Mapped[float] = mapped_column(Float)
+    ended_at: Mapped[dt.datetime | None]
+    end_reason: Mapped[str | None] = mapped_column(String(500))
+    mean_k_scale: Mapped[float | None] = mapped_column(Float)
+    trials_ended: Mapped[int] = mapped_column(Integer, default=0)
+    trials_succeeded: Mapped[int] = mapped_column(Integer, default=0)
+
+
+class SessionOutcome(Base):
+    """A session's outcome measures, computed from its recording once it has ended (SI).
+
+    ``values`` maps ``backend.outcomes.Measure`` values (SI names) to SI values; ``movements``
+    is one object per movement (``MovementMeasures`` fields, SI, null where undefined).
+    """
+
+    __tablename__ = "session_measures"
+
+    session_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("therapy_sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    computed_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    segmentation_version: Mapped[str] = mapped_column(String(16))
+    measures_version: Mapped[str] = mapped_column(String(16))
+    values: Mapped[dict[str, Any]] = mapped_column(JSON)
+    movements: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    mean_k_scale: Mapped[float | None] = mapped_column(Float)
+    assisted_share: Mapped[float | None] = mapped_column(Float)
