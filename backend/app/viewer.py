@@ -487,7 +487,7 @@ class ServiceViewer:
         else:
             sid, rx_id, state = ctx.sessions.last_holder(), None, None
         hand = None if self.hand is None else self.hand.target_m
-        status: ExerciseStatus | None = getattr(st, "exercise", None)
+        status = st.exercise
         key = (st.t_monotonic_s, st.cycle, sid, rx_id, state, hand, status)
         if key == self._key and self._state is not None:
             return self._state

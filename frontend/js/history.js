@@ -1,9 +1,11 @@
-// A patient's session history: summary figures, a plot of each recording, and CSV download.
+// A patient's session history: summary figures, a plot of each recording, CSV download, each
+// session's outcome measures and FHIR bundle, and the progress over sessions (one chart per
+// measure with the assistance drawn under it, so a gain is never read without the help).
 
 import { get } from "./api.js";
 import { drawLinePlot } from "./draw.js";
 import { esc } from "./patients.js";
-import { fmt } from "./units.js";
+import { fmt, fmtPct, measureUnit } from "./units.js";
 
 function duration(s) {
   if (!s.started_at) return null;
@@ -43,13 +45,114 @@ export async function renderHistory(root, patientId) {
       <td>${esc(s.abort_reason || "")}</td>
       <td><a href="/api/sessions/${s.id}/recording.csv" download data-csv="${s.id}">CSV</a>
         · <button class="secondary" type="button" data-plot="${s.id}">Plot</button>
+        · <button class="secondary" type="button" data-measures="${s.id}">Measures</button>
+        · <a href="/api/sessions/${s.id}/fhir" download="session-${s.id}-fhir.json" data-fhir="${s.id}">FHIR</a>
         · <a href="#/sessions/${s.id}">Open</a></td></tr>`).join("")
       : `<tr><td colspan="6" class="muted">No sessions yet.</td></tr>`}</tbody></table>
   </section>
+  <section class="panel" id="hs-measures-panel" hidden aria-labelledby="hs-measures-title">
+    <h2 id="hs-measures-title">Measures</h2>
+    <div id="hs-measures"></div></section>
   <section class="panel" id="hs-plot-panel" hidden><h2 id="hs-plot-title">Recording</h2>
     <canvas id="hs-plot" style="height:260px" aria-label="recorded force over time"></canvas>
-    <p id="hs-plot-msg" class="muted"></p></section>`;
+    <p id="hs-plot-msg" class="muted"></p></section>
+  <section class="panel" aria-labelledby="pg-title">
+    <h2 id="pg-title">Progress over sessions</h2>
+    <p class="muted">Each measure per session (upper chart) with the assistance it had (lower chart:
+      mean stiffness scale and share of time assisted). A gain that came with more help is flagged.</p>
+    <p class="row"><a class="button" id="pg-csv" href="/api/patients/${patientId}/progress.csv" download="progress-${esc(patient.code)}.csv">Download progress (CSV)</a></p>
+    <div id="pg-body"><p class="muted">Loading…</p></div>
+  </section>`;
   root.querySelectorAll("[data-plot]").forEach((b) => b.addEventListener("click", () => plot(root, b.dataset.plot)));
+  root.querySelectorAll("[data-measures]").forEach((b) => b.addEventListener("click", () => {
+    const s = sessions.find((x) => x.id === b.dataset.measures);
+    showMeasures(root, b.dataset.measures, s ? new Date(s.created_at).toLocaleString() : "");
+  }));
+  await showProgress(root, patientId);
+}
+
+async function showMeasures(root, sessionId, when) {
+  const $ = (x) => root.querySelector(`#${x}`);
+  $("hs-measures-panel").hidden = false;
+  $("hs-measures-title").textContent = `Measures of the session of ${when}`;
+  $("hs-measures").innerHTML = `<p class="muted">Computing the measures…</p>`;
+  let m;
+  try {
+    m = await get(`/api/sessions/${sessionId}/measures`);
+  } catch (err) {
+    $("hs-measures").innerHTML = `<p class="error-text" data-measures-error>${esc(err.message)}</p>`;
+    return;
+  }
+  $("hs-measures").innerHTML = `
+    <dl class="kv"><dt>assistance</dt><dd id="hs-m-help">mean stiffness scale ${fmtPct(m.mean_k_scale)} of the prescription;
+      assisted ${fmtPct(m.assisted_share)} of the exercise time</dd>
+      <dt>movements</dt><dd>${m.movements.length}</dd>
+      <dt>versions</dt><dd class="muted">segmentation ${esc(m.segmentation_version)}, measures ${esc(m.measures_version)}</dd></dl>
+    <table aria-label="measures of the session" data-session="${sessionId}"><thead><tr><th>Measure</th><th>Value</th><th>Unit</th></tr></thead>
+    <tbody id="hs-m-rows">${m.values.map((v) => {
+      const u = measureUnit(v.unit);
+      return `<tr data-measure="${esc(v.measure)}"><td>${esc(v.label)}</td>
+        <td class="num">${fmt(v.value === null ? null : v.value * u.factor, u.digits)}</td><td>${esc(u.unit || "none")}</td></tr>`;
+    }).join("")}</tbody></table>`;
+}
+
+const fmtSlope = (slope, ucum) => {
+  const u = measureUnit(ucum);
+  if (slope === null || slope === undefined) return "—";
+  const v = slope * u.factor;
+  return `${v >= 0 ? "+" : "−"}${Math.abs(v).toFixed(u.digits + 1)}${u.unit ? ` ${u.unit}` : ""} per session`;
+};
+const fmtPctSlope = (slope) => slope === null || slope === undefined ? "—"
+  : `${slope >= 0 ? "+" : "−"}${Math.abs(slope * 100).toFixed(1)} % per session`;
+
+async function showProgress(root, patientId) {
+  const body = root.querySelector("#pg-body");
+  let pg;
+  try {
+    pg = await get(`/api/patients/${patientId}/progress`);
+  } catch (err) {
+    body.innerHTML = `<p class="error-text">${esc(err.message)}</p>`;
+    return;
+  }
+  const sessions = [...pg.sessions].sort((a, b) => new Date(a.started_at) - new Date(b.started_at));
+  const trends = pg.trends.filter((t) => t.n > 0);
+  if (!sessions.length || !trends.length) {
+    body.innerHTML = `<p class="muted">No measured session yet: run an exercise in a session to see progress here.</p>`;
+    return;
+  }
+  const xs = sessions.map((_, i) => i + 1);
+  body.innerHTML = `<p id="pg-n">${sessions.length} measured session${sessions.length === 1 ? "" : "s"}; ${trends.length} measures.</p>
+    <div class="trends">${trends.map((t, i) => `
+    <article class="trend" data-trend="${esc(t.measure)}" aria-labelledby="pg-t${i}">
+      <h3 id="pg-t${i}">${esc(t.label)}${measureUnit(t.unit).unit ? ` <span class="muted">(${esc(measureUnit(t.unit).unit)})</span>` : ""}</h3>
+      <canvas id="pg-c${i}" aria-label="${esc(t.label)} per session"></canvas>
+      <canvas id="pg-h${i}" class="help" aria-label="assistance per session for ${esc(t.label)}"></canvas>
+      <div class="legend" aria-hidden="true"><span><span class="swatch" style="background:#1f5fa8"></span>measure (dashed: trend)</span>
+        <span><span class="swatch" style="background:#d9480f"></span>stiffness scale</span>
+        <span><span class="swatch" style="background:#1d7a3a"></span>time assisted</span></div>
+      <p data-slope>Slope: <strong>${t.slope_per_session === null ? "needs two sessions" : fmtSlope(t.slope_per_session, t.unit)}</strong>
+        over ${t.n} session${t.n === 1 ? "" : "s"}${t.improving === true ? " · improving" : t.improving === false ? " · not improving" : ""}</p>
+      <p class="muted" data-help>Assistance over the same sessions: stiffness scale ${fmtPctSlope(t.mean_k_scale_slope_per_session)},
+        time assisted ${fmtPctSlope(t.assisted_share_slope_per_session)}</p>
+      ${t.gain_with_more_help ? `<p class="warning" data-warning>Caution: this gain came with more help (the assistance rose over the same sessions).</p>` : ""}
+    </article>`).join("")}</div>`;
+  trends.forEach((t, i) => {
+    const u = measureUnit(t.unit);
+    const ys = sessions.map((s) => (s.values[t.measure] === undefined || s.values[t.measure] === null ? NaN : s.values[t.measure] * u.factor));
+    const series = [{ x: xs, y: ys, color: "#1f5fa8", label: t.label, points: true }];
+    if (t.slope_per_session !== null) {
+      const have = xs.filter((_, k) => Number.isFinite(ys[k]));
+      const mx = have.reduce((a, b) => a + b, 0) / have.length;
+      const my = ys.filter(Number.isFinite).reduce((a, b) => a + b, 0) / have.length;
+      const slope = t.slope_per_session * u.factor;
+      series.push({ x: [xs[0], xs[xs.length - 1]], y: [my + slope * (xs[0] - mx), my + slope * (xs[xs.length - 1] - mx)], color: "#1f5fa8", dashed: true, label: "trend" });
+    }
+    drawLinePlot(root.querySelector(`#pg-c${i}`), series, { xlabel: "session", ylabel: u.unit || "no unit", xlim: [1, Math.max(2, xs.length)], xInteger: true });
+    drawLinePlot(root.querySelector(`#pg-h${i}`), [
+      { x: xs, y: sessions.map((s) => (s.mean_k_scale === null ? NaN : s.mean_k_scale * 100)), color: "#d9480f", label: "stiffness scale", points: true },
+      { x: xs, y: sessions.map((s) => (s.assisted_share === null ? NaN : s.assisted_share * 100)), color: "#1d7a3a", label: "assisted", points: true, dashed: true },
+    ], { xlabel: "session", ylabel: "help (%)", xlim: [1, Math.max(2, xs.length)], ylim: [0, 100], xInteger: true });
+  });
 }
 
 async function plot(root, sessionId) {

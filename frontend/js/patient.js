@@ -26,7 +26,7 @@ export async function renderPatient(root, id, { canEdit }) {
   }
   root.innerHTML = `
   <h1>Patient ${esc(patient.code)}</h1>
-  <p><a href="#/patients">← All patients</a> · <a href="#/patients/${id}/history" id="pt-history">Session history</a></p>
+  <p><a href="#/patients">← All patients</a> · <a href="#/patients/${id}/history" id="pt-history">Session history and progress</a></p>
   <div class="grid">
     <section class="panel" aria-labelledby="pi-title">
       <h2 id="pi-title">Details and caps</h2>

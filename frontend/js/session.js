@@ -1,8 +1,10 @@
 // A therapy session: calibrate, arm, run, pause, end; a large e-stop (also the Esc key);
-// alarms to acknowledge; live numbers and plots; the heartbeat that keeps this page's control.
+// alarms to acknowledge; live numbers and plots; exercises (exercise.js); the session's event
+// log; the heartbeat that keeps this page's control.
 
 import { get, post } from "./api.js";
 import { drawLinePlot } from "./draw.js";
+import { exercisePanelHtml, mountExercise } from "./exercise.js";
 import { esc } from "./patients.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
 
@@ -79,6 +81,7 @@ export async function renderSession(root, id, { canControl }) {
       </div>` : ""}
     </section>
   </div>
+  ${exercisePanelHtml({ simulated: robot.simulated })}
   <div class="grid">
     <section class="panel"><h2>Force over time</h2>
       <canvas id="ss-ft" style="height:240px" aria-label="force over time"></canvas></section>
@@ -86,7 +89,10 @@ export async function renderSession(root, id, { canControl }) {
       <canvas id="ss-fd" style="height:240px" aria-label="force against displacement"></canvas></section>
   </div>
   <section class="panel" id="ss-viewer-panel" hidden><h2>3D view</h2>
-    <iframe class="viewer" id="ss-viewer" title="3D view of the arm and its stiffness ellipses"></iframe></section>`;
+    <iframe class="viewer" id="ss-viewer" title="3D view of the arm, its stiffness ellipses and the exercise"></iframe></section>
+  <section class="panel" aria-labelledby="ss-ev-title"><h2 id="ss-ev-title">Events</h2>
+    <p class="muted">Session steps, safety events and every assistance adaptation, newest first.</p>
+    <ol id="ss-events" class="events" aria-live="polite"><li class="muted">Loading…</li></ol></section>`;
   const $ = (x) => root.querySelector(`#${x}`);
   const state = { session, last: null, hist: [], connected: false };
   active = { ws: null, heartbeat: null, poll: null, raf: 0, onKey: null };
@@ -95,6 +101,20 @@ export async function renderSession(root, id, { canControl }) {
   function setMsg(text, isError = false) {
     $("ss-msg").className = isError ? "error-text" : "";
     $("ss-msg").textContent = text;
+  }
+
+  const exercise = mountExercise(root, { sessionId: id, simulated: robot.simulated, canControl, session: () => state.session });
+
+  let eventsShown = -1;
+  async function loadEvents() {
+    let evs;
+    try { evs = await get(`/api/sessions/${id}/events`); } catch { return; }
+    if (active !== mine || evs.length === eventsShown) return;
+    eventsShown = evs.length;
+    $("ss-events").innerHTML = evs.length ? evs.slice(-30).reverse().map((e) => `
+      <li data-kind="${esc(e.kind)}"><time>${new Date(e.at).toLocaleTimeString()}</time>
+        <span class="badge ${/fault|estop|alarm|abort/.test(e.kind) ? "bad" : /assist|exercise|adapt/.test(e.kind) ? "warn" : ""}">${esc(e.kind)}</span>
+        ${esc(e.message)}</li>`).join("") : `<li class="muted">No events yet.</li>`;
   }
 
   function drawActions() {
@@ -108,6 +128,7 @@ export async function renderSession(root, id, { canControl }) {
     $("ss-lease").textContent = s.holds_robot
       ? "This page holds control of the robot (kept alive by its heartbeat)."
       : (s.state === "ended" || s.state === "aborted" ? "" : "This page does not hold the robot: it only views.");
+    exercise.refresh();
   }
 
   async function act(action) {
@@ -117,6 +138,7 @@ export async function renderSession(root, id, { canControl }) {
       setMsg(`${LABELS[action]}: done.`);
     } catch (err) { setMsg(err.message, true); }
     drawActions();
+    loadEvents();
   }
 
   async function estop() {
@@ -152,13 +174,16 @@ export async function renderSession(root, id, { canControl }) {
   }, 1000);
   mine.poll = setInterval(async () => {
     try { state.session = await get(`/api/sessions/${id}`); drawActions(); } catch { /* shown by the live view */ }
+    loadEvents();
   }, 3000);
+  loadEvents();
 
   function onMessage(msg) {
     const r = msg.robot;
     if (msg.session_state && msg.session_state !== state.session.state) {
       state.session.state = msg.session_state; drawActions();
     }
+    exercise.onLive(msg);
     if (!r) return;
     state.last = r;
     const dx = r.p_m[0] - p0[0], dy = r.p_m[1] - p0[1];
@@ -203,7 +228,7 @@ export async function renderSession(root, id, { canControl }) {
   let lastDraw = 0;
   const loop = (t) => {
     if (active !== mine) return;
-    if (t - lastDraw > 80) { drawLive(); lastDraw = t; }
+    if (t - lastDraw > 80) { drawLive(); exercise.draw(); lastDraw = t; }
     mine.raf = requestAnimationFrame(loop);
   };
   mine.raf = requestAnimationFrame(loop);

@@ -16,3 +16,36 @@ export function readNumber(input) {
   if (v === "") return NaN;
   return Number(v);
 }
+export const cmToM = (cm) => cm / 100;
+export const mToCm = (m) => m * 100;
+export const pctToShare = (p) => p / 100;
+export const shareToPct = (s) => s * 100;
+
+// Outcome measures arrive in the service's display units (UCUM codes); this page shows the
+// therapist's units: mm for small distances, cm/s for speeds, degrees for angles.
+const MEASURE_UNITS = {
+  s: { unit: "s", factor: 1, digits: 2 },
+  m: { unit: "mm", factor: 1000, digits: 1 },
+  "m/s": { unit: "cm/s", factor: 100, digits: 1 },
+  rad: { unit: "°", factor: 180 / Math.PI, digits: 1 },
+  N: { unit: "N", factor: 1, digits: 2 },
+  cm2: { unit: "cm²", factor: 1, digits: 1 },
+  m2: { unit: "cm²", factor: 1e4, digits: 1 },
+  "1": { unit: "", factor: 1, digits: 2 },
+};
+
+/** How a measure in UCUM unit `ucum` is shown here: {unit, factor, digits}. */
+export function measureUnit(ucum) {
+  return MEASURE_UNITS[ucum] || { unit: ucum || "", factor: 1, digits: 2 };
+}
+
+/** A measure's value (service units) as text with this page's unit. */
+export function fmtMeasure(value, ucum) {
+  const u = measureUnit(ucum);
+  if (value === null || value === undefined || !Number.isFinite(value)) return "—";
+  return fmt(value * u.factor, u.digits, u.unit);
+}
+
+/** A share 0..1 as a percentage text. */
+export const fmtPct = (share, digits = 0) =>
+  share === null || share === undefined || !Number.isFinite(share) ? "—" : `${(share * 100).toFixed(digits)} %`;
