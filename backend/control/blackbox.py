@@ -57,7 +57,7 @@ BLACKBOX_DTYPE = np.dtype(
 )
 """One black-box row per control cycle."""
 
-NO_EXERCISE_ROW = {
+NO_EXERCISE_ROW: dict[str, float | tuple[float, float]] = {
     "p_ref_m": (np.nan, np.nan),
     "p_cue_m": (np.nan, np.nan),
     "k_scale": 1.0,

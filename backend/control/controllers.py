@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from backend.control.config import ControllerConfig, Pair
 from backend.control.estimator import ArmState
 from backend.stiffness import Method, hybrid_feedforward_nm
 from hardware.arm import ArmGeometry
+
+if TYPE_CHECKING:
+    from backend.control.exercise import ExerciseController
 
 __all__ = [
     "ControlMode",
@@ -254,11 +257,24 @@ class ModeManager:
 
     @property
     def prescription(self) -> Prescription | None:
-        """The active prescription (stiffness modes), else ``None``."""
+        """The active prescription (stiffness modes, with or without an exercise), else
+        ``None``."""
+        to: object = self._to
+        prescription = getattr(to, "prescription", None)
+        return prescription if isinstance(prescription, Prescription) else None
+
+    @property
+    def exercise(self) -> ExerciseController | None:
+        """The running exercise controller (see :mod:`backend.control.exercise`), else None."""
         to = self._to
-        if isinstance(to, KpController | HybridController):
-            return to.prescription
-        return None
+        return cast("ExerciseController", to) if getattr(to, "runner", None) is not None else None
+
+    def start_exercise(self, exercise: ExerciseController, now_s: float) -> None:
+        """Ramp from the live prescription law into an exercise on it (same mode)."""
+        start: Controller = _Frozen(self._from, self._to, self._s) if self._s < 1.0 else self._to
+        if start.mode is not exercise.mode:
+            start = SafeController()
+        self._start(start, exercise, now_s)
 
     def to_safe(self) -> None:
         """SAFE at once, no ramp (the supervisor's path to the safe state)."""

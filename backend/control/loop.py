@@ -32,7 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from backend.control.arm import ArmReading, CanArm, JointCommand, SimulatedArm, make_arm
-from backend.control.blackbox import BlackBoxBatcher
+from backend.control.blackbox import NO_EXERCISE_ROW, BlackBoxBatcher
 from backend.control.config import ControlConfig, SimArmConfig
 from backend.control.controllers import ControlMode, ModeManager
 from backend.control.estimator import ArmState, estimate_state
@@ -40,6 +40,7 @@ from backend.control.messages import (
     Command,
     Event,
     EventKind,
+    ExerciseStatus,
     InjectFault,
     LoopStats,
     PinEndpoint,
@@ -150,6 +151,7 @@ class ControlLoop:
         self.skipped = 0
         self._last_start_s: float | None = None
         self._pending_delay_s = 0.0
+        self._patient_pushing = False
         self._last_cmd = JointCommand.zero()
         self._last_decision_action = Action.COMMAND
         self._last_flags = 0
@@ -205,6 +207,7 @@ class ControlLoop:
         if self._pending_delay_s > 0.0:  # test hook: an artificial stall of this cycle
             delay, self._pending_delay_s = self._pending_delay_s, 0.0
             time.sleep(delay)
+        self._virtual_patient(state)
         self._reading = self._execute(decision)
         self._last_cmd = decision.command
         end = self._clock()
@@ -215,6 +218,20 @@ class ControlLoop:
         self.cycles += 1
         self._record(state, decision, start_s, lateness_s, end - start_s)
         self._publish(state, end)
+
+    def _virtual_patient(self, state: ArmState) -> None:
+        """Simulation: the exercise's virtual patient pushes the hand (cleared when it ends)."""
+        arm = self.arm
+        if not isinstance(arm, SimulatedArm):
+            return
+        exercise = self.modes.exercise
+        force = None if exercise is None else exercise.patient_force_n(state)
+        if force is not None:
+            arm.set_external_force_n(force)
+            self._patient_pushing = True
+        elif self._patient_pushing:
+            arm.set_external_force_n((0.0, 0.0))
+            self._patient_pushing = False
 
     def _execute(self, decision: Decision) -> ArmReading:
         self._last_decision_action = decision.action
@@ -337,6 +354,17 @@ class ControlLoop:
         row["limit_bits"] = int(decision.limit_flags)
         row["period_error_s"] = lateness_s
         row["work_s"] = work_s
+        exercise = self.modes.exercise
+        rc = None if exercise is None else exercise.last
+        if rc is None:
+            for name, value in NO_EXERCISE_ROW.items():
+                row[name] = value
+        else:
+            row["p_ref_m"] = rc.p_ref_m
+            row["p_cue_m"] = (math.nan, math.nan) if rc.p_cue_m is None else rc.p_cue_m
+            row["k_scale"] = rc.k_scale
+            row["assisted"] = rc.assisted
+            row["trial_index"] = -1 if rc.trial_index is None else rc.trial_index
 
     def _publish(self, state: ArmState, now_s: float) -> None:
         loop_cfg = self.config.loop
@@ -404,6 +432,30 @@ class ControlLoop:
             prescription=self.modes.prescription,
             simulated=self.simulated,
             stats=self.stats(now_s),
+            exercise=self._exercise_status(),
+        )
+
+    def _exercise_status(self) -> ExerciseStatus | None:
+        exercise = self.modes.exercise
+        if exercise is None or exercise.last is None:
+            return None
+        rc, runner = exercise.last, exercise.runner
+        return ExerciseStatus(
+            spec=exercise.spec,
+            elapsed_s=runner.elapsed_s,
+            duration_s=exercise.exercise.t_total_s,
+            p_ref_m=rc.p_ref_m,
+            p_cue_m=rc.p_cue_m,
+            k_scale=rc.k_scale,
+            assistance_k_scale=runner.assistance_k_scale,
+            mean_k_scale=runner.mean_k_scale,
+            assisted=rc.assisted,
+            trial_index=rc.trial_index,
+            n_trials=len(exercise.exercise.legs),
+            trials_ended=exercise.trials_ended,
+            trials_succeeded=exercise.trials_succeeded,
+            finished=rc.finished,
+            virtual_patient=exercise.patient is not None,
         )
 
 

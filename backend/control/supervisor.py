@@ -64,7 +64,10 @@ from backend.control.messages import (
     Recover,
     SetLimits,
     SetPrescription,
+    StartExercise,
+    StopExercise,
 )
+from backend.exercises import ExerciseError, ExerciseRunner
 from backend.stiffness import StiffnessTargetError, validate_stiffness
 
 __all__ = ["Action", "CycleTiming", "Decision", "LimitFlag", "Supervisor"]
@@ -160,6 +163,7 @@ class Supervisor:
         )
         self._overrun_count = 0
         self._pending_action: Action | None = None
+        self._simulated = simulated
         if self._sup.auto_confirm_calibration:
             if simulated:
                 self.calibrated = True
@@ -211,6 +215,11 @@ class Supervisor:
             return Decision(self._pending_action, JointCommand.zero(), flags)
         if self.armed:
             cmd = self._modes.command(state, now_s)
+            exercise = self._modes.exercise
+            if exercise is not None and exercise.pending_events:
+                for message in exercise.pending_events:
+                    self._emit(EventKind.EXERCISE, message, now_s)
+                exercise.pending_events.clear()
             bad = self._check_command(cmd, state)
             flags |= bad
             if bad:
@@ -234,6 +243,7 @@ class Supervisor:
         """
         was_armed = self.armed
         self.armed = False
+        self._end_exercise(f"safe state: {reason}", now_s)
         self._modes.to_safe()
         self._safe_since_s = max(self._safe_since_s, now_s if since_s is None else since_s)
         if self.motors_enabled and self._sup.safe_state is SafeStateKind.LIMP:
@@ -440,10 +450,23 @@ class Supervisor:
             if not self.armed:
                 self._reject(cmd, "not armed", now_s)
             else:
+                self._end_exercise("the session holds", now_s)
                 self._modes.start_hold(state, now_s)
                 self._emit(EventKind.MODE, "ramping into HOLD at the current pose", now_s)
         elif isinstance(cmd, SetPrescription):
-            self._set_prescription(cmd, now_s)
+            if self._modes.exercise is not None:
+                self._reject(cmd, "an exercise is running: stop it first", now_s)
+            else:
+                self._set_prescription(cmd, now_s)
+        elif isinstance(cmd, StartExercise):
+            self._start_exercise(cmd, now_s)
+        elif isinstance(cmd, StopExercise):
+            if self._modes.exercise is None:
+                self._reject(cmd, "no exercise is running", now_s)
+            else:
+                self._end_exercise("stopped by the therapist", now_s)
+                self._modes.start_hold(state, now_s)
+                self._emit(EventKind.MODE, "ramping into HOLD at the current pose", now_s)
         elif isinstance(cmd, Recover):
             self._recover(now_s)
         elif isinstance(cmd, ConfirmCalibration):
@@ -544,7 +567,77 @@ class Supervisor:
             now_s,
         )
 
+    def _start_exercise(self, cmd: StartExercise, now_s: float) -> None:
+        from backend.control.exercise import (
+            ExerciseController,
+            reference_limits,
+            workspace_check,
+        )
+
+        p = self._modes.prescription
+        reason = None
+        if not self.armed:
+            reason = "not armed"
+        elif not self.calibrated:
+            reason = "calibration is not confirmed for this power cycle"
+        elif self._modes.exercise is not None:
+            reason = "an exercise is already running: stop it first"
+        elif p is None or self._modes.mode not in (
+            ControlMode.STIFFNESS_KP,
+            ControlMode.STIFFNESS_HYBRID,
+        ):
+            reason = "no stiffness prescription is running"
+        elif cmd.virtual_patient is not None and not self._simulated:
+            reason = "a virtual patient exists only in simulation"
+        if reason is not None or p is None:
+            self._reject(cmd, reason or "no stiffness prescription is running", now_s)
+            return
+        spec = cmd.spec
+        try:
+            exercise = spec.build(workspace_check(self._cfg.geometry, self.limits, p.q0_rad))
+            runner = ExerciseRunner(
+                exercise, spec.prescription(), limits=reference_limits(self.limits)
+            )
+        except (ExerciseError, ValueError) as exc:
+            self._reject(cmd, str(exc), now_s)
+            return
+        controller = ExerciseController(
+            self._cfg.geometry,
+            p,
+            spec,
+            exercise,
+            runner,
+            virtual_patient=cmd.virtual_patient,
+        )
+        self._modes.start_exercise(controller, now_s)
+        who = ", virtual patient" if cmd.virtual_patient is not None else ""
+        self._emit(
+            EventKind.EXERCISE,
+            f"exercise started: {spec.kind}, {spec.mode}, {len(exercise.legs)} trials, "
+            f"{exercise.t_total_s:.1f} s{who}",
+            now_s,
+        )
+
+    def _end_exercise(self, reason: str, now_s: float) -> None:
+        """Log the end of a running exercise (the caller changes the mode)."""
+        exercise = self._modes.exercise
+        if exercise is None:
+            return
+        for message in exercise.pending_events:
+            self._emit(EventKind.EXERCISE, message, now_s)
+        exercise.pending_events.clear()
+        runner = exercise.runner
+        self._emit(
+            EventKind.EXERCISE,
+            f"exercise stopped: {reason}; {exercise.trials_ended} trial(s) ended, "
+            f"{exercise.trials_succeeded} succeeded, mean k_scale {runner.mean_k_scale:.2f}",
+            now_s,
+        )
+
     def _set_limits(self, cmd: SetLimits, now_s: float) -> None:
+        if self._modes.exercise is not None:
+            self._reject(cmd, "an exercise is running: stop it first", now_s)
+            return
         try:
             new = self.clinic_limits.tightened(cmd.limits)
         except (LimitsError, ValueError) as exc:

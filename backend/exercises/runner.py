@@ -209,6 +209,11 @@ class ExerciseRunner:
     def finished(self) -> bool:
         return self._finished
 
+    @property
+    def elapsed_s(self) -> float:
+        """Time since the first step, s."""
+        return self._t_last_s - self._t0_s
+
     def step(self, t_s: float, p_m: Sequence[float]) -> ReferenceCommand:
         """One control cycle: the hand's position p_m (x, y) m at monotonic time t_s."""
         x, y = float(p_m[0]), float(p_m[1])
