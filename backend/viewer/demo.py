@@ -2,8 +2,10 @@
 viewer; no control process, no hardware).
 
 :class:`DemoArm` stands in for the service: it holds a prescription (mapped with the real
-mapper), moves the endpoint on a slow loop about p0 (a patient pushing against the spring) or
-towards a dragged hand, reports the force an ideal rendering of the achieved stiffness gives,
+mapper), moves the endpoint on a slow loop about p0 (a patient pushing against the spring), or,
+with ``exercise=True``, along a looping centre-out reaching exercise about p0 (the reference
+point on the exercise's nominal trajectory, the endpoint a little behind it), or towards a
+dragged hand, reports the force an ideal rendering of the achieved stiffness gives,
 and implements the viewer's callbacks (apply, e-stop, hand, control). It is not the control
 process: nothing here is in a safety path.
 """
@@ -23,11 +25,18 @@ from starlette.requests import HTTPConnection, Request
 from starlette.responses import RedirectResponse, Response
 from starlette.routing import Mount, Route
 
+from backend.exercises import ExerciseKind, ExerciseMode, ExerciseSpec, exercise_geometry
 from backend.stiffness import Method, map_stiffness
 from backend.viewer.proxy import ViewerProxy
 from backend.viewer.registry import ConnectionRegistry
 from backend.viewer.server import ViewerService
-from backend.viewer.state import ApplyResult, PrescriptionRequest, SessionState, ViewerState
+from backend.viewer.state import (
+    ApplyResult,
+    ExerciseView,
+    PrescriptionRequest,
+    SessionState,
+    ViewerState,
+)
 from hardware.arm import (
     DEFAULT_GEOMETRY,
     ArmGeometry,
@@ -47,6 +56,7 @@ class DemoArm:
         controller: the principal that holds control (others view).
         amplitude_m: radius of the endpoint's loop about p0, metres.
         period_s: period of the loop, seconds.
+        exercise: run a looping reaching exercise (4 targets 6 cm about p0) instead of the loop.
     """
 
     def __init__(
@@ -57,6 +67,7 @@ class DemoArm:
         controller: object = "therapist",
         amplitude_m: float = 0.02,
         period_s: float = 6.0,
+        exercise: bool = False,
     ) -> None:
         self.geometry = geometry
         self.controller = controller
@@ -74,6 +85,24 @@ class DemoArm:
         self._method = Method.SECANT
         self._d = np.array([0.03, 0.0])
         self._k_ach = self._map(self._k, self._d, self._method)
+        self.exercise_spec: ExerciseSpec | None = None
+        if exercise:
+            p0 = forward_kinematics(geometry, self._q0)
+            self.exercise_spec = ExerciseSpec(
+                kind=ExerciseKind.REACH,
+                mode=ExerciseMode.ASSIST_AS_NEEDED,
+                centre_m=(float(p0[0]), float(p0[1])),
+                n_targets=4,
+                distance_m=0.06,
+                lead_in_s=0.5,
+            )
+            self._exercise = self.exercise_spec.build(lambda x, y: True)
+            geo = exercise_geometry(self._exercise)
+            self.exercise_targets_m = np.array(geo["targets_m"], dtype=np.float64)
+            paths = geo["paths_m"]
+            self.exercise_paths_m = tuple(
+                np.array(p, dtype=np.float64) for p in (paths if isinstance(paths, list) else [])
+            )
 
     def _map(self, k: np.ndarray, d: np.ndarray, method: Method) -> np.ndarray:
         result = map_stiffness(self.geometry, self._q0, k, d, method)
@@ -124,10 +153,15 @@ class DemoArm:
             q0, k_ach, hand = self._q0, self._k_ach, self._hand
             session, k, d, method = self._session, self._k, self._d, self._method
         p0 = forward_kinematics(self.geometry, q0)
+        exercise = None
+        if self.exercise_spec is not None and session is not SessionState.ESTOPPED:
+            exercise = self._exercise_view(t)
         if session is SessionState.ESTOPPED:
             p = p0
         elif hand is not None:
             p = hand
+        elif exercise is not None:
+            p = exercise.p_ref_m + np.array([-0.004, -0.003])
         else:
             w = 2.0 * math.pi * (t - self._t0) / self.period_s
             p = p0 + self.amplitude_m * np.array([math.cos(w), 0.6 * math.sin(2.0 * w)])
@@ -150,6 +184,38 @@ class DemoArm:
             alarms=("software e-stop pressed",) if session is SessionState.ESTOPPED else (),
             hand_target_m=hand,
             simulated=True,
+            exercise=exercise,
+        )
+
+    def _exercise_view(self, t: float) -> ExerciseView:
+        """The looping demo exercise at monotonic time ``t`` (the nominal trajectory)."""
+        spec, ex = self.exercise_spec, self._exercise
+        assert spec is not None  # only called with an exercise
+        tau = (t - self._t0) % ex.t_total_s
+        k = ex.leg_index(tau)
+        leg = ex.legs[k]
+        ref = ex.nominal_m(tau)
+        started = tau >= leg.t_start_s
+        return ExerciseView(
+            kind=spec.kind,
+            mode=spec.mode,
+            targets_m=self.exercise_targets_m,
+            paths_m=self.exercise_paths_m,
+            target_radius_m=spec.reach_tolerance_m,
+            p_ref_m=np.array(spec.centre_m if ref is None else ref),
+            p_cue_m=np.array(leg.path.end_m) if started else None,
+            elapsed_s=tau,
+            duration_s=ex.t_total_s,
+            k_scale=0.8,
+            assistance_k_scale=0.8,
+            mean_k_scale=0.9,
+            assisted=k % 2 == 0,
+            trial_index=k if started else None,
+            n_trials=len(ex.legs),
+            trials_ended=k,
+            trials_succeeded=max(0, k - 1),
+            finished=False,
+            virtual_patient=True,
         )
 
 

@@ -118,10 +118,9 @@ _Z_REFERENCE = 0.030
 # The exercise lies under the ellipses; its moving reference point above everything.
 _Z_PATH = 0.010
 _Z_TARGETS = 0.012
-_Z_CUE = 0.008
+_Z_CUE = 0.036  # over the endpoint's sphere, which covers the cue once the patient is there
+_CUE_RING_EXTRA_M = 0.006  # the cue ring lies just outside the target ring
 _Z_EXERCISE_REFERENCE = 0.034
-_DISC_HEIGHT_M = 0.002
-_X_TO_Z = (0.7071068, 0.7071068, 0.0, 0.0)  # a cylinder's axis (viser: +Y) turned onto +Z
 
 
 @dataclass
@@ -563,12 +562,15 @@ class _SharedScene:
         if ex is not None and cue is not None:
             radius_changed = self._changed("exercise.cue.radius", ex.target_radius_m)
             if self.exercise_cue is None or radius_changed:
-                self.exercise_cue = self._scene_api.add_cylinder(
+                # A ring about the node's origin; the node's position follows the cue.
+                r = ex.target_radius_m + _CUE_RING_EXTRA_M
+                t = np.linspace(0.0, 2.0 * math.pi, 49)
+                ring = np.stack((r * np.cos(t), r * np.sin(t)), axis=-1)
+                self.exercise_cue = self._scene_api.add_line_segments(
                     "/exercise/cue",
-                    radius=ex.target_radius_m,
-                    height=_DISC_HEIGHT_M,
-                    color=COLOR_CUE,
-                    wxyz=_X_TO_Z,
+                    polyline_segments(ring),
+                    COLOR_CUE,
+                    thickness=0.005,
                     position=(float(cue[0]), float(cue[1]), _Z_CUE),
                 )
                 self._last["exercise.cue.visible"] = True

@@ -43,8 +43,17 @@ def _free_port() -> int:
 
 @pytest.fixture
 def running() -> Iterator[Running]:
+    yield from _serve(DemoArm())
+
+
+@pytest.fixture
+def running_exercise() -> Iterator[Running]:
+    """The demo with a looping reaching exercise about p0."""
+    yield from _serve(DemoArm(exercise=True))
+
+
+def _serve(demo: DemoArm) -> Iterator[Running]:
     port = _free_port()
-    demo = DemoArm()
     app, service, proxy = create_demo_app(demo, allowed_origins=(f"http://127.0.0.1:{port}",))
     sessions = app.state.sessions
     server = uvicorn.Server(

@@ -47,7 +47,7 @@ def _masks(rgb: NDArray[np.int_]) -> dict[str, NDArray[np.bool_]]:
     }
 
 
-async def _shoot(running: Running, path: Path) -> None:
+async def _shoot(running: Running, path: Path, legend_text: str = "Requested (blue)") -> None:
     from playwright.async_api import async_playwright
 
     async with async_playwright() as p:
@@ -59,7 +59,7 @@ async def _shoot(running: Running, path: Path) -> None:
             assert response is not None and response.status == 401
             await page.goto(f"http://127.0.0.1:{running.port}/login")
             await page.wait_for_selector("canvas", timeout=30_000)
-            await page.get_by_text("Requested (blue)").wait_for(timeout=30_000)
+            await page.get_by_text(legend_text).first.wait_for(timeout=30_000)
             await page.wait_for_timeout(2_500)  # a few frames of the moving arm
             # Headless Chromium renders WebGL in software; viser says so in a notification.
             await page.add_style_tag(content=".mantine-Notification-root{display:none!important}")
@@ -87,3 +87,24 @@ def test_view_shows_arm_and_both_ellipses(running: Running) -> None:
     }
     a, b = centres.values()
     assert float(np.hypot(*(a - b))) < 60.0, centres
+
+
+def _exercise_masks(rgb: NDArray[np.int_]) -> dict[str, NDArray[np.bool_]]:
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return {
+        "path (teal)": (r < 90) & (g > 110) & (g < 190) & (b > 110) & (b < 190) & (abs(g - b) < 30),
+        "current target (gold)": (r > 190) & (g > 150) & (g < 225) & (b < 90),
+        "moving reference (cyan)": (r < 80) & (g > 120) & (b > 170) & (b - r > 120),
+    }
+
+
+def test_view_shows_the_exercise(running_exercise: Running) -> None:
+    from PIL import Image
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / "viewer-exercise.png"
+    asyncio.run(_shoot(running_exercise, path, legend_text="Reaching (assist-as-needed)"))
+    rgb = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    scene = rgb[:, : VIEWPORT["width"] - PANEL_PX]
+    counts = {name: int(mask.sum()) for name, mask in _exercise_masks(scene).items()}
+    assert all(n > 150 for n in counts.values()), counts
