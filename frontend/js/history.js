@@ -36,18 +36,19 @@ export async function renderHistory(root, patientId) {
     <dt>time on the robot</dt><dd>${fmt(total / 60, 1, "min")}</dd>
     <dt>aborted</dt><dd>${sessions.filter((s) => s.state === "aborted").length}</dd></dl></section>
   <section class="panel">
-    <table aria-label="sessions"><thead><tr><th>Date</th><th>State</th><th>Duration</th><th>Samples</th><th>Notes</th><th>Recording</th></tr></thead>
+    <table aria-label="sessions"><thead><tr><th>Date</th><th>State</th><th>Duration</th><th>Samples</th><th>Notes</th><th>Recording, measures, exports</th></tr></thead>
     <tbody id="hs-rows">${sessions.length ? sessions.map((s) => `
       <tr data-session="${s.id}"><td>${new Date(s.created_at).toLocaleString()}</td>
       <td><span class="badge ${BADGE[s.state] || ""}">${esc(s.state)}</span>${s.interrupted ? ` <span class="badge bad">interrupted</span>` : ""}</td>
       <td class="num">${duration(s) === null ? "—" : fmt(duration(s), 0, "s")}</td>
       <td class="num">${s.recording_samples}</td>
       <td>${esc(s.abort_reason || "")}</td>
-      <td><a href="/api/sessions/${s.id}/recording.csv" download data-csv="${s.id}">CSV</a>
-        · <button class="secondary" type="button" data-plot="${s.id}">Plot</button>
-        · <button class="secondary" type="button" data-measures="${s.id}">Measures</button>
-        · <a href="/api/sessions/${s.id}/fhir" download="session-${s.id}-fhir.json" data-fhir="${s.id}">FHIR</a>
-        · <a href="#/sessions/${s.id}">Open</a></td></tr>`).join("")
+      <td><div class="row-actions">
+        <a class="button" href="/api/sessions/${s.id}/recording.csv" download data-csv="${s.id}" title="every recorded control cycle">CSV</a>
+        <button class="secondary" type="button" data-plot="${s.id}">Plot</button>
+        <button class="secondary" type="button" data-measures="${s.id}">Measures</button>
+        <a class="button" href="/api/sessions/${s.id}/fhir" download="session-${s.id}-fhir.json" data-fhir="${s.id}" title="the session's measures as a FHIR R4 bundle">FHIR</a>
+        <a class="button" href="#/sessions/${s.id}">Open</a></div></td></tr>`).join("")
       : `<tr><td colspan="6" class="muted">No sessions yet.</td></tr>`}</tbody></table>
   </section>
   <section class="panel" id="hs-measures-panel" hidden aria-labelledby="hs-measures-title">
