@@ -3,7 +3,8 @@
 One :class:`MotorBus` owns one python-can bus and N motors (normally 2). Each
 :meth:`MotorBus.cycle` sends every motor's command frame, then reads replies in the calling
 thread (``bus.recv(timeout)``, no Notifier, no reader thread) until every motor has answered or
-the deadline passes. Replies are matched on ``data[0]`` (the motor ID), never on "the next
+the deadline passes (replies already received by then still count: a host preempted past the
+deadline does not miss them). Replies are matched on ``data[0]`` (the motor ID), never on "the next
 frame"; the reply's arbitration ID may be 0 or the motor ID.
 
 Run-time trouble is returned as :class:`Fault` values in the :class:`CycleResult`, never raised:
@@ -128,7 +129,8 @@ class DriverSettings:
     """Timing and fault thresholds of the driver.
 
     Attributes:
-        reply_timeout_s: deadline after the last send for all replies of one exchange, s.
+        reply_timeout_s: deadline after the last send for all replies of one exchange, s
+            (replies already received when it passes still count: no waiting after it).
         miss_threshold: consecutive missed replies of one motor that make a MISSED_REPLIES fault.
         over_temperature_c: reply temperature at or above which OVER_TEMPERATURE is reported, °C.
         send_timeout_s: timeout of one ``bus.send``, s.
@@ -579,13 +581,15 @@ class MotorBus:
         receipt: dict[int, float] = {}
         deadline = self._clock() + self._settings.reply_timeout_s
         while expected - replies.keys():
-            remaining = deadline - self._clock()
-            if remaining <= 0:
-                break
+            # Past the deadline, frames already received still count (without waiting): a
+            # host preempted for longer than the timeout must not miss replies it holds.
+            remaining = max(deadline - self._clock(), 0.0)
             msg, recv_ok = self._recv(remaining, faults)
             if not recv_ok:
                 break
             if msg is None:
+                if remaining == 0.0:
+                    break
                 continue
             now = self._clock()
             if msg.is_error_frame:

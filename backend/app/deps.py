@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import enum
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -33,13 +33,18 @@ from backend.app.settings import Settings
 COOKIE_NAME = "rehab_session"
 
 
-def get_ctx(request: Request) -> AppContext:
+# Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in the
+# thread pool, and those hand-offs (about 0.3 ms each on the 2-vCPU target) were most of a
+# request's time (benchmarks/service.py).
+
+
+async def get_ctx(request: Request) -> AppContext:
     """The running application's context (built by the lifespan)."""
     ctx: AppContext = request.app.state.ctx
     return ctx
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     """The settings the app was created with."""
     settings: Settings = request.app.state.settings
     return settings
@@ -49,8 +54,9 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 CtxDep = Annotated[AppContext, Depends(get_ctx)]
 
 
-def get_read_db(ctx: CtxDep) -> Iterator[Session]:
-    """A read session (writes go through ``ctx.db.writer()``)."""
+async def get_read_db(ctx: CtxDep) -> AsyncIterator[Session]:
+    """A read session (writes go through ``ctx.db.writer()``). Opening one does no I/O (the
+    connection is taken at the first query, in the route's thread); closing returns it."""
     with ctx.db.reader() as s:
         yield s
 
@@ -146,7 +152,7 @@ PrincipalDep = Annotated[Principal, Depends(get_principal)]
 def require(*roles: Role, scope: Scope = Scope.READ) -> Callable[..., Principal]:
     """A dependency: the caller has one of ``roles`` and (for API tokens) ``scope``; else 403."""
 
-    def dep(p: PrincipalDep) -> Principal:
+    async def dep(p: PrincipalDep) -> Principal:
         if p.role not in roles:
             raise HTTPException(
                 status.HTTP_403_FORBIDDEN,

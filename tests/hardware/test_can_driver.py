@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 import uuid
@@ -405,3 +406,37 @@ def test_homing() -> None:
         assert result.offsets_rad[1] == pytest.approx(turn)
         assert result.offsets_rad[2] == pytest.approx(-turn)
         assert abs(result.residuals_rad[1]) < 1e-3
+
+
+class LockStepBus(VirtualBus):
+    """A virtual bus whose ``send`` lets the twins answer at once (the simulated arm's way)."""
+
+    group: FirmwareTwinGroup | None = None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        super().send(msg, timeout)
+        if self.group is not None:
+            self.group.poll(0.0)
+
+
+def test_replies_received_before_a_late_look_still_count() -> None:
+    """A host preempted past the reply deadline takes the replies waiting for it (and waits
+    no longer for a motor that did not answer)."""
+    channel = f"late-look-{uuid.uuid4().hex}"
+    ticks = itertools.count()
+
+    def clock() -> float:  # every look at the clock is 10 ms later: always past the deadline
+        return next(ticks) * 0.01
+
+    twins = [FirmwareTwin(TwinConfig(motor_id=m.motor_id)) for m in MOTORS]
+    with FirmwareTwinGroup(twins, channel=channel) as group:
+        bus = LockStepBus(channel=channel)
+        bus.group = group
+        settings = DriverSettings(reply_timeout_s=0.003, miss_threshold=1)
+        with MotorBus(bus, MOTORS, settings=settings, clock=clock) as driver:
+            result = driver.zero_command()
+            assert result.faults == () and result.all_replied
+            group.set_faults(2, silent=True)
+            result = driver.zero_command()
+            assert set(result.replies) == {1}
+            assert kinds(result.faults) == {(FaultKind.MISSED_REPLIES, 2)}
