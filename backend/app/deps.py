@@ -11,9 +11,9 @@ from __future__ import annotations
 import datetime as dt
 import enum
 import uuid
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import OAuth2PasswordBearer
@@ -149,7 +149,9 @@ def get_principal(
 PrincipalDep = Annotated[Principal, Depends(get_principal)]
 
 
-def require(*roles: Role, scope: Scope = Scope.READ) -> Callable[..., Principal]:
+def require(
+    *roles: Role, scope: Scope = Scope.READ
+) -> Callable[..., Coroutine[Any, Any, Principal]]:
     """A dependency: the caller has one of ``roles`` and (for API tokens) ``scope``; else 403."""
 
     async def dep(p: PrincipalDep) -> Principal:
