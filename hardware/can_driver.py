@@ -22,6 +22,7 @@ commanding the motors after this program hangs.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import enum
 import logging
@@ -278,6 +279,34 @@ class CycleResult:
 
 
 # ---------------------------------------------------------------------------------- bus
+
+
+class _Frame(can.Message):
+    """A ``can.Message`` that is cheap to deep-copy; everything else is python-can's.
+
+    python-can's virtual bus deep-copies every frame once per receiver, and
+    ``Message.__deepcopy__`` copies the ``bytearray`` data through the generic ``copy``
+    machinery (about two thirds of the copy's cost). This copy is a plain ``can.Message``,
+    equal field by field, with its own data buffer. Other interfaces never copy a frame.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> can.Message:
+        return can.Message(
+            timestamp=self.timestamp,
+            arbitration_id=self.arbitration_id,
+            is_extended_id=self.is_extended_id,
+            is_remote_frame=self.is_remote_frame,
+            is_error_frame=self.is_error_frame,
+            channel=copy.deepcopy(self.channel, memo),
+            dlc=self.dlc,
+            data=bytearray(self.data),
+            is_fd=self.is_fd,
+            is_rx=self.is_rx,
+            bitrate_switch=self.bitrate_switch,
+            error_state_indicator=self.error_state_indicator,
+        )
 
 
 def open_bus(config: BusConfig) -> can.BusABC:
