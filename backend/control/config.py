@@ -301,6 +301,12 @@ class LoopConfig:
             counts as an overrun, s (default: a quarter period).
         snapshot_period_s: how often a state snapshot is published, s.
         blackbox_period_s: how often a black-box batch is published, s.
+        realtime_priority: the spawned control process asks the kernel for SCHED_FIFO at
+            this priority (1–99), so that no normal process (the web service, viewers, a
+            browser) can delay a cycle; None: normal scheduling. Needs root or
+            CAP_SYS_NICE / an RLIMIT_RTPRIO (the systemd unit sets ``LimitRTPRIO``); when
+            refused the loop runs at normal priority and says so in its start event.
+        cpu_affinity: CPUs the spawned control process may run on (None: all).
     """
 
     rate_hz: float = 500.0
@@ -308,6 +314,8 @@ class LoopConfig:
     overrun_tolerance_s: float | None = None
     snapshot_period_s: float = 0.02
     blackbox_period_s: float = 0.05
+    realtime_priority: int | None = 40
+    cpu_affinity: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         _positive("rate_hz", self.rate_hz)
@@ -316,6 +324,10 @@ class LoopConfig:
         _finite("spin_s", self.spin_s)
         _positive("snapshot_period_s", self.snapshot_period_s)
         _positive("blackbox_period_s", self.blackbox_period_s)
+        if self.realtime_priority is not None and not 1 <= self.realtime_priority <= 99:
+            raise ValueError(f"realtime_priority must be 1..99, got {self.realtime_priority}")
+        if self.cpu_affinity is not None and (not self.cpu_affinity or min(self.cpu_affinity) < 0):
+            raise ValueError("cpu_affinity must list at least one CPU (numbers >= 0)")
 
     @property
     def period_s(self) -> float:

@@ -21,6 +21,7 @@ import contextlib
 import logging
 import math
 import multiprocessing
+import os
 import queue
 import sys
 import threading
@@ -33,7 +34,7 @@ import numpy as np
 
 from backend.control.arm import ArmReading, CanArm, JointCommand, SimulatedArm, make_arm
 from backend.control.blackbox import NO_EXERCISE_ROW, BlackBoxBatcher
-from backend.control.config import ControlConfig, SimArmConfig
+from backend.control.config import ControlConfig, LoopConfig, SimArmConfig
 from backend.control.controllers import ControlMode, ModeManager
 from backend.control.estimator import ArmState, estimate_state
 from backend.control.messages import (
@@ -138,6 +139,7 @@ class ControlLoop:
         self._out = _Outbox(channels)
         self.modes = ModeManager(config.geometry, config.controller)
         self.simulated = isinstance(arm, SimulatedArm)
+        self.scheduling = "in-process (the caller's scheduling)"
         self.supervisor = Supervisor(
             config, self.modes, simulated=self.simulated, emit=self._out.event
         )
@@ -172,7 +174,8 @@ class ControlLoop:
         self.supervisor.emit(
             EventKind.STARTED,
             f"control loop started at {self.config.loop.rate_hz:.0f} Hz "
-            f"({'simulated arm' if self.simulated else 'CAN arm'}); motors disarmed",
+            f"({'simulated arm' if self.simulated else 'CAN arm'}; {self.scheduling}); "
+            "motors disarmed",
             self._clock(),
         )
         next_due = self._clock() + period
@@ -473,6 +476,7 @@ def run_control(
     channels: Channels,
     *,
     on_loop: Callable[[ControlLoop], None] | None = None,
+    scheduling: str = "in-process (the caller's scheduling)",
 ) -> None:
     """Build the arm and run the loop until ``channels.stop`` is set; then safe state.
 
@@ -496,6 +500,7 @@ def run_control(
     loop: ControlLoop | None = None
     try:
         loop = ControlLoop(config, arm, channels)
+        loop.scheduling = scheduling
         if on_loop is not None:
             on_loop(loop)
         channels.ready.set()
@@ -534,6 +539,30 @@ def stop_when_parent_dies(stop: StopFlag) -> threading.Thread | None:
     return thread
 
 
+def apply_scheduling(loop: LoopConfig) -> str:
+    """Ask the kernel for the control process's CPU affinity and real-time priority
+    (:class:`LoopConfig`); returns what was granted, in words (never raises)."""
+    notes: list[str] = []
+    if loop.cpu_affinity is not None:
+        try:
+            os.sched_setaffinity(0, set(loop.cpu_affinity))
+            notes.append(f"CPUs {sorted(os.sched_getaffinity(0))}")
+        except (OSError, ValueError) as exc:
+            notes.append(f"CPU affinity {loop.cpu_affinity} refused ({exc})")
+    if loop.realtime_priority is None:
+        notes.append("normal scheduling")
+    else:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop.realtime_priority))
+            notes.append(f"real-time priority SCHED_FIFO {loop.realtime_priority}")
+        except (OSError, AttributeError) as exc:
+            notes.append(
+                f"real-time priority refused ({exc}): normal scheduling, deadlines may be "
+                "missed under load"
+            )
+    return ", ".join(notes)
+
+
 def process_main(config: ControlConfig, channels: Channels) -> None:
     """Entry point of the spawned control process."""
     logging.basicConfig(
@@ -542,4 +571,7 @@ def process_main(config: ControlConfig, channels: Channels) -> None:
     for q in (channels.snapshots, channels.events, channels.blackbox):
         q.cancel_join_thread()  # never hang at exit on a consumer that stopped reading
     stop_when_parent_dies(channels.stop)
-    run_control(config, channels)
+    scheduling = apply_scheduling(config.loop)
+    if "refused" in scheduling:
+        _log.warning("control process scheduling: %s", scheduling)
+    run_control(config, channels, scheduling=scheduling)

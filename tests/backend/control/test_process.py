@@ -4,6 +4,7 @@ a push, e-stop, black box."""
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -67,3 +68,33 @@ def test_spawned_process_end_to_end() -> None:
         beats.stop()
         client.stop()
     assert not client.alive
+
+
+def test_spawned_process_asks_for_real_time_priority_and_says_what_it_got() -> None:
+    config = sim_config()
+    client = ControlClient(config).start()
+    try:
+        deadline = time.monotonic() + 20.0
+        started: list[str] = []
+        while not started and time.monotonic() < deadline:
+            started = [e.message for e in client.drain_events() if e.kind is m.EventKind.STARTED]
+            time.sleep(0.05)
+        assert started, "no start event"
+        if os.geteuid() == 0:  # root (CI): granted
+            assert "real-time priority SCHED_FIFO 40" in started[0], started[0]
+        else:  # refused without CAP_SYS_NICE / RLIMIT_RTPRIO, and the event says so
+            assert "SCHED_FIFO 40" in started[0] or "real-time priority refused" in started[0]
+    finally:
+        client.stop()
+
+
+def test_scheduling_requests_that_cannot_be_granted_are_reported_not_raised() -> None:
+    from backend.control.config import LoopConfig
+    from backend.control.loop import apply_scheduling
+
+    before = os.sched_getaffinity(0)
+    try:
+        words = apply_scheduling(LoopConfig(cpu_affinity=(4096,), realtime_priority=None))
+    finally:
+        os.sched_setaffinity(0, before)
+    assert "CPU affinity (4096,) refused" in words and "normal scheduling" in words
