@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Final
+from typing import Any, Final
 
 import can
 
@@ -175,7 +175,14 @@ class MotorCommand:
 
     def is_finite(self) -> bool:
         """Whether every field is a finite number."""
-        return all(math.isfinite(x) for x in dataclasses.astuple(self))
+        isfinite = math.isfinite  # field by field: dataclasses.astuple deep-copies (per cycle)
+        return (
+            isfinite(self.p_des_rad)
+            and isfinite(self.v_des_rad_per_s)
+            and isfinite(self.kp_nm_per_rad)
+            and isfinite(self.kd_nms_per_rad)
+            and isfinite(self.t_ff_nm)
+        )
 
 
 # ---------------------------------------------------------------------------------- results
@@ -548,7 +555,7 @@ class MotorBus:
         late = self._drain(faults)
         expected: set[int] = set()
         for motor_id, data in frames.items():
-            msg = can.Message(arbitration_id=motor_id, data=data, is_extended_id=False)
+            msg = _Frame(arbitration_id=motor_id, data=data, is_extended_id=False)
             try:
                 self._bus.send(msg, timeout=self._settings.send_timeout_s)
             except (can.CanError, OSError) as exc:
@@ -752,7 +759,7 @@ class FramePort:
         Raises:
             BusIOError: the send failed (wraps the python-can error).
         """
-        msg = can.Message(
+        msg = _Frame(
             arbitration_id=frame.arbitration_id,
             data=frame.data,
             is_extended_id=frame.is_extended_id,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 import time
@@ -26,6 +27,7 @@ from hardware.can_driver import (
     MotorCommand,
     MotorConfig,
     RawFrame,
+    _Frame,
 )
 from hardware.can_errors import BusClosedError, BusOpenError
 from hardware.commissioning import (
@@ -406,6 +408,34 @@ def test_homing() -> None:
         assert result.offsets_rad[1] == pytest.approx(turn)
         assert result.offsets_rad[2] == pytest.approx(-turn)
         assert abs(result.residuals_rad[1]) < 1e-3
+
+
+@pytest.mark.parametrize("field", range(5))
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_motor_command_is_finite_checks_every_field(field: int, bad: float) -> None:
+    values = [0.5, -1.0, 10.0, 0.5, 1e30]
+    assert MotorCommand(*values).is_finite()
+    values[field] = bad
+    assert not MotorCommand(*values).is_finite()
+
+
+def test_frames_sent_copy_like_python_can_messages() -> None:
+    """The driver's frames deep-copy (as the virtual bus does per receiver) to an equal,
+    independent ``can.Message``."""
+    fields: dict[str, Any] = {
+        "timestamp": 12.5,
+        "arbitration_id": 0x7A,
+        "is_extended_id": False,
+        "channel": "vcan-x",
+        "data": bytes(range(8)),
+    }
+    frame, reference = _Frame(**fields), can.Message(**fields)
+    for other in (_Frame(**fields, is_error_frame=True), _Frame(**{**fields, "data": b"\x01"})):
+        assert not copy.deepcopy(other).equals(reference)
+    duplicate = copy.deepcopy(frame)
+    assert type(duplicate) is can.Message
+    assert duplicate.equals(copy.deepcopy(reference))
+    assert duplicate.data == reference.data and duplicate.data is not frame.data
 
 
 class LockStepBus(VirtualBus):
