@@ -17,6 +17,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 
+from backend.app.exercise_runs import status_json
 from backend.app.robot import RobotPort, RobotState
 from backend.app.sessions import SessionManager
 from backend.app.settings import Settings
@@ -51,7 +52,8 @@ class LiveClient:
 def state_message(
     st: RobotState | None, *, session_id: uuid.UUID, session_state: str | None, seq: int
 ) -> str:
-    """The JSON text of one live message (see README: live stream)."""
+    """The JSON text of one live message (see README: live stream). ``exercise`` is the
+    running exercise's status (``backend.app.exercise_runs.status_json``) or null."""
     base: dict[str, object] = {
         "type": "state",
         "seq": seq,
@@ -62,7 +64,9 @@ def state_message(
     }
     if st is None:
         base["robot"] = None
+        base["exercise"] = None
         return json.dumps(base)
+    base["exercise"] = None if st.exercise is None else status_json(st.exercise)
     base["robot"] = {
         "t_monotonic_s": st.t_monotonic_s,
         "cycle": st.cycle,

@@ -12,6 +12,14 @@ disarms, so the control process goes to its safe state even if the service itsel
 The pump thread also drains the control process's events (persisted as session events) and
 black-box batches (chunked per ``chunk_period_s``, compressed, written by the writer thread:
 one writer, in order).
+
+Exercises run only in a running session, started and stopped by the lease holder. Each is an
+``ExerciseRun`` row, written once the control process accepted it; the row closes (ended_at,
+end_reason, the assistance level and trial counts) when the therapist stops it, when the
+control process reports it finished or stopped, or when the session pauses, ends or aborts.
+The control process's exercise events (trials, every assistance adaptation) are session events
+like all others. When a session ends or aborts its outcome measures are computed from the
+recording and stored (the outcomes thread), so the patient's history reads them at once.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +43,7 @@ from sqlalchemy.orm import Session
 from backend.app import audit
 from backend.app.db import Database
 from backend.app.db.models import (
+    ExerciseRun,
     Patient,
     Prescription,
     PrescriptionStatus,
@@ -44,6 +53,7 @@ from backend.app.db.models import (
     TherapySession,
     utcnow,
 )
+from backend.app.exercise_runs import describe, spec_to_json, virtual_patient_to_json
 from backend.app.recording import CODEC_ID, Chunker, encode_chunk
 from backend.app.robot import (
     RobotEvent,
@@ -54,6 +64,10 @@ from backend.app.robot import (
     RobotUnavailableError,
 )
 from backend.app.settings import Settings
+from backend.exercises import ExerciseSpec, VirtualPatientParams
+
+if TYPE_CHECKING:
+    from backend.control.messages import ExerciseStatus
 
 __all__ = ["ACTIONS", "SessionConflictError", "SessionManager"]
 
@@ -74,6 +88,12 @@ ACTIONS: dict[str, tuple[frozenset[SessionState], SessionState]] = {
 """Every transition: the states it is allowed from, and the state it leads to."""
 
 _WAIT_S = 3.0
+_EXERCISE_WAIT_S = 2.0
+"""How long the control process may take to confirm an exercise's start or stop."""
+_EXERCISE_GRACE_S = 1.0
+"""An open exercise run whose exercise the snapshots no longer show for this long is closed."""
+_ENDS_EXERCISE = {"pause": "paused", "end": "ended"}
+"""Transitions that end the running exercise, and how its end reason says it."""
 
 
 class SessionConflictError(Exception):
@@ -96,6 +116,13 @@ class _Control:
     dropped_gaps: int = 0
     last_cycle: int | None = None
     prescription_id: uuid.UUID | None = None
+    exercise_id: uuid.UUID | None = None
+    """The open exercise run (None: none is running)."""
+    exercise_t0_s: float = 0.0
+    exercise_status: ExerciseStatus | None = None
+    """The latest status the control process reported of the open run."""
+    exercise_end: tuple[str, float] | None = None
+    """The control process reported the open run's end: (its message, when), not yet closed."""
 
 
 @dataclass(frozen=True)
@@ -133,6 +160,9 @@ class SessionManager:
         self._writes = _Writes()
         self._pump_thread: threading.Thread | None = None
         self._writer_thread: threading.Thread | None = None
+        self._exercise_lock = threading.Lock()
+        self._outcomes: queue.Queue[uuid.UUID | threading.Event | None] = queue.Queue()
+        self._outcomes_thread: threading.Thread | None = None
         self.pump_period_s = min(0.05, settings.control_heartbeat_period_s)
 
     # ------------------------------------------------------------------ lifecycle
@@ -142,6 +172,10 @@ class SessionManager:
         self._writer_thread.start()
         self._pump_thread = threading.Thread(target=self._pump, name="session-pump", daemon=True)
         self._pump_thread.start()
+        self._outcomes_thread = threading.Thread(
+            target=self._outcomes_worker, name="session-outcomes", daemon=True
+        )
+        self._outcomes_thread.start()
 
     def stop(self) -> None:
         """Disarm and close the active session (aborted: the service stopped), then stop."""
@@ -154,6 +188,9 @@ class SessionManager:
         self._stop.set()
         if self._pump_thread is not None:
             self._pump_thread.join(5)
+        self._outcomes.put(None)
+        if self._outcomes_thread is not None:
+            self._outcomes_thread.join(30)
         self._writes.q.put(None)
         if self._writer_thread is not None:
             self._writer_thread.join(10)
@@ -225,7 +262,18 @@ class SessionManager:
                 c = None
             else:
                 c = self._holder_control(session_id, holder)
-                note = self._act(c, action, rx)
+                # taken first: the control process's own "exercise stopped" event must not
+                # close the run with its reason before the session's is written
+                run_id = self._take_exercise(c) if action in _ENDS_EXERCISE else None
+                try:
+                    note = self._act(c, action, rx)
+                except BaseException:
+                    self._restore_exercise(c, run_id)
+                    raise
+                if run_id is not None:
+                    self._write_exercise_end(
+                        run_id, f"session {_ENDS_EXERCISE[action]} by {actor}", c.exercise_status
+                    )
             self._commit(session_id, state, target, actor, user_id, action, note)
             if c is not None:
                 c.state = target
@@ -235,6 +283,7 @@ class SessionManager:
             # The session's last chunk is written before "end" answers: a download started
             # right after it has the whole recording.
             self.flush_writes()
+            self._outcomes.put(session_id)
         return target
 
     def heartbeat(self, session_id: uuid.UUID, *, holder: str) -> float:
@@ -247,6 +296,344 @@ class SessionManager:
             c = self._holder_control(session_id, holder)
             c.lease_expires_s = time.monotonic() + self._settings.lease_timeout_s
             return self._settings.lease_timeout_s
+
+    # ------------------------------------------------------------------ exercises
+
+    def start_exercise(
+        self,
+        session_id: uuid.UUID,
+        *,
+        holder: str,
+        user_id: uuid.UUID,
+        actor: str,
+        spec: ExerciseSpec,
+        geometry: dict[str, Any],
+        virtual_patient: VirtualPatientParams | None,
+    ) -> ExerciseRun:
+        """Run an exercise (already validated by the caller) in the running session.
+
+        Written (the run, a session event, the audit entry) only once the control process
+        confirmed the start.
+
+        Raises:
+            SessionConflictError: the session is not running, another client holds its lease,
+                an exercise is running, or the control process refused it (its reason);
+                nothing was written.
+            RobotUnavailableError: no control process.
+        """
+        with self._ctl_lock:
+            state, patient_id = self._state_of(session_id)
+            if state is not S.RUNNING:
+                raise SessionConflictError(
+                    f"the session is {state}: an exercise needs a running session (start or "
+                    "resume it first)"
+                )
+            c = self._holder_control(session_id, holder)
+            st = self._robot.latest()
+            if c.exercise_id is not None or (st is not None and st.exercise is not None):
+                raise SessionConflictError(
+                    "an exercise is already running: stop it first"
+                    if st is None or st.exercise is None or not st.exercise.finished
+                    else "the last exercise finished and holds at its last target: stop it first"
+                )
+            if st is not None and not st.mode.startswith("stiffness"):
+                raise SessionConflictError(
+                    f"the arm is in {st.mode}, not in the session's stiffness prescription (an "
+                    "exercise ended into HOLD): pause and resume the session first"
+                )
+            t = time.monotonic()
+            self._robot.start_exercise(c.token, spec, virtual_patient)
+            try:
+                self._await_exercise_start(t, spec)
+            except SessionConflictError:
+                with _Quiet():  # it may still start late: never leave it running unrecorded
+                    self._robot.stop_exercise(c.token)
+                raise
+            run = ExerciseRun(
+                session_id=session_id,
+                spec=spec_to_json(spec),
+                geometry=geometry,
+                virtual_patient=virtual_patient_to_json(virtual_patient),
+                started_by=user_id,
+                t_started_monotonic_s=t,
+                trials_ended=0,
+                trials_succeeded=0,
+            )
+            try:
+                self._write_exercise_start(run, state, patient_id, actor, user_id, spec)
+            except BaseException:
+                with _Quiet():
+                    self._robot.stop_exercise(c.token)
+                raise
+            with self._exercise_lock:
+                c.exercise_id, c.exercise_t0_s, c.exercise_status = run.id, t, None
+                c.exercise_end = None
+            _log.info("session %s: exercise %s started (%s)", session_id, run.id, describe(spec))
+            return run
+
+    def stop_exercise(
+        self, session_id: uuid.UUID, *, holder: str, user_id: uuid.UUID, actor: str
+    ) -> ExerciseRun:
+        """End the running exercise (the arm holds where it is); returns its closed run.
+
+        Raises:
+            SessionConflictError: this client does not hold the session's lease, or no
+                exercise is running.
+            RobotUnavailableError: no control process (the run stays open).
+        """
+        with self._ctl_lock:
+            c = self._holder_control(session_id, holder)
+            st = self._robot.latest()
+            live = st is not None and st.exercise is not None
+            if c.exercise_id is None and not live:
+                raise SessionConflictError("no exercise is running in this session")
+            t = time.monotonic()
+            run_id = self._take_exercise(c)  # before the control process's stop event
+            try:
+                self._robot.stop_exercise(c.token)
+            except BaseException:
+                self._restore_exercise(c, run_id)
+                raise
+            self._await_exercise_stop(t)
+            if run_id is not None:
+                self._write_exercise_end(
+                    run_id, f"stopped by {actor}", c.exercise_status, actor=actor, user_id=user_id
+                )
+            with self._db.reader() as s:
+                run = (
+                    s.get(ExerciseRun, run_id)
+                    if run_id is not None
+                    else s.scalars(
+                        select(ExerciseRun)
+                        .where(ExerciseRun.session_id == session_id)
+                        .order_by(ExerciseRun.started_at.desc())
+                        .limit(1)
+                    ).first()
+                )
+            if run is None:
+                raise SessionConflictError("no exercise is running in this session")
+            return run
+
+    def exercise_live(self, session_id: uuid.UUID) -> tuple[uuid.UUID | None, Any]:
+        """The open run of the session that holds the robot and the control process's status
+        of it (``ExerciseStatus``), or (None, None)."""
+        c = self._control
+        if c is None or c.session_id != session_id or c.exercise_id is None:
+            return None, None
+        st = self._robot.latest()
+        return c.exercise_id, None if st is None else st.exercise
+
+    def _state_of(self, session_id: uuid.UUID) -> tuple[SessionState, uuid.UUID]:
+        with self._db.reader() as s:
+            row = s.get(TherapySession, session_id)
+            if row is None:
+                raise SessionConflictError("the session no longer exists")
+            return row.state, row.patient_id
+
+    def _await_exercise_start(self, t_sent: float, spec: ExerciseSpec) -> None:
+        """Wait for the control process to confirm the start (an EXERCISE "started" event or
+        a snapshot running this spec); its refusal is the conflict's reason."""
+        deadline = t_sent + _EXERCISE_WAIT_S
+        confirmed = False
+        while time.monotonic() < deadline:
+            for e in self._events_since(t_sent):
+                if e.kind == "command_rejected" and e.message.startswith("StartExercise"):
+                    raise SessionConflictError(
+                        f"the control process refused the exercise: {e.message}"
+                    )
+                if e.kind == "fault":
+                    raise SessionConflictError(f"the exercise did not start: fault {e.message}")
+                started = e.kind == "exercise" and e.message.startswith("exercise started")
+                if started and not confirmed:  # the snapshot follows within a few cycles
+                    confirmed, deadline = True, min(deadline, time.monotonic() + 0.5)
+            st = self._robot.latest()
+            ex = None if st is None else st.exercise
+            if (
+                st is not None
+                and ex is not None
+                and st.t_monotonic_s > t_sent
+                and ex.spec == spec
+                and not ex.finished
+                and ex.elapsed_s <= st.t_monotonic_s - t_sent + 0.05
+            ):
+                return
+            time.sleep(0.01)
+        if confirmed:
+            return
+        raise SessionConflictError(
+            f"the control process did not confirm the exercise in {_EXERCISE_WAIT_S:.0f} s"
+        )
+
+    def _await_exercise_stop(self, t_sent: float) -> None:
+        """Wait (best effort) until the control process no longer runs an exercise."""
+        deadline = t_sent + _EXERCISE_WAIT_S
+        while time.monotonic() < deadline:
+            for e in self._events_since(t_sent):
+                if e.kind == "exercise" and e.message.startswith(
+                    ("exercise stopped", "exercise finished")
+                ):
+                    return
+                if e.kind == "command_rejected" and e.message.startswith("StopExercise"):
+                    _log.info("StopExercise answered: %s", e.message)
+                    return
+            st = self._robot.latest()
+            if st is not None and st.t_monotonic_s > t_sent and st.exercise is None:
+                return
+            time.sleep(0.01)
+        _log.warning("the control process did not confirm the exercise's stop")
+
+    def _take_exercise(self, c: _Control) -> uuid.UUID | None:
+        """The open run's id, which the caller then closes (exactly one caller gets it)."""
+        with self._exercise_lock:
+            run_id, c.exercise_id = c.exercise_id, None
+            return run_id
+
+    def _restore_exercise(self, c: _Control, run_id: uuid.UUID | None) -> None:
+        """Give back a run taken by :meth:`_take_exercise` whose end did not happen."""
+        if run_id is not None:
+            with self._exercise_lock:
+                if c.exercise_id is None:
+                    c.exercise_id = run_id
+
+    def _write_exercise_start(
+        self,
+        run: ExerciseRun,
+        state: SessionState,
+        patient_id: uuid.UUID,
+        actor: str,
+        user_id: uuid.UUID,
+        spec: ExerciseSpec,
+    ) -> None:
+        vp = run.virtual_patient is not None
+        with self._db.writer() as s:
+            row = s.get(TherapySession, run.session_id)
+            if row is None or row.state is not state:
+                raise SessionConflictError("the session changed meanwhile (aborted?)")
+            s.add(run)
+            s.flush()
+            s.add(
+                SessionEvent(
+                    session_id=run.session_id,
+                    source="service",
+                    kind="exercise",
+                    message=f"exercise started by {actor}: {describe(spec)}"
+                    + (" (virtual patient)" if vp else ""),
+                )
+            )
+            audit.record(
+                s,
+                actor_id=user_id,
+                actor=actor,
+                action="exercise.start",
+                patient_id=patient_id,
+                target=f"exercise {run.id}",
+                to_value={
+                    "session": str(run.session_id),
+                    "kind": spec.kind.value,
+                    "mode": spec.mode.value,
+                    "virtual_patient": vp,
+                },
+            )
+
+    def _write_exercise_end(
+        self,
+        run_id: uuid.UUID,
+        reason: str,
+        status: ExerciseStatus | None,
+        *,
+        actor: str | None = None,
+        user_id: uuid.UUID | None = None,
+    ) -> None:
+        """Close the run now (in the caller's thread)."""
+        with self._db.writer() as s:
+            self._end_run(s, run_id, reason, status, actor=actor, user_id=user_id)
+
+    def _end_run(
+        self,
+        s: Session,
+        run_id: uuid.UUID,
+        reason: str,
+        status: ExerciseStatus | None,
+        *,
+        actor: str | None = None,
+        user_id: uuid.UUID | None = None,
+    ) -> None:
+        run = s.get(ExerciseRun, run_id)
+        if run is None or run.ended_at is not None:
+            return
+        run.ended_at = utcnow()
+        run.end_reason = reason[:500]
+        if status is not None:
+            run.mean_k_scale = float(status.mean_k_scale)
+            run.trials_ended = int(status.trials_ended)
+            run.trials_succeeded = int(status.trials_succeeded)
+        s.add(
+            SessionEvent(
+                session_id=run.session_id,
+                source="service",
+                kind="exercise",
+                message=f"exercise ended: {reason} ({run.trials_succeeded} of "
+                f"{run.trials_ended} trials succeeded)",
+            )
+        )
+        if actor is not None:
+            row = s.get(TherapySession, run.session_id)
+            audit.record(
+                s,
+                actor_id=user_id,
+                actor=actor,
+                action="exercise.stop",
+                patient_id=None if row is None else row.patient_id,
+                target=f"exercise {run.id}",
+                to_value={"session": str(run.session_id), "reason": reason[:200]},
+            )
+
+    def _exercise_ended_by_control(self, c: _Control, reason: str) -> None:
+        """Close the open run (in the writer thread) with the latest status."""
+        run_id = self._take_exercise(c)
+        c.exercise_end = None
+        if run_id is None:
+            return
+        status = c.exercise_status
+        self._writes.q.put(lambda s: self._end_run(s, run_id, reason, status))
+
+    def _track_exercise(self, c: _Control, st: RobotState | None) -> None:
+        """Keep the open run's latest status; close it once the control process reported its
+        end (as soon as a snapshot at least as new as the event gives the final counts) or no
+        longer runs it (a missed end event)."""
+        if c.exercise_id is None or st is None:
+            return
+        if st.exercise is not None:
+            c.exercise_status = st.exercise
+        end = c.exercise_end
+        if end is not None:
+            reason, t_event_s = end
+            if st.t_monotonic_s >= t_event_s or time.monotonic() > t_event_s + _EXERCISE_GRACE_S:
+                self._exercise_ended_by_control(c, reason)
+        elif st.exercise is None and st.t_monotonic_s > c.exercise_t0_s + _EXERCISE_GRACE_S:
+            self._exercise_ended_by_control(c, "ended by the control process")
+
+    def _outcomes_worker(self) -> None:
+        from backend.app.outcome_measures import store_outcome
+
+        while True:
+            item = self._outcomes.get()
+            if item is None:
+                return
+            if isinstance(item, threading.Event):
+                item.set()
+                continue
+            try:
+                self.flush_writes(30.0)
+                store_outcome(self._db, item)
+            except Exception:
+                _log.exception("session %s: outcome measures could not be stored", item)
+
+    def flush_outcomes(self, timeout_s: float = 30.0) -> None:
+        """Wait until every queued outcome computation is done (tests)."""
+        done = threading.Event()
+        self._outcomes.put(done)
+        done.wait(timeout_s)
 
     def external_force(
         self, session_id: uuid.UUID, *, holder: str, f_n: tuple[float, float]
@@ -605,8 +992,11 @@ class SessionManager:
         actor_id: uuid.UUID | None = None,
     ) -> None:
         from_state = c.state
+        run_id = self._take_exercise(c)
         self._release_locked(c)
         with self._db.writer() as s:
+            if run_id is not None:
+                self._end_run(s, run_id, f"session aborted: {reason}", c.exercise_status)
             row = s.get(TherapySession, c.session_id)
             if row is None or row.state not in ACTIVE:
                 return
@@ -629,6 +1019,7 @@ class SessionManager:
                 from_value={"state": str(from_state)},
                 to_value={"state": str(S.ABORTED), "reason": reason[:200]},
             )
+        self._outcomes.put(c.session_id)
         _log.warning("session %s aborted: %s", c.session_id, reason)
 
     def _release_locked(self, c: _Control) -> None:
@@ -687,6 +1078,11 @@ class SessionManager:
                     for e in events
                 ]
                 self._writes.q.put(lambda s: s.add_all(rows))
+                for e in events:
+                    if e.kind == "exercise" and e.message.startswith(
+                        ("exercise finished", "exercise stopped")
+                    ):
+                        c.exercise_end = (e.message[:500], e.t_monotonic_s)
         return events
 
     def _drain_blackbox(self, c: _Control | None) -> None:
@@ -735,6 +1131,7 @@ class SessionManager:
             c.last_heartbeat_s = now
         if c.state in ARMED_STATES:
             st = self._robot.latest()
+            self._track_exercise(c, st)
             problem = None
             if not self._robot.available:
                 problem = "the control process stopped"

@@ -5,14 +5,16 @@ from __future__ import annotations
 from sqlalchemy.orm import Session, object_session
 
 from backend.app.context import AppContext
-from backend.app.db.models import Patient, Prescription, Role, TherapySession, User
+from backend.app.db.models import ExerciseRun, Patient, Prescription, Role, TherapySession, User
 from backend.app.deps import Principal
+from backend.app.exercise_runs import status_json
 from backend.app.schemas.clinical import (
     PatientCaps,
     PatientPublic,
     PrescriptionPublic,
     SessionPublic,
 )
+from backend.app.schemas.exercises import ExerciseGeometryOut, ExerciseOut, ExerciseStatusOut
 from backend.app.schemas.stiffness import MapResponse
 from backend.app.sessions import recording_stats
 
@@ -71,4 +73,29 @@ def session_public(ctx: AppContext, db: Session, row: TherapySession) -> Session
         created_at=row.created_at,
         started_at=row.started_at,
         ended_at=row.ended_at,
+    )
+
+
+def exercise_public(ctx: AppContext, db: Session, run: ExerciseRun) -> ExerciseOut:
+    """An exercise run, with the control process's live status while it is the open one."""
+    author = db.get(User, run.started_by)
+    live_id, status = ctx.sessions.exercise_live(run.session_id)
+    return ExerciseOut(
+        id=run.id,
+        session_id=run.session_id,
+        spec=run.spec,
+        geometry=ExerciseGeometryOut.model_validate(run.geometry),
+        virtual_patient=run.virtual_patient,
+        started_by=None if author is None else author.username,
+        started_at=run.started_at,
+        ended_at=run.ended_at,
+        end_reason=run.end_reason,
+        mean_k_scale=run.mean_k_scale,
+        trials_ended=run.trials_ended,
+        trials_succeeded=run.trials_succeeded,
+        status=(
+            ExerciseStatusOut.model_validate(status_json(status))
+            if live_id == run.id and run.ended_at is None and status is not None
+            else None
+        ),
     )

@@ -65,6 +65,13 @@ MATRIX: list[tuple[str, str, Any, tuple[int, int, int, int, int]]] = [
     ("POST", "/api/sessions/{sid}/heartbeat", None, (401, 403, 409, 404, 403)),
     ("POST", "/api/sessions/{sid}/estop", None, (401, 503, 503, 404, 503)),
     ("POST", "/api/sessions/{sid}/prescription", "MAP", (401, 403, 201, 404, 403)),
+    ("POST", "/api/sessions/{sid}/exercise", "EX", (401, 403, 409, 404, 403)),
+    ("POST", "/api/sessions/{sid}/exercise/stop", None, (401, 403, 409, 404, 403)),
+    ("GET", "/api/sessions/{sid}/exercises", None, (401, 403, 200, 404, 200)),
+    ("GET", "/api/sessions/{sid}/measures", None, (401, 403, 409, 404, 409)),
+    ("GET", "/api/sessions/{sid}/fhir", None, (401, 403, 409, 404, 409)),
+    ("GET", "/api/patients/{pid}/progress", None, (401, 403, 200, 404, 200)),
+    ("GET", "/api/patients/{pid}/progress.csv", None, (401, 403, 200, 404, 200)),
     ("GET", "/api/robot", None, (401, 200, 200, 200, 200)),
     ("POST", "/api/robot/estop", None, (401, 503, 503, 503, 503)),
     ("POST", "/api/stiffness/map", "MAP", (200, 200, 200, 200, 200)),
@@ -87,6 +94,8 @@ def test_role_route_matrix(
         body = {**PRESCRIPTION, "activate": False}
     elif body == "MAP":
         body = {k: v for k, v in PRESCRIPTION.items() if k != "activate"}
+    elif body == "EX":
+        body = {"kind": "reach", "mode": "passive"}
     got = {}
     for role in ROLES:
         client.cookies.clear()  # log-ins set the cookie; the matrix uses headers only
