@@ -99,7 +99,7 @@ class JointCommand:
 
     def is_finite(self) -> bool:
         """Whether every number is finite."""
-        return all(math.isfinite(x) for x in self.values())
+        return all(map(math.isfinite, self.values()))
 
     def is_zero_gain(self) -> bool:
         """Kp, Kd and feed-forward all exactly zero (no torque whatever the state)."""
@@ -591,8 +591,7 @@ class SimulatedArm(CanArm):
             raise RuntimeError(f"firmware twin thread died: {err!r}")
         with self._lock:
             f_on_arm_n = self.plant.endpoint_force_n()  # = state.f_endpoint_n, no snapshot
-        w = self._sensor.measure(f_on_arm_n)
-        return (float(w.force_n[0]), float(w.force_n[1]))
+        return self._sensor.measure_planar_n(f_on_arm_n)
 
     def close(self) -> None:
         """Stop the twins and close both bus connections."""

@@ -31,6 +31,7 @@ from hardware.sim.plant import PlantState
 
 FloatArray = NDArray[np.float64]
 Triple = tuple[float, float, float]
+Six = tuple[float, float, float, float, float, float]
 
 
 def _frozen(values: ArrayLike) -> FloatArray:
@@ -99,6 +100,8 @@ class FtSensor:
     def __init__(self, params: FtSensorParams | None = None, *, seed: int | None = 0) -> None:
         self._p = FtSensorParams() if params is None else params
         self._rng = np.random.default_rng(seed)
+        self._cos_yaw = math.cos(self._p.mount_yaw_rad)
+        self._sin_yaw = math.sin(self._p.mount_yaw_rad)
 
     @property
     def params(self) -> FtSensorParams:
@@ -107,26 +110,65 @@ class FtSensor:
 
     def ideal(self, force_on_arm_n: ArrayLike) -> Wrench:
         """The noiseless, unbiased reading for a planar force on the arm (base frame, (2,), N)."""
-        f = np.asarray(force_on_arm_n, dtype=np.float64)
-        if f.shape != (2,) or not np.all(np.isfinite(f)):
-            raise ValueError(f"force_on_arm_n must be finite with shape (2,), got {f!r}")
-        c, s = math.cos(self._p.mount_yaw_rad), math.sin(self._p.mount_yaw_rad)
-        fx_b, fy_b = -float(f[0]), -float(f[1])  # force of the arm on the sensor
-        fx, fy = c * fx_b + s * fy_b, -s * fx_b + c * fy_b  # base -> sensor frame
-        h = self._p.pin_height_m
-        force = np.array([fx, fy, 0.0])
-        torque = np.cross(np.array([0.0, 0.0, h]), force)
-        return Wrench(force_n=_frozen(force), torque_nm=_frozen(torque))
+        w = self._ideal(*_planar(force_on_arm_n))
+        return Wrench(force_n=_frozen(w[:3]), torque_nm=_frozen(w[3:]))
 
     def measure(self, force_on_arm_n: ArrayLike) -> Wrench:
         """A noisy, biased reading for a planar force on the arm (base frame, (2,), N)."""
-        clean = self.ideal(force_on_arm_n)
-        p = self._p
-        noise = self._rng.standard_normal(6)
-        force = clean.force_n + np.asarray(p.force_bias_n) + noise[:3] * p.force_noise_std_n
-        torque = clean.torque_nm + np.asarray(p.torque_bias_nm) + noise[3:] * p.torque_noise_std_nm
-        return Wrench(force_n=_frozen(force), torque_nm=_frozen(torque))
+        w = self._measure(*_planar(force_on_arm_n))
+        return Wrench(force_n=_frozen(w[:3]), torque_nm=_frozen(w[3:]))
+
+    def measure_planar_n(self, force_on_arm_n: tuple[float, float]) -> tuple[float, float]:
+        """``measure(force_on_arm_n).force_n[:2]`` without building the wrench: (Fx, Fy), N.
+
+        The same reading (the same noise draws): calls of either method may be interleaved.
+        """
+        w = self._measure(*_planar(force_on_arm_n))
+        return w[0], w[1]
 
     def read(self, state: PlantState) -> Wrench:
         """A reading of the plant's endpoint interaction force ``state.f_endpoint_n``."""
         return self.measure(state.f_endpoint_n)
+
+    # Plain floats (a reading a control cycle): numpy on 3-vectors costs more than the numbers.
+    def _ideal(self, fx_arm_n: float, fy_arm_n: float) -> Six:
+        c, s = self._cos_yaw, self._sin_yaw
+        fx_b, fy_b = -fx_arm_n, -fy_arm_n  # force of the arm on the sensor
+        fx, fy = c * fx_b + s * fy_b, -s * fx_b + c * fy_b  # base -> sensor frame
+        h = self._p.pin_height_m
+        # (0, 0, h) x (fx, fy, 0), component by component as numpy.cross computes it
+        return (fx, fy, 0.0, 0.0 * 0.0 - h * fy, h * fx - 0.0 * 0.0, 0.0 * fy - 0.0 * fx)
+
+    def _measure(self, fx_arm_n: float, fy_arm_n: float) -> Six:
+        clean = self._ideal(fx_arm_n, fy_arm_n)
+        p = self._p
+        n0, n1, n2, n3, n4, n5 = self._rng.standard_normal(6).tolist()
+        fb, fs, tb, ts = (
+            p.force_bias_n,
+            p.force_noise_std_n,
+            p.torque_bias_nm,
+            p.torque_noise_std_nm,
+        )
+        return (
+            clean[0] + fb[0] + n0 * fs[0],
+            clean[1] + fb[1] + n1 * fs[1],
+            clean[2] + fb[2] + n2 * fs[2],
+            clean[3] + tb[0] + n3 * ts[0],
+            clean[4] + tb[1] + n4 * ts[1],
+            clean[5] + tb[2] + n5 * ts[2],
+        )
+
+
+def _planar(force_on_arm_n: ArrayLike) -> tuple[float, float]:
+    """A planar force as two finite floats (ValueError otherwise)."""
+    f = force_on_arm_n
+    if isinstance(f, tuple) and len(f) == 2 and type(f[0]) is float and type(f[1]) is float:
+        fx, fy = f
+    else:
+        arr = np.asarray(f, dtype=np.float64)
+        if arr.shape != (2,):
+            raise ValueError(f"force_on_arm_n must be finite with shape (2,), got {arr!r}")
+        fx, fy = float(arr[0]), float(arr[1])
+    if not (math.isfinite(fx) and math.isfinite(fy)):
+        raise ValueError(f"force_on_arm_n must be finite with shape (2,), got {f!r}")
+    return fx, fy

@@ -91,3 +91,18 @@ def test_measure_rejects_bad_forces() -> None:
         sensor.measure([1.0, 2.0, 3.0])
     with pytest.raises(ValueError):
         sensor.measure([math.nan, 0.0])
+
+
+def test_planar_reading_is_the_full_readings_force() -> None:
+    params = FtSensorParams(
+        force_noise_std_n=(0.1, 0.2, 0.3),
+        force_bias_n=(0.5, -0.5, 1.0),
+        mount_yaw_rad=0.3,
+        pin_height_m=0.02,
+    )
+    full, planar = FtSensor(params, seed=5), FtSensor(params, seed=5)
+    for f in [(1.0, 2.0), (-3.5, 0.25), (0.0, 0.0)]:
+        w = full.measure(f)
+        assert planar.measure_planar_n(f) == (w.force_n[0], w.force_n[1])
+    with pytest.raises(ValueError):
+        planar.measure_planar_n((math.inf, 0.0))
