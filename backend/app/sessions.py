@@ -168,6 +168,7 @@ class SessionManager:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> None:
+        self._close_stale_exercises()
         self._writer_thread = threading.Thread(target=self._writer, name="db-writer", daemon=True)
         self._writer_thread.start()
         self._pump_thread = threading.Thread(target=self._pump, name="session-pump", daemon=True)
@@ -194,6 +195,18 @@ class SessionManager:
         self._writes.q.put(None)
         if self._writer_thread is not None:
             self._writer_thread.join(10)
+
+    def _close_stale_exercises(self) -> None:
+        """Exercise runs left open by a previous run of the service (a crash) are closed: no
+        session holds the robot at start-up."""
+        with self._db.writer() as s:
+            stale = s.scalars(select(ExerciseRun).where(ExerciseRun.ended_at.is_(None))).all()
+            for run in stale:
+                self._end_run(
+                    s, run.id, "interrupted: the service stopped during the exercise", None
+                )
+        if stale:
+            _log.warning("closed %d exercise run(s) left open by a previous run", len(stale))
 
     # ------------------------------------------------------------------ queries
 

@@ -33,7 +33,13 @@ from backend.app.main import create_app
 from backend.app.recording import CODEC_ID, RECORDING_DTYPE, encode_chunk
 from backend.exercises import ExerciseKind, ExerciseMode, ExerciseSpec, PathShape, circle_path
 from backend.outcomes import SEGMENTATION_V1, UCUM_SYSTEM, Measure, values_from_bundle
-from tests.backend.app.conftest import add_user, make_settings, new_patient, new_prescription
+from tests.backend.app.conftest import (
+    add_user,
+    login,
+    make_settings,
+    new_patient,
+    new_prescription,
+)
 
 FS_HZ = 200.0
 L_M = 0.06
@@ -340,3 +346,22 @@ def test_stored_exercise_runs_round_trip(app: TestClient) -> None:
 
     assert spec_from_json(run["spec"]) == REACH_SPEC
     assert run["started_by"] == "ther_r" and run["trials_ended"] == 4
+
+
+def test_an_exercise_left_open_by_a_crash_is_closed_at_the_next_start(
+    tmp_path: Path, database_url: str
+) -> None:
+    settings = make_settings(tmp_path, database_url=SecretStr(database_url))
+    with TestClient(create_app(settings)) as c:
+        h = add_user(c, "ther_c", "therapist")
+        pid = new_patient(c, h)
+        new_prescription(c, h, pid)
+        sid = _session(c, h, pid)
+        _record(c, h, sid, REACH_SPEC, _reach_recording(1.0, 0.8, t0_s=10.0))
+        assert c.get(f"/api/sessions/{sid}/exercises", headers=h).json()[0]["ended_at"] is None
+    with TestClient(create_app(settings)) as c:  # the next start of the service
+        h = login(c, "ther_c")
+        run = c.get(f"/api/sessions/{sid}/exercises", headers=h).json()[0]
+        assert run["ended_at"] is not None and run["end_reason"].startswith("interrupted")
+        events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
+        assert events[-1]["message"].startswith("exercise ended: interrupted")

@@ -126,3 +126,17 @@ def test_strict_numbers_refuse_booleans_and_strings(app_db: tuple[TestClient, Da
         r = c.post(f"/api/patients/{pid}/prescriptions", json={**PRESCRIPTION, **bad}, headers=h)
         assert r.status_code == 422, bad
     assert _count(db, Prescription) == 0
+
+
+def test_the_migrated_schema_is_the_models_schema(app_db: tuple[TestClient, Database]) -> None:
+    """Migration 0002 (exercises, session_measures) creates exactly what the models declare."""
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    from backend.app.db.models import Base
+
+    _c, db = app_db
+    with db.engine.connect() as conn:
+        assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
+        tables = set(db.engine.dialect.get_table_names(conn))
+    assert {"exercises", "session_measures"} <= tables
