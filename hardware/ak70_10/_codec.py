@@ -20,8 +20,7 @@ from types import MappingProxyType
 from typing import Final, Protocol
 
 from hardware.ak70_10._errors import MalformedFrameError, NonFiniteValueError
-from hardware.ak70_10._models import MotorModel
-from hardware.ak70_10._scaling import clamp, float_to_uint, uint_to_float
+from hardware.ak70_10._models import MotorModel, Range
 
 __all__ = [
     "CODECS",
@@ -47,6 +46,12 @@ _P_BITS: Final = 16
 _V_BITS: Final = 12
 _K_BITS: Final = 12
 _T_BITS: Final = 12
+_P_TOP: Final = (1 << _P_BITS) - 1
+_V_TOP: Final = (1 << _V_BITS) - 1
+_K_TOP: Final = (1 << _K_BITS) - 1
+_T_TOP: Final = (1 << _T_BITS) - 1
+_SPECIAL_PREFIX: Final = b"\xff" * 7
+_NO_CLAMPS: Final[frozenset[str]] = frozenset()
 
 COMMAND_FIELDS: Final = (
     "p_des_rad",
@@ -212,30 +217,23 @@ class MitV1Codec:
             NonFiniteValueError: (a ``ValueError``) any input is NaN or infinite.
         """
         values = (p_des_rad, v_des_rad_per_s, kp_nm_per_rad, kd_nms_per_rad, t_ff_nm)
-        bad = [n for n, x in zip(COMMAND_FIELDS, values, strict=True) if not math.isfinite(x)]
-        if bad:
+        if not all(map(math.isfinite, values)):
+            bad = [n for n, x in zip(COMMAND_FIELDS, values, strict=True) if not math.isfinite(x)]
             raise NonFiniteValueError(f"non-finite command field(s) {bad}: not encoded")
-        ranges = (
-            model.p_rad,
-            model.v_rad_per_s,
-            model.kp_nm_per_rad,
-            model.kd_nms_per_rad,
-            model.t_nm,
-        )
-        bits = (_P_BITS, _V_BITS, _K_BITS, _K_BITS, _T_BITS)
-        clamped: set[str] = set()
-        codes: list[int] = []
-        for name, x, rng, n in zip(COMMAND_FIELDS, values, ranges, bits, strict=True):
-            x_in, was_clamped = clamp(x, rng, name=name)
-            if was_clamped:
-                clamped.add(name)
-            codes.append(float_to_uint(x_in, rng, n))
-        p, v, kp, kd, t = codes
+        p, cp = _code(p_des_rad, model.p_rad, _P_TOP)
+        v, cv = _code(v_des_rad_per_s, model.v_rad_per_s, _V_TOP)
+        kp, ckp = _code(kp_nm_per_rad, model.kp_nm_per_rad, _K_TOP)
+        kd, ckd = _code(kd_nms_per_rad, model.kd_nms_per_rad, _K_TOP)
+        t, ct = _code(t_ff_nm, model.t_nm, _T_TOP)
+        clamped = _NO_CLAMPS
+        if cp or cv or ckp or ckd or ct:
+            flags = (cp, cv, ckp, ckd, ct)
+            clamped = frozenset(n for n, c in zip(COMMAND_FIELDS, flags, strict=True) if c)
         data = _pack_command(p, v, kp, kd, t)
-        alias = data[:7] == b"\xff" * 7
+        alias = data[:7] == _SPECIAL_PREFIX
         if alias:
             data = _pack_command(p - 1, v, kp, kd, t)
-        return EncodedCommand(data=data, clamped=frozenset(clamped), alias_avoided=alias)
+        return EncodedCommand(data=data, clamped=clamped, alias_avoided=alias)
 
     def decode_command(self, model: MotorModel, data: bytes) -> CommandValues:
         """Unpack a command frame (the firmware's view; used by the twin and bus monitors).
@@ -253,11 +251,11 @@ class MitV1Codec:
         kd = (data[5] << 4) | (data[6] >> 4)
         t = ((data[6] & 0x0F) << 8) | data[7]
         return CommandValues(
-            p_des_rad=uint_to_float(p, model.p_rad, _P_BITS),
-            v_des_rad_per_s=uint_to_float(v, model.v_rad_per_s, _V_BITS),
-            kp_nm_per_rad=uint_to_float(kp, model.kp_nm_per_rad, _K_BITS),
-            kd_nms_per_rad=uint_to_float(kd, model.kd_nms_per_rad, _K_BITS),
-            t_ff_nm=uint_to_float(t, model.t_nm, _T_BITS),
+            p_des_rad=_value(p, model.p_rad, _P_TOP),
+            v_des_rad_per_s=_value(v, model.v_rad_per_s, _V_TOP),
+            kp_nm_per_rad=_value(kp, model.kp_nm_per_rad, _K_TOP),
+            kd_nms_per_rad=_value(kd, model.kd_nms_per_rad, _K_TOP),
+            t_ff_nm=_value(t, model.t_nm, _T_TOP),
         )
 
     def encode_reply(
@@ -283,11 +281,13 @@ class MitV1Codec:
             raise ValueError(f"motor_id must fit in a byte, got {motor_id}")
         if (temperature_c is None) != (error_code is None):
             raise ValueError("give both temperature_c and error_code (DLC 8) or neither (DLC 6)")
-        p = float_to_uint(clamp(p_rad, model.p_rad, name="p_rad")[0], model.p_rad, _P_BITS)
-        v_rng = model.v_rad_per_s
-        v = float_to_uint(clamp(v_rad_per_s, v_rng, name="v_rad_per_s")[0], v_rng, _V_BITS)
-        t = float_to_uint(clamp(tau_nm, model.t_nm, name="tau_nm")[0], model.t_nm, _T_BITS)
-        data = bytes([motor_id, p >> 8, p & 0xFF, v >> 4, ((v & 0x0F) << 4) | (t >> 8), t & 0xFF])
+        for name, x in (("p_rad", p_rad), ("v_rad_per_s", v_rad_per_s), ("tau_nm", tau_nm)):
+            if not math.isfinite(x):
+                raise NonFiniteValueError(f"{name} must be finite, got {x!r}")
+        p = _code(p_rad, model.p_rad, _P_TOP)[0]
+        v = _code(v_rad_per_s, model.v_rad_per_s, _V_TOP)[0]
+        t = _code(tau_nm, model.t_nm, _T_TOP)[0]
+        data = bytes((motor_id, p >> 8, p & 0xFF, v >> 4, ((v & 0x0F) << 4) | (t >> 8), t & 0xFF))
         if temperature_c is None or error_code is None:
             return data
         if not math.isfinite(temperature_c):
@@ -295,7 +295,7 @@ class MitV1Codec:
         if not 0 <= error_code <= 0xFF:
             raise ValueError(f"error_code must fit in a byte, got {error_code}")
         temp_byte = min(max(round(temperature_c), 0), 0xFF)
-        return data + bytes([temp_byte, error_code])
+        return data + bytes((temp_byte, error_code))
 
     def decode_reply(self, model: MotorModel, data: bytes) -> MotorReply:
         """Unpack a DLC-6 or DLC-8 reply.
@@ -303,22 +303,21 @@ class MitV1Codec:
         Raises:
             MalformedFrameError: length other than 6 or 8.
         """
-        if len(data) not in (6, 8):
+        n = len(data)
+        if n != 6 and n != 8:
             raise MalformedFrameError(
                 f"reply frame needs 6 or 8 bytes, got {len(data)}: {bytes(data).hex(' ')}"
             )
         p = (data[1] << 8) | data[2]
         v = (data[3] << 4) | (data[4] >> 4)
         t = ((data[4] & 0x0F) << 8) | data[5]
-        temperature_c = float(data[6]) if len(data) == 8 else None
-        error = _error_from_code(data[7]) if len(data) == 8 else None
         return MotorReply(
             motor_id=data[0],
-            p_rad=uint_to_float(p, model.p_rad, _P_BITS),
-            v_rad_per_s=uint_to_float(v, model.v_rad_per_s, _V_BITS),
-            tau_nm=uint_to_float(t, model.t_nm, _T_BITS),
-            temperature_c=temperature_c,
-            error=error,
+            p_rad=_value(p, model.p_rad, _P_TOP),
+            v_rad_per_s=_value(v, model.v_rad_per_s, _V_TOP),
+            tau_nm=_value(t, model.t_nm, _T_TOP),
+            temperature_c=float(data[6]) if n == 8 else None,
+            error=_error_from_code(data[7]) if n == 8 else None,
         )
 
     def special_frame(self, kind: SpecialFrame) -> bytes:
@@ -327,7 +326,7 @@ class MitV1Codec:
 
     def classify(self, data: bytes) -> SpecialFrame | None:
         """Which special frame ``data`` is, or ``None`` for anything else."""
-        if len(data) != 8 or data[:7] != b"\xff" * 7:
+        if len(data) != 8 or data[:7] != _SPECIAL_PREFIX:
             return None
         try:
             return SpecialFrame(data[7])
@@ -335,9 +334,26 @@ class MitV1Codec:
             return None
 
 
+# Per frame, on the control loop's path: ``clamp`` + ``float_to_uint`` and ``uint_to_float`` of
+# ``_scaling`` without their argument checks (the callers' values are finite and in range), the
+# same arithmetic in the same order (``tests/hardware/test_ak70_10_codec.py`` holds them to it).
+def _code(x: float, rng: Range, top: int) -> tuple[int, bool]:
+    """``(float_to_uint(clamp(x, rng)[0], rng, bits), clamped)`` for a finite ``x``."""
+    lo, hi = rng.min_value, rng.max_value
+    clamped = x < lo or x > hi
+    if clamped:
+        x = lo if x < lo else hi
+    return min(max(int((x - lo) * top / (hi - lo)), 0), top), clamped
+
+
+def _value(u: int, rng: Range, top: int) -> float:
+    """``uint_to_float(u, rng, bits)`` for a ``u`` that fits (unpacked from its bit field)."""
+    return u * (rng.max_value - rng.min_value) / top + rng.min_value
+
+
 def _pack_command(p: int, v: int, kp: int, kd: int, t: int) -> bytes:
     return bytes(
-        [
+        (
             p >> 8,
             p & 0xFF,
             v >> 4,
@@ -346,7 +362,7 @@ def _pack_command(p: int, v: int, kp: int, kd: int, t: int) -> bytes:
             kd >> 4,
             ((kd & 0x0F) << 4) | (t >> 8),
             t & 0xFF,
-        ]
+        )
     )
 
 

@@ -17,6 +17,7 @@ from hardware.ak70_10 import (
     NonFiniteValueError,
     Range,
     SpecialFrame,
+    clamp,
     codec,
     decode_command,
     decode_reply,
@@ -358,3 +359,53 @@ def test_any_8_byte_reply_decodes_inside_the_ranges(data: bytes) -> None:
     assert AK70.p_rad.contains(r.p_rad)
     assert AK70.v_rad_per_s.contains(r.v_rad_per_s)
     assert AK70.t_nm.contains(r.tau_nm)
+
+
+@given(
+    model=_models,
+    values=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=5, max_size=5),
+)
+def test_codec_scales_exactly_as_the_scaling_functions(
+    model: MotorModel, values: list[float]
+) -> None:
+    """The codec's per-frame arithmetic is ``clamp`` + ``float_to_uint`` / ``uint_to_float``,
+    code for code and bit for bit, in commands and replies."""
+    fields = [
+        (model.p_rad, 16),
+        (model.v_rad_per_s, 12),
+        (model.kp_nm_per_rad, 12),
+        (model.kd_nms_per_rad, 12),
+        (model.t_nm, 12),
+    ]  # frame order
+    p, v, kp, kd, t = (
+        float_to_uint(clamp(x, rng)[0], rng, n) for x, (rng, n) in zip(values, fields, strict=True)
+    )
+    enc = encode_command(
+        model,
+        p_des_rad=values[0],
+        v_des_rad_per_s=values[1],
+        kp_nm_per_rad=values[2],
+        kd_nms_per_rad=values[3],
+        t_ff_nm=values[4],
+    )
+    if enc.alias_avoided:
+        p -= 1
+    assert enc.data == bytes(
+        [p >> 8, p & 255, v >> 4, (v & 15) << 4 | kp >> 8, kp & 255, kd >> 4,
+         (kd & 15) << 4 | t >> 8, t & 255]
+    )  # fmt: skip
+    back = decode_command(model, enc.data)
+    decoded = (back.p_des_rad, back.v_des_rad_per_s, back.kp_nm_per_rad, back.kd_nms_per_rad)
+    for y, u, (rng, n) in zip((*decoded, back.t_ff_nm), (p, v, kp, kd, t), fields, strict=True):
+        assert y == uint_to_float(u, rng, n)
+    reply = encode_reply(
+        model, motor_id=3, p_rad=values[0], v_rad_per_s=values[1], tau_nm=values[4]
+    )
+    rp, rv, rt = (float_to_uint(clamp(values[i], fields[i][0])[0], *fields[i]) for i in (0, 1, 4))
+    assert reply == bytes([3, rp >> 8, rp & 255, rv >> 4, (rv & 15) << 4 | rt >> 8, rt & 255])
+    r = decode_reply(model, reply)
+    assert (r.p_rad, r.v_rad_per_s, r.tau_nm) == (
+        uint_to_float(rp, model.p_rad, 16),
+        uint_to_float(rv, model.v_rad_per_s, 12),
+        uint_to_float(rt, model.t_nm, 12),
+    )
