@@ -651,7 +651,8 @@ class ArmPlant:
 
         Mirrors :meth:`_derivative` and :meth:`_advance` operation by operation (the same
         rounding, hence the same trajectory); ``tests/hardware/test_sim_fast_path.py`` holds
-        it to that.
+        it to that. Without endpoint force, pin or Coulomb friction it runs
+        :meth:`_advance_free_rk4`.
         """
         p, ic = self._p, self._c
         jr = p.reflected_rotor_inertia_kg_m2
@@ -662,21 +663,9 @@ class ArmPlant:
         lb1, lb2 = p.link_viscous_nm_s_per_rad
         sin, cos = math.sin, math.cos
         pin = self._pin
-        forced = pin is not None or self._f_ext != (0.0, 0.0) or max(p.coulomb_nm) > 0.0
-
-        def free(
-            q1: float, q2: float, v1: float, v2: float, u1: float, u2: float, _x: float, _y: float
-        ) -> tuple[float, float]:
-            # No endpoint force, no Coulomb term: J^T f = 0 and friction = -b v exactly.
-            d = q1 - q2
-            sd, cd = sin(d), cos(d)
-            hh = hs * sd + hc * cd
-            hp = hs * cd - hc * sd
-            r1 = (-lb1 * v1 + hp * v2 * v2) + (u1 - b1 * v1)
-            r2 = (-lb2 * v2 - hp * v1 * v1) + (u2 - b2 * v2)
-            det = m11_m22 - hh * hh
-            return (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
-
+        if pin is None and self._f_ext == (0.0, 0.0) and max(p.coulomb_nm) == 0.0:
+            self._advance_free_rk4(law, steps, h, m)
+            return
         l1, l2 = p.geometry.l1_m, p.geometry.l2_m
         fe1, fe2 = self._f_ext
         k_pin, c_pin = p.pin_stiffness_n_per_m, p.pin_damping_n_s_per_m
@@ -685,7 +674,7 @@ class ArmPlant:
         ws = p.coulomb_smoothing_rad_per_s
         tanh = math.tanh
 
-        def general(
+        def rhs(
             q1: float, q2: float, v1: float, v2: float, u1: float, u2: float, px: float, py: float
         ) -> tuple[float, float]:
             s1, co1, s2, co2 = sin(q1), cos(q1), sin(q2), cos(q2)
@@ -710,7 +699,6 @@ class ArmPlant:
             det = m11_m22 - hh * hh
             return (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
 
-        rhs = general if forced else free
         half, sixth = 0.5 * h, h / 6.0
         q1, q2, v1, v2 = self._x
         px, py = (0.0, 0.0) if pin is None else (pin[0], pin[1])
@@ -746,6 +734,85 @@ class ArmPlant:
             self._t = t
             if pin is not None:
                 self._pin = (px, py, pvx, pvy)
+
+    def _advance_free_rk4(self, law: MotorTorqueLaw, steps: int, h: float, m: int) -> None:
+        """:meth:`_advance_rigid_rk4` without endpoint force, pin or Coulomb friction (the
+        simulated arm's usual case), the right-hand side written out in each RK4 stage.
+
+        ``J^T f = 0`` and friction is ``-b v`` exactly, so each stage is :meth:`_derivative`'s
+        arithmetic without those terms, operation by operation (the same rounding, hence the
+        same trajectory; ``tests/hardware/test_sim_fast_path.py``), and no call per stage.
+        """
+        p, ic = self._p, self._c
+        jr = p.reflected_rotor_inertia_kg_m2
+        m11, m22 = ic.a1_kg_m2 + jr[0], ic.a2_kg_m2 + jr[1]
+        m11_m22 = m11 * m22
+        hs, hc = ic.hs_kg_m2, ic.hc_kg_m2
+        b1, b2 = p.viscous_nm_s_per_rad
+        lb1, lb2 = p.link_viscous_nm_s_per_rad
+        nlb1, nlb2 = -lb1, -lb2  # -lb * v is (-lb) * v
+        sin, cos = math.sin, math.cos
+        half, sixth = 0.5 * h, h / 6.0
+        q1, q2, v1, v2 = self._x
+        t = self._t
+        try:
+            for _ in range(steps):
+                u1, u2 = law(q1, q2, v1, v2)
+                t0 = t
+                try:
+                    for i in range(m):
+                        # stage 1 at (q, v)
+                        d = q1 - q2
+                        sd, cd = sin(d), cos(d)
+                        hh = hs * sd + hc * cd
+                        hp = hs * cd - hc * sd
+                        r1 = (nlb1 * v1 + hp * v2 * v2) + (u1 - b1 * v1)
+                        r2 = (nlb2 * v2 - hp * v1 * v1) + (u2 - b2 * v2)
+                        det = m11_m22 - hh * hh
+                        a1, a2 = (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
+                        # stage 2 at (q + h/2 v, w)
+                        w1, w2 = v1 + half * a1, v2 + half * a2
+                        d = (q1 + half * v1) - (q2 + half * v2)
+                        sd, cd = sin(d), cos(d)
+                        hh = hs * sd + hc * cd
+                        hp = hs * cd - hc * sd
+                        r1 = (nlb1 * w1 + hp * w2 * w2) + (u1 - b1 * w1)
+                        r2 = (nlb2 * w2 - hp * w1 * w1) + (u2 - b2 * w2)
+                        det = m11_m22 - hh * hh
+                        c1, c2 = (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
+                        # stage 3 at (q + h/2 w, y)
+                        y1, y2 = v1 + half * c1, v2 + half * c2
+                        d = (q1 + half * w1) - (q2 + half * w2)
+                        sd, cd = sin(d), cos(d)
+                        hh = hs * sd + hc * cd
+                        hp = hs * cd - hc * sd
+                        r1 = (nlb1 * y1 + hp * y2 * y2) + (u1 - b1 * y1)
+                        r2 = (nlb2 * y2 - hp * y1 * y1) + (u2 - b2 * y2)
+                        det = m11_m22 - hh * hh
+                        g1, g2 = (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
+                        # stage 4 at (q + h y, z)
+                        z1, z2 = v1 + h * g1, v2 + h * g2
+                        d = (q1 + h * y1) - (q2 + h * y2)
+                        sd, cd = sin(d), cos(d)
+                        hh = hs * sd + hc * cd
+                        hp = hs * cd - hc * sd
+                        r1 = (nlb1 * z1 + hp * z2 * z2) + (u1 - b1 * z1)
+                        r2 = (nlb2 * z2 - hp * z1 * z1) + (u2 - b2 * z2)
+                        det = m11_m22 - hh * hh
+                        e1, e2 = (m22 * r1 - hh * r2) / det, (m11 * r2 - hh * r1) / det
+                        q1 = q1 + sixth * (v1 + 2.0 * w1 + 2.0 * y1 + z1)
+                        q2 = q2 + sixth * (v2 + 2.0 * w2 + 2.0 * y2 + z2)
+                        v1 = v1 + sixth * (a1 + 2.0 * c1 + 2.0 * g1 + e1)
+                        v2 = v2 + sixth * (a2 + 2.0 * c2 + 2.0 * g2 + e2)
+                        t = t0 + (i + 1) * h
+                except ValueError as exc:  # math.sin of an infinite angle, mid-step
+                    raise PlantError("the plant state diverged") from exc
+                s = q1 + q2 + v1 + v2
+                if s - s != 0.0:  # inf or NaN somewhere
+                    raise PlantError("the plant state diverged (sub-step too long?)")
+        finally:
+            self._x = [q1, q2, v1, v2]
+            self._t = t
 
     # ---------------------------------------------------------------------------- readout
     def motor_state(self) -> tuple[FloatArray, FloatArray]:
