@@ -107,6 +107,15 @@ def _running(c: TestClient, h: dict[str, str], sid: str) -> None:
         _act(c, h, sid, action)
 
 
+def _home(c: TestClient, h: dict[str, str]) -> None:
+    """Bring the arm back to the prescription's reference pose (30°, 30°): a plain session
+    whose spring pulls it there, ended after a moment."""
+    _pid, sid = _session(c, h)
+    _running(c, h, sid)
+    time.sleep(1.5)
+    _act(c, h, sid, "end")
+
+
 def _exercises(c: TestClient, h: dict[str, str], sid: str) -> list[dict[str, Any]]:
     r = c.get(f"/api/sessions/{sid}/exercises", headers=h)
     assert r.status_code == 200, r.text
@@ -281,8 +290,10 @@ def test_bad_requests_are_refused_and_write_nothing(sim: TestClient) -> None:
     h = add_user(c, "ther_bad", "therapist")
     stranger = add_user(c, "ther_bad2", "therapist")
     researcher = add_user(c, "res_bad", "researcher")
-    # the patient's workspace: a narrow box around the prescription's pose (30°, 30°)
-    caps = {"q_min_rad": [0.45, 0.45], "q_max_rad": [0.6, 0.6]}
+    # the patient's workspace: a narrow box around the prescription's pose (30°, 30°), where
+    # the arm must be to arm
+    _home(c, h)
+    caps = {"q_min_rad": [0.42, 0.42], "q_max_rad": [0.63, 0.63]}
     _pid, sid = _session(c, h, caps=caps)
     url = f"/api/sessions/{sid}/exercise"
     admin = admin_headers(c)
