@@ -64,6 +64,7 @@ from backend.outcomes.registry import (
 )
 from backend.outcomes.segmentation import (
     SEGMENTATION_V1,
+    SEGMENTATION_V2,
     Movement,
     SegmentationParams,
     movement_in_window,
@@ -80,6 +81,7 @@ __all__ = [
     "MEASURE_INFO",
     "PER_MOVEMENT",
     "SEGMENTATION_V1",
+    "SEGMENTATION_V2",
     "UCUM_SYSTEM",
     "Aggregate",
     "EndpointTrajectory",

@@ -1,6 +1,8 @@
 """Movement segmentation with named, versioned thresholds (layer: backend outcomes, pure numpy).
 
-Rule of version "1" (``SEGMENTATION_V1``), on the endpoint speed v (central differences):
+Rule of version "1" (``SEGMENTATION_V1``), on the endpoint speed v (central differences);
+version "2" (``SEGMENTATION_V2``, the default of ``session_measures``) is the same on positions
+low-passed at 10 Hz first:
 
 * a movement starts at the first sample with v >= ``onset_speed_m_per_s`` (while at rest);
 * it ends at the first later sample with v < ``offset_speed_m_per_s`` (that sample is the
@@ -30,6 +32,9 @@ class SegmentationParams:
     offset_speed_m_per_s: float
     min_duration_s: float
     min_peak_speed_m_per_s: float
+    position_cutoff_hz: float | None = None
+    """Low-pass of the positions before anything is computed (``EndpointTrajectory.lowpass``),
+    applied by ``session_measures``; None: the raw positions."""
 
     def __post_init__(self) -> None:
         values = (
@@ -46,6 +51,9 @@ class SegmentationParams:
             raise ValueError("offset speed must not exceed onset speed (hysteresis)")
         if self.onset_speed_m_per_s <= 0.0:
             raise ValueError("onset speed must be positive")
+        cutoff = self.position_cutoff_hz
+        if cutoff is not None and not (math.isfinite(cutoff) and cutoff > 0.0):
+            raise ValueError("position_cutoff_hz must be positive (or None)")
 
 
 #: The clinic's default segmentation: 2 cm/s onset, 1 cm/s offset, >= 150 ms, peak >= 5 cm/s.
@@ -55,6 +63,17 @@ SEGMENTATION_V1 = SegmentationParams(
     offset_speed_m_per_s=0.01,
     min_duration_s=0.15,
     min_peak_speed_m_per_s=0.05,
+)
+
+#: Version 2: version 1's thresholds on positions low-passed at 10 Hz (the recorded encoder
+#: positions are quantised to ~0.1 mm; see ``EndpointTrajectory.lowpass``). The default.
+SEGMENTATION_V2 = SegmentationParams(
+    version="2",
+    onset_speed_m_per_s=0.02,
+    offset_speed_m_per_s=0.01,
+    min_duration_s=0.15,
+    min_peak_speed_m_per_s=0.05,
+    position_cutoff_hz=10.0,
 )
 
 

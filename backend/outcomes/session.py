@@ -25,7 +25,7 @@ from backend.outcomes.measures import (
     trial_measures,
 )
 from backend.outcomes.registry import PER_MOVEMENT, Measure
-from backend.outcomes.segmentation import SEGMENTATION_V1, SegmentationParams, segment_movements
+from backend.outcomes.segmentation import SEGMENTATION_V2, SegmentationParams, segment_movements
 from backend.outcomes.trajectory import EndpointTrajectory
 
 
@@ -91,12 +91,15 @@ def session_measures(
     trajectory: EndpointTrajectory,
     trials: Sequence[Trial] | None = None,
     *,
-    segmentation: SegmentationParams = SEGMENTATION_V1,
+    segmentation: SegmentationParams = SEGMENTATION_V2,
     params: MeasureParams = MEASURES_V1,
 ) -> SessionMeasures:
     """Measures of a session: per trial when ``trials`` are given (``trial_measures``), else
-    per segmented movement (target-related measures then None).
+    per segmented movement (target-related measures then None). The positions are first
+    low-passed when ``segmentation.position_cutoff_hz`` is set (version 2, the default).
     """
+    if segmentation.position_cutoff_hz is not None:
+        trajectory = trajectory.lowpass(segmentation.position_cutoff_hz)
     if trials is not None:
         movements = trial_measures(trajectory, trials, segmentation=segmentation, params=params)
     else:

@@ -72,6 +72,29 @@ class EndpointTrajectory:
         """Number of samples."""
         return int(self.t_s.shape[0])
 
+    def lowpass(self, cutoff_hz: float) -> EndpointTrajectory:
+        """The trajectory with its positions low-passed: a zero-phase Gaussian filter whose
+        -3 dB frequency is ``cutoff_hz`` (σ = 0.1325 / cutoff_hz, kernel ±4σ, odd reflection at
+        both ends so that a recording starting or ending in motion is not bent toward zero),
+        in samples of the median interval. Force and flags are kept as they are.
+
+        Why: the encoder quantises the endpoint to ~0.1 mm, and differentiating that at 500 Hz
+        gives speed noise of the order of the movement itself (dozens of false speed peaks).
+        """
+        if not (np.isfinite(cutoff_hz) and cutoff_hz > 0.0):
+            raise ValueError(f"cutoff_hz must be positive, got {cutoff_hz}")
+        dt_s = float(np.median(np.diff(self.t_s)))
+        sigma = 0.1325 / (cutoff_hz * dt_s)  # in samples
+        half = int(np.ceil(4.0 * sigma))
+        if half < 1:
+            return self
+        k = np.arange(-half, half + 1, dtype=np.float64)
+        kernel = np.exp(-0.5 * (k / sigma) ** 2)
+        kernel /= kernel.sum()
+        padded = np.pad(self.p_m, ((half, half), (0, 0)), mode="reflect", reflect_type="odd")
+        p = np.column_stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(2)])
+        return EndpointTrajectory(self.t_s, p, self.force_n, self.assisted)
+
     def speed_m_per_s(self) -> FloatArray:
         """Endpoint speed |dp/dt|, shape (n,), m/s (central differences, one-sided at the ends)."""
         v = np.gradient(self.p_m, self.t_s, axis=0)
