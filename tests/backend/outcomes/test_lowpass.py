@@ -18,7 +18,9 @@ FS_HZ = 500.0
 QUANTUM_M = 1e-4
 
 
-def reach(distance_m: float = 0.06, duration_s: float = 1.0, quantum_m: float = 0.0):
+def reach(
+    distance_m: float = 0.06, duration_s: float = 1.0, quantum_m: float = 0.0
+) -> EndpointTrajectory:
     """Rest 0.5 s, a minimum-jerk reach along +x, rest 0.5 s; optionally quantised."""
     t = np.arange(0.0, duration_s + 1.0, 1.0 / FS_HZ)
     tau = np.clip((t - 0.5) / duration_s, 0.0, 1.0)
