@@ -74,7 +74,7 @@ export function exercisePanelHtml({ simulated }) {
           <span><span class="swatch" style="background:#289696"></span>path</span>
           <span><span class="dot ring"></span>target</span>
           <span><span class="dot" style="background:#f0be14"></span>current target</span>
-          <span><span class="dot" style="background:#00afe6"></span>moving reference</span>
+          <span><span class="dot ring" style="border-color:#00afe6;border-width:3px"></span>moving reference</span>
           <span><span class="dot" style="background:#2d3440"></span>hand</span>
         </div>
         <dl class="kv" id="ex-live">
@@ -102,9 +102,12 @@ function el(name, attrs = {}, parent = null) {
  */
 export function mountExercise(root, { sessionId, simulated, canControl, session }) {
   const $ = (x) => root.querySelector(`#${x}`);
+  const panel = $("ex-panel");
+  const gone = () => !panel.isConnected; // the page changed while a request was out
   const st = { run: null, live: null, hand: null, trail: [], busy: false, fetching: false, box: null };
 
   function setMsg(text, isError = false) {
+    if (gone()) return;
     $("ex-msg").className = isError ? "error-text" : "";
     $("ex-msg").textContent = text;
   }
@@ -156,9 +159,12 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     return body;
   }
 
-  const running = () => Boolean(st.live) || Boolean(st.run && !st.run.ended_at);
+  // Running: the live status says so (a finished exercise only holds at its last target), or,
+  // before the first live message, the service's latest run is still open.
+  const running = () => (st.live ? !st.live.finished : Boolean(st.run && !st.run.ended_at));
 
   function refresh() {
+    if (gone()) return;
     const s = session();
     const holds = canControl && s.holds_robot;
     const canStart = holds && s.state === "running" && !running() && !st.busy;
@@ -221,10 +227,13 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
       st.trail.push({ t: r.t_monotonic_s, p: r.p_m });
       while (st.trail.length && st.trail[0].t < r.t_monotonic_s - TRAIL_S) st.trail.shift();
     }
-    const was = Boolean(st.live);
+    const was = st.live;
     st.live = ex;
-    // A run started elsewhere (or before this page opened), or one that just ended: reload.
-    if ((ex && !st.run) || (was && !ex)) loadRuns();
+    // A run started elsewhere (or before this page opened), or one that just ended or
+    // finished: reload it (its geometry, its final counts).
+    if ((ex && !st.run) || (was && !ex) || (was && ex && ex.finished && !was.finished)) {
+      loadRuns(); refresh();
+    }
   }
 
   function bounds() {
@@ -291,10 +300,11 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
       el("polyline", { points: st.trail.map((s) => `${X(s.p[0])},${Y(s.p[1])}`).join(" "), fill: "none", stroke: "#8a96a3",
         "stroke-width": 1.5, "stroke-dasharray": "4 3" }, svg);
     }
+    // The hand under the reference: the reference is a ring, so both stay visible when they meet.
+    if (st.hand) el("circle", { cx: X(st.hand[0]), cy: Y(st.hand[1]), r: 5, fill: "#2d3440", id: "ex-hand" }, svg);
     if (live?.p_ref_m) {
-      el("circle", { cx: X(live.p_ref_m[0]), cy: Y(live.p_ref_m[1]), r: 7, fill: "#00afe6", stroke: "#005f7d", "stroke-width": 2, id: "ex-ref" }, svg);
+      el("circle", { cx: X(live.p_ref_m[0]), cy: Y(live.p_ref_m[1]), r: 9, fill: "none", stroke: "#00afe6", "stroke-width": 4, id: "ex-ref" }, svg);
     }
-    if (st.hand) el("circle", { cx: X(st.hand[0]), cy: Y(st.hand[1]), r: 6, fill: "#2d3440", id: "ex-hand" }, svg);
   }
 
   function drawText() {
@@ -322,7 +332,7 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     $("ex-assisted").className = `badge ${ex.assisted ? "warn" : "ok"}`;
   }
 
-  function draw() { drawSvg(); drawText(); }
+  function draw() { if (!gone()) { drawSvg(); drawText(); } }
 
   showKind();
   loadRuns();

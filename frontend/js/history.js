@@ -91,14 +91,14 @@ async function showMeasures(root, sessionId, when) {
       <dt>versions</dt><dd class="muted">segmentation ${esc(m.segmentation_version)}, measures ${esc(m.measures_version)}</dd></dl>
     <table aria-label="measures of the session" data-session="${sessionId}"><thead><tr><th>Measure</th><th>Value</th><th>Unit</th></tr></thead>
     <tbody id="hs-m-rows">${m.values.map((v) => {
-      const u = measureUnit(v.unit);
+      const u = measureUnit(v.unit, v.measure);
       return `<tr data-measure="${esc(v.measure)}"><td>${esc(v.label)}</td>
         <td class="num">${fmt(v.value === null ? null : v.value * u.factor, u.digits)}</td><td>${esc(u.unit || "none")}</td></tr>`;
     }).join("")}</tbody></table>`;
 }
 
-const fmtSlope = (slope, ucum) => {
-  const u = measureUnit(ucum);
+const fmtSlope = (slope, ucum, measure) => {
+  const u = measureUnit(ucum, measure);
   if (slope === null || slope === undefined) return "—";
   const v = slope * u.factor;
   return `${v >= 0 ? "+" : "−"}${Math.abs(v).toFixed(u.digits + 1)}${u.unit ? ` ${u.unit}` : ""} per session`;
@@ -125,20 +125,20 @@ async function showProgress(root, patientId) {
   body.innerHTML = `<p id="pg-n">${sessions.length} measured session${sessions.length === 1 ? "" : "s"}; ${trends.length} measures.</p>
     <div class="trends">${trends.map((t, i) => `
     <article class="trend" data-trend="${esc(t.measure)}" aria-labelledby="pg-t${i}">
-      <h3 id="pg-t${i}">${esc(t.label)}${measureUnit(t.unit).unit ? ` <span class="muted">(${esc(measureUnit(t.unit).unit)})</span>` : ""}</h3>
+      <h3 id="pg-t${i}">${esc(t.label)}${measureUnit(t.unit, t.measure).unit ? ` <span class="muted">(${esc(measureUnit(t.unit, t.measure).unit)})</span>` : ""}</h3>
       <canvas id="pg-c${i}" aria-label="${esc(t.label)} per session"></canvas>
       <canvas id="pg-h${i}" class="help" aria-label="assistance per session for ${esc(t.label)}"></canvas>
-      <div class="legend" aria-hidden="true"><span><span class="swatch" style="background:#1f5fa8"></span>measure (dashed: trend)</span>
+      <div class="legend" aria-hidden="true"><span><span class="swatch" style="background:#1f5fa8"></span>measure</span>
         <span><span class="swatch" style="background:#d9480f"></span>stiffness scale</span>
         <span><span class="swatch" style="background:#1d7a3a"></span>time assisted</span></div>
-      <p data-slope>Slope: <strong>${t.slope_per_session === null ? "needs two sessions" : fmtSlope(t.slope_per_session, t.unit)}</strong>
+      <p data-slope>Slope: <strong>${t.slope_per_session === null ? "needs two sessions" : fmtSlope(t.slope_per_session, t.unit, t.measure)}</strong>
         over ${t.n} session${t.n === 1 ? "" : "s"}${t.improving === true ? " · improving" : t.improving === false ? " · not improving" : ""}</p>
       <p class="muted" data-help>Assistance over the same sessions: stiffness scale ${fmtPctSlope(t.mean_k_scale_slope_per_session)},
         time assisted ${fmtPctSlope(t.assisted_share_slope_per_session)}</p>
       ${t.gain_with_more_help ? `<p class="warning" data-warning>Caution: this gain came with more help (the assistance rose over the same sessions).</p>` : ""}
     </article>`).join("")}</div>`;
   trends.forEach((t, i) => {
-    const u = measureUnit(t.unit);
+    const u = measureUnit(t.unit, t.measure);
     const ys = sessions.map((s) => (s.values[t.measure] === undefined || s.values[t.measure] === null ? NaN : s.values[t.measure] * u.factor));
     const series = [{ x: xs, y: ys, color: "#1f5fa8", label: t.label, points: true }];
     if (t.slope_per_session !== null) {
@@ -148,7 +148,13 @@ async function showProgress(root, patientId) {
       const slope = t.slope_per_session * u.factor;
       series.push({ x: [xs[0], xs[xs.length - 1]], y: [my + slope * (xs[0] - mx), my + slope * (xs[xs.length - 1] - mx)], color: "#1f5fa8", dashed: true, label: "trend" });
     }
-    drawLinePlot(root.querySelector(`#pg-c${i}`), series, { xlabel: "session", ylabel: u.unit || "no unit", xlim: [1, Math.max(2, xs.length)], xInteger: true });
+    // The value axis spans at least 20 % of the mean: a tiny change must not look like a big one.
+    const finite = ys.filter(Number.isFinite);
+    let lo = Math.min(...finite), hi = Math.max(...finite);
+    const minSpan = 0.2 * Math.abs(finite.reduce((a, b) => a + b, 0) / finite.length) || 1;
+    if (hi - lo < minSpan) { const mid = (hi + lo) / 2; lo = mid - minSpan / 2; hi = mid + minSpan / 2; }
+    drawLinePlot(root.querySelector(`#pg-c${i}`), series, { xlabel: "session (dashed: trend)", ylabel: u.unit || "no unit",
+      xlim: [1, Math.max(2, xs.length)], ylim: [lo, hi], xInteger: true });
     drawLinePlot(root.querySelector(`#pg-h${i}`), [
       { x: xs, y: sessions.map((s) => (s.mean_k_scale === null ? NaN : s.mean_k_scale * 100)), color: "#d9480f", label: "stiffness scale", points: true },
       { x: xs, y: sessions.map((s) => (s.assisted_share === null ? NaN : s.assisted_share * 100)), color: "#1d7a3a", label: "assisted", points: true, dashed: true },

@@ -173,7 +173,10 @@ export async function renderSession(root, id, { canControl }) {
     }
   }, 1000);
   mine.poll = setInterval(async () => {
-    try { state.session = await get(`/api/sessions/${id}`); drawActions(); } catch { /* shown by the live view */ }
+    try {
+      state.session = await get(`/api/sessions/${id}`);
+      if (active === mine) drawActions();
+    } catch { /* shown by the live view */ }
     loadEvents();
   }, 3000);
   loadEvents();

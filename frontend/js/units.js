@@ -34,14 +34,20 @@ const MEASURE_UNITS = {
   "1": { unit: "", factor: 1, digits: 2 },
 };
 
-/** How a measure in UCUM unit `ucum` is shown here: {unit, factor, digits}. */
-export function measureUnit(ucum) {
+/**
+ * How a measure in UCUM unit `ucum` is shown here: {unit, factor, digits}. `measure` (its
+ * export name) refines dimensionless ones: shares as %, counts without decimals.
+ */
+export function measureUnit(ucum, measure = "") {
+  if (ucum === "1" && measure.endsWith("_share")) return { unit: "%", factor: 100, digits: 0 };
+  if (ucum === "1" && measure === "n_movements") return { unit: "count", factor: 1, digits: 0 };
+  if (ucum === "1" && measure.startsWith("n_")) return { unit: "count", factor: 1, digits: 1 };
   return MEASURE_UNITS[ucum] || { unit: ucum || "", factor: 1, digits: 2 };
 }
 
 /** A measure's value (service units) as text with this page's unit. */
-export function fmtMeasure(value, ucum) {
-  const u = measureUnit(ucum);
+export function fmtMeasure(value, ucum, measure = "") {
+  const u = measureUnit(ucum, measure);
   if (value === null || value === undefined || !Number.isFinite(value)) return "—";
   return fmt(value * u.factor, u.digits, u.unit);
 }

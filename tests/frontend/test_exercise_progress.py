@@ -1,0 +1,190 @@
+"""Exercises and progress through the dashboard, in headless Chromium, against a real service
+on the simulated arm: two short reaching sessions in assist-as-needed mode performed by the
+virtual patient, then their measures and the trend (with the assistance beside it) in the
+patient's history, and the CSV and FHIR exports. Screenshots go to artifacts/dashboard/."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import Page, expect, sync_playwright
+
+from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS, LiveService
+
+pytestmark = pytest.mark.timeout(300)
+
+expect.set_options(timeout=30_000)
+
+# 4 targets 6 cm away, out and back once: 8 trials of about 2-3 s each.
+N_TARGETS = 4
+DISTANCE_CM = 6
+EXERCISE_TIMEOUT_MS = 90_000
+
+
+@pytest.fixture
+def page(chromium_path: str) -> Iterator[Page]:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
+        context = browser.new_context(
+            viewport={"width": 1280, "height": 900}, accept_downloads=True
+        )
+        pg = context.new_page()
+        errors: list[str] = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.set_default_timeout(20_000)
+        try:
+            yield pg
+        finally:
+            pg.screenshot(path=str(ARTIFACTS / "last-exercise.png"), full_page=True)
+            browser.close()
+        assert errors == [], errors
+
+
+def shot(page: Page, name: str) -> None:
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def _reaching_session(page: Page, n: int) -> None:
+    """From the patient page: a session with one short assist-as-needed reaching exercise."""
+    page.click("#rx-start")
+    expect(page.locator("#ss-estop")).to_be_visible()
+    expect(page.locator("#ex-start")).to_be_disabled()  # not running yet
+    for action, state in (("calibrate", "calibrated"), ("arm", "armed"), ("start", "running")):
+        page.click(f"[data-action={action}]")
+        expect(page.locator("#ss-state")).to_have_text(state)
+    expect(page.locator("#ss-lease")).to_contain_text("holds control")
+    expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "stiffness_hybrid")
+
+    page.select_option("#ex-kind", "reach")
+    page.select_option("#ex-mode", "assist_as_needed")
+    page.fill("#ex-n", str(N_TARGETS))
+    page.fill("#ex-dist", str(DISTANCE_CM))
+    page.fill("#ex-reps", "1")
+    expect(page.locator("#ex-vp")).to_be_checked()
+    page.fill("#ex-weak", "50")
+    if n == 1:
+        shot(page, "20-exercise-form")
+        # a value the service refuses comes back in its own words
+        page.fill("#ex-dist", "40")
+        page.click("#ex-start")
+        expect(page.locator("#ex-msg")).to_have_class("error-text")
+        expect(page.locator("#ex-msg")).to_contain_text("distance_m")
+        page.fill("#ex-dist", str(DISTANCE_CM))
+    expect(page.locator("#ex-start")).to_be_enabled()
+    page.click("#ex-start")
+    expect(page.locator("#ex-msg")).to_contain_text("Started")
+    expect(page.locator("#ex-stop")).to_be_enabled()
+    expect(page.locator("#ex-start")).to_be_disabled()
+
+    # targets, path and the moving reference are drawn; progress advances
+    expect(page.locator("#ex-svg [data-target]")).to_have_count(N_TARGETS)
+    expect(page.locator("#ex-svg [data-path]")).not_to_have_count(0)
+    expect(page.locator("#ex-svg #ex-ref")).to_be_visible()
+    expect(page.locator("#ex-svg #ex-hand")).to_be_visible()
+    expect(page.locator("#ex-what")).to_contain_text("assist-as-needed (virtual patient)")
+    expect(page.locator("#ex-trial")).to_contain_text(re.compile(r"trial \d of 8"))
+    expect(page.locator("#ex-k")).to_contain_text("% of the prescription")
+    trial = page.locator("#ex-trial")
+    expect(trial).to_have_attribute("data-trials-ended", re.compile(r"^[1-8]$"), timeout=30_000)
+    expect(page.locator("#ex-svg [data-current='true']")).to_have_count(1, timeout=10_000)
+    if n == 1:
+        # the 3D view draws it too and says the progress in its banner
+        view = page.frame_locator("#ss-viewer")
+        expect(view.get_by_text("Reaching (assist-as-needed)").first).to_be_visible()
+        shot(page, "21-exercise-running")
+
+    expect(trial).to_have_attribute("data-finished", "true", timeout=EXERCISE_TIMEOUT_MS)
+    expect(trial).to_contain_text("finished: 8 of 8 trials")
+    expect(page.locator("#ex-ok")).to_contain_text(re.compile(r"\d of 8 ended trials"))
+    # the adaptations are in the session's event list
+    expect(page.locator("#ss-events")).to_contain_text(re.compile(r"assist|exercise", re.I))
+    if n == 1:
+        shot(page, "22-exercise-finished")
+
+    page.click("[data-action=end]")
+    expect(page.locator("#ss-state")).to_have_text("ended")
+    expect(page.locator("#ex-start")).to_be_disabled()
+
+
+def test_reaching_sessions_and_progress(page: Page, live_service: LiveService) -> None:
+    t0 = time.monotonic()
+    user, password = live_service.therapist
+    page.goto(live_service.base_url + "/")
+    page.fill("#login-user", user)
+    page.fill("#login-pass", password)
+    page.click("#login-go")
+    expect(page.locator("h1")).to_have_text("Patients")
+
+    page.click("#pt-new")
+    page.select_option("#new-side", "right")
+    page.click("#pt-save")
+    expect(page.locator("h1")).to_contain_text("Patient P-")
+    code = page.locator("h1").inner_text().removeprefix("Patient ")
+    page.fill("#ed-kx", "1500")
+    page.fill("#ed-ky", "1500")
+    page.select_option("#ed-method", "hybrid")
+    expect(page.locator("#ed-kt1")).to_have_text("113.4 N·m/rad")  # the hybrid result is in
+    expect(page.locator("#ed-activate")).to_be_enabled()
+    page.click("#ed-activate")
+    expect(page.locator("#ed-save-msg")).to_have_text("Saved and activated.")
+    patient_url = page.url
+
+    for n in (1, 2):  # a trend needs two sessions
+        _reaching_session(page, n)
+        page.goto(patient_url)
+        expect(page.locator("#rx-start")).to_be_enabled()
+
+    page.click("#pt-history")
+    expect(page.locator("h1")).to_have_text(f"History of {code}")
+    rows = page.locator("#hs-rows tr")
+    expect(rows).to_have_count(2)
+    for i in range(2):
+        rows.nth(i).locator("[data-measures]").click()
+        table = page.locator("#hs-m-rows")
+        mt = table.locator("tr[data-measure='movement_time_s']")
+        expect(mt).to_contain_text("Movement time")
+        expect(mt.locator("td").nth(2)).to_have_text("s")
+        value = float(mt.locator("td.num").inner_text())
+        assert 0.2 < value < 10.0, value
+        expect(table.locator("tr[data-measure='peak_speed_m_per_s'] td").nth(2)).to_have_text(
+            "cm/s"
+        )
+        expect(page.locator("#hs-m-help")).to_contain_text("mean stiffness scale")
+        share = table.locator("tr[data-measure='assisted_share'] td")
+        expect(share.nth(2)).to_have_text("%")
+    shot(page, "23-history-measures")
+
+    expect(page.locator("#pg-n")).to_contain_text("2 measured sessions")
+    trend = page.locator("[data-trend='movement_time_s']")
+    expect(trend).to_be_visible()
+    expect(trend.locator("[data-slope]")).to_contain_text(re.compile(r"[+−]\d+\.\d+ s per session"))
+    expect(trend.locator("[data-slope]")).to_contain_text("over 2 sessions")
+    expect(trend.locator("canvas.help")).to_be_visible()
+    expect(trend.locator("[data-help]")).to_contain_text("stiffness scale")
+    expect(trend.locator("[data-help]")).to_contain_text("time assisted")
+    trend.scroll_into_view_if_needed()
+    shot(page, "24-progress")
+
+    with page.expect_download() as dl:
+        page.click("#pg-csv")
+    text = Path(dl.value.path()).read_text(encoding="utf-8")
+    table_rows = list(csv.DictReader(io.StringIO(text)))
+    assert len(table_rows) == 2, text
+    assert all(r["movement_time_s"] for r in table_rows), text
+
+    with page.expect_download() as dl:
+        rows.first.locator("a[data-fhir]").click()
+    bundle = json.loads(Path(dl.value.path()).read_text(encoding="utf-8"))
+    assert bundle["resourceType"] == "Bundle"
+    assert any(e["resource"]["resourceType"] == "Observation" for e in bundle.get("entry", [])), (
+        bundle
+    )
+    assert time.monotonic() - t0 < 150.0, "the exercise test should stay under 2.5 min"
