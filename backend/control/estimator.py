@@ -1,4 +1,4 @@
-"""State estimate of one control cycle (layer: backend control process, pure numpy).
+"""State estimate of one control cycle (layer: backend control process, pure math).
 
 From an :class:`~backend.control.arm.ArmReading`: joint angles and velocities as measured, the
 endpoint position p = FK(q) and velocity J q̇, and the interaction force.
@@ -17,11 +17,9 @@ import enum
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from backend.control.arm import ArmReading
 from backend.control.config import Pair
-from hardware.arm import ArmGeometry, forward_kinematics, jacobian
+from hardware.arm import ArmGeometry
 
 __all__ = ["ArmState", "ForceSource", "estimate_state"]
 
@@ -72,23 +70,29 @@ class ArmState:
         return math.hypot(self.force_n[0], self.force_n[1])
 
 
-def _pair(a: np.ndarray) -> Pair:
-    return (float(a[0]), float(a[1]))
-
-
 def estimate_state(geometry: ArmGeometry, reading: ArmReading) -> ArmState:
-    """The state estimate of one reading (see the module docstring for the force sign)."""
-    q = np.asarray(reading.q_rad, dtype=np.float64)
-    qd = np.asarray(reading.qd_rad_per_s, dtype=np.float64)
-    tau = np.asarray(reading.tau_nm, dtype=np.float64)
-    j = jacobian(geometry, q)
-    p = forward_kinematics(geometry, q)
-    pd = j @ qd
+    """The state estimate of one reading (see the module docstring for the force sign).
+
+    Plain floats (once a cycle, 2-vectors): p = FK(q) and ṗ = J q̇ as
+    :func:`hardware.arm.forward_kinematics` and :func:`hardware.arm.jacobian` define them,
+    J⁻ᵀ τ by Cramer's rule.
+    """
+    q1, q2 = reading.q_rad
+    qd1, qd2 = reading.qd_rad_per_s
+    l1, l2 = geometry.l1_m, geometry.l2_m
+    s1, c1, s2, c2 = math.sin(q1), math.cos(q1), math.sin(q2), math.cos(q2)
+    # J = [[j11, j12], [j21, j22]] = [[-l1 s1, -l2 c2], [l1 c1, -l2 s2]]
+    j11, j12, j21, j22 = -l1 * s1, -l2 * c2, l1 * c1, -l2 * s2
+    p_m = (l1 * c1 - l2 * s2, l1 * s1 + l2 * c2)
+    pd_m_per_s = (j11 * qd1 + j12 * qd2, j21 * qd1 + j22 * qd2)
+    det = j11 * j22 - j12 * j21
     if reading.force_sensor_n is not None:
         force: Pair = reading.force_sensor_n
         source = ForceSource.SENSOR
-    elif abs(float(np.linalg.det(j))) > _SINGULAR_DET_M2:
-        force = _pair(np.linalg.solve(j.T, tau))
+    elif abs(det) > _SINGULAR_DET_M2:
+        # Jᵀ F = τ: F = (Jᵀ)⁻¹ τ
+        tau1, tau2 = reading.tau_nm
+        force = ((j22 * tau1 - j21 * tau2) / det, (j11 * tau2 - j12 * tau1) / det)
         source = ForceSource.JOINT_TORQUE
     else:
         force = (math.nan, math.nan)
@@ -98,10 +102,10 @@ def estimate_state(geometry: ArmGeometry, reading: ArmReading) -> ArmState:
         q_rad=reading.q_rad,
         qd_rad_per_s=reading.qd_rad_per_s,
         tau_nm=reading.tau_nm,
-        p_m=_pair(p),
-        pd_m_per_s=_pair(pd),
+        p_m=p_m,
+        pd_m_per_s=pd_m_per_s,
         force_n=force,
         force_source=source,
-        valid=all(reading.valid),
-        fresh=all(reading.fresh),
+        valid=reading.valid[0] and reading.valid[1],
+        fresh=reading.fresh[0] and reading.fresh[1],
     )
