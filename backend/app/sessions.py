@@ -343,12 +343,11 @@ class SessionManager:
                 )
             c = self._holder_control(session_id, holder)
             st = self._robot.latest()
-            if c.exercise_id is not None or (st is not None and st.exercise is not None):
-                raise SessionConflictError(
-                    "an exercise is already running: stop it first"
-                    if st is None or st.exercise is None or not st.exercise.finished
-                    else "the last exercise finished and holds at its last target: stop it first"
-                )
+            # A finished exercise (holding its last target) or the glide back after a stop
+            # may be replaced: the control process ramps from its live law into the new one.
+            unfinished = st is not None and st.exercise is not None and not st.exercise.finished
+            if c.exercise_id is not None or unfinished:
+                raise SessionConflictError("an exercise is already running: stop it first")
             if st is not None and not st.mode.startswith("stiffness"):
                 raise SessionConflictError(
                     f"the arm is in {st.mode}, not in the session's stiffness prescription (an "

@@ -25,26 +25,35 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
+
 from backend.control.arm import JointCommand
 from backend.control.config import SafetyLimits
 from backend.control.controllers import ControlMode, Prescription
 from backend.control.estimator import ArmState
 from backend.exercises import (
     Exercise,
+    ExerciseKind,
+    ExerciseMode,
     ExerciseRunner,
     ExerciseSpec,
     ReferenceCommand,
     ReferenceLimits,
     VirtualPatient,
     VirtualPatientParams,
+    line_path,
+    trace,
 )
+from backend.exercises import Prescription as RunnerPrescription
 from backend.stiffness import hybrid_feedforward_nm
-from hardware.arm import ArmGeometry
+from hardware.arm import ArmGeometry, forward_kinematics
 
 __all__ = [
     "MIN_SINGULARITY_MARGIN_RAD",
+    "RETURN_SPEED_M_PER_S",
     "ExerciseController",
     "reference_limits",
+    "return_controller",
     "workspace_check",
 ]
 
@@ -52,6 +61,10 @@ __all__ = [
 MIN_SINGULARITY_MARGIN_RAD = math.radians(10.0)
 #: Highest reference speed an exercise may command, m/s (also ≤ half the endpoint speed limit).
 MAX_REFERENCE_SPEED_M_PER_S = 0.25
+#: Speed of the glide back to the prescription's reference point after an exercise, m/s.
+RETURN_SPEED_M_PER_S = 0.05
+#: Closer than this to the reference point, a stopped exercise hands over at once, m.
+RETURN_DONE_M = 1e-3
 
 
 def ik_scalar(
@@ -123,8 +136,12 @@ class ExerciseController:
         runner: ExerciseRunner,
         *,
         virtual_patient: VirtualPatientParams | None = None,
+        returning: bool = False,
     ) -> None:
         self.prescription = prescription
+        self.returning = returning
+        """A glide back to the prescription's reference point after a stopped exercise (not an
+        exercise of the patient's: no status, no trials recorded, no events)."""
         self.spec = spec
         self.exercise = exercise
         self.runner = runner
@@ -188,6 +205,8 @@ class ExerciseController:
         return out.force_n
 
     def _note(self, rc: ReferenceCommand) -> None:
+        if self.returning:
+            return
         for ev in rc.events:
             trial = "" if ev.trial_index is None else f" {ev.trial_index + 1}"
             kind = ev.kind.value
@@ -209,3 +228,36 @@ class ExerciseController:
             elif kind == "target_appeared" and ev.p_target_m is not None:
                 x, y = ev.p_target_m
                 self.pending_events.append(f"trial{trial}: target at ({x:.3f}, {y:.3f}) m")
+
+
+def return_controller(
+    geometry: ArmGeometry,
+    prescription: Prescription,
+    limits: SafetyLimits,
+    p_from_m: tuple[float, float],
+) -> ExerciseController | None:
+    """The glide from ``p_from_m`` back to the prescription's reference point at
+    ``RETURN_SPEED_M_PER_S`` (passive, the prescription's full stiffness at the end, where its
+    law equals the prescription's); None when already there (within ``RETURN_DONE_M``)."""
+    q0 = prescription.q0_rad
+    x0, y0 = (float(v) for v in forward_kinematics(geometry, np.asarray(q0)))
+    if math.dist(p_from_m, (x0, y0)) < RETURN_DONE_M:
+        return None
+    exercise = trace(
+        line_path(p_from_m, (x0, y0)),
+        workspace_ok=lambda _x, _y: True,  # the straight line between two checked points
+        speed_m_per_s=RETURN_SPEED_M_PER_S,
+        lead_in_s=0.0,
+    )
+    runner = ExerciseRunner(
+        exercise,
+        RunnerPrescription(mode=ExerciseMode.PASSIVE),
+        limits=reference_limits(limits),
+    )
+    spec = ExerciseSpec(
+        kind=ExerciseKind.TRACE,
+        mode=ExerciseMode.PASSIVE,
+        centre_m=(x0, y0),
+        speed_m_per_s=RETURN_SPEED_M_PER_S,
+    )
+    return ExerciseController(geometry, prescription, spec, exercise, runner, returning=True)

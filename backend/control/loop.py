@@ -359,9 +359,12 @@ class ControlLoop:
         row["work_s"] = work_s
         exercise = self.modes.exercise
         rc = None if exercise is None else exercise.last
-        if rc is None:
+        if rc is None or exercise is None or exercise.returning:
             for name, value in NO_EXERCISE_ROW.items():
                 row[name] = value
+            if rc is not None:  # the glide back: its spring, but no trial of the patient's
+                row["p_ref_m"] = rc.p_ref_m
+                row["k_scale"] = rc.k_scale
         else:
             row["p_ref_m"] = rc.p_ref_m
             row["p_cue_m"] = (math.nan, math.nan) if rc.p_cue_m is None else rc.p_cue_m
@@ -440,7 +443,7 @@ class ControlLoop:
 
     def _exercise_status(self) -> ExerciseStatus | None:
         exercise = self.modes.exercise
-        if exercise is None or exercise.last is None:
+        if exercise is None or exercise.last is None or exercise.returning:
             return None
         rc, runner = exercise.last, exercise.runner
         return ExerciseStatus(

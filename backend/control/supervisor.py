@@ -220,6 +220,13 @@ class Supervisor:
                 for message in exercise.pending_events:
                     self._emit(EventKind.EXERCISE, message, now_s)
                 exercise.pending_events.clear()
+            last = None if exercise is None else exercise.last
+            if exercise is not None and exercise.returning and last is not None and last.finished:
+                # Back at the reference point: hand over to the prescription (same law there).
+                self._modes.set_prescription(exercise.prescription, now_s)
+                self._emit(
+                    EventKind.MODE, "back at the reference point: prescription running", now_s
+                )
             bad = self._check_command(cmd, state)
             flags |= bad
             if bad:
@@ -454,19 +461,17 @@ class Supervisor:
                 self._modes.start_hold(state, now_s)
                 self._emit(EventKind.MODE, "ramping into HOLD at the current pose", now_s)
         elif isinstance(cmd, SetPrescription):
-            if self._modes.exercise is not None:
+            if self._exercise_running():
                 self._reject(cmd, "an exercise is running: stop it first", now_s)
             else:
                 self._set_prescription(cmd, now_s)
         elif isinstance(cmd, StartExercise):
             self._start_exercise(cmd, now_s)
         elif isinstance(cmd, StopExercise):
-            if self._modes.exercise is None:
+            if not self._exercise_running(finished_counts=True):
                 self._reject(cmd, "no exercise is running", now_s)
             else:
-                self._end_exercise("stopped by the therapist", now_s)
-                self._modes.start_hold(state, now_s)
-                self._emit(EventKind.MODE, "ramping into HOLD at the current pose", now_s)
+                self._stop_exercise(state, now_s)
         elif isinstance(cmd, Recover):
             self._recover(now_s)
         elif isinstance(cmd, ConfirmCalibration):
@@ -580,7 +585,7 @@ class Supervisor:
             reason = "not armed"
         elif not self.calibrated:
             reason = "calibration is not confirmed for this power cycle"
-        elif self._modes.exercise is not None:
+        elif self._exercise_running():
             reason = "an exercise is already running: stop it first"
         elif p is None or self._modes.mode not in (
             ControlMode.STIFFNESS_KP,
@@ -601,6 +606,8 @@ class Supervisor:
         except (ExerciseError, ValueError) as exc:
             self._reject(cmd, str(exc), now_s)
             return
+        if self._modes.exercise is not None:  # a finished one, or the glide back
+            self._end_exercise("replaced by a new exercise", now_s)
         controller = ExerciseController(
             self._cfg.geometry,
             p,
@@ -618,10 +625,38 @@ class Supervisor:
             now_s,
         )
 
+    def _exercise_running(self, *, finished_counts: bool = False) -> bool:
+        """An exercise of the patient's is running (not the glide back; a finished one only
+        with ``finished_counts``: it still holds the reference at its last target)."""
+        exercise = self._modes.exercise
+        if exercise is None or exercise.returning:
+            return False
+        finished = exercise.last is not None and exercise.last.finished
+        return finished_counts or not finished
+
+    def _stop_exercise(self, state: ArmState, now_s: float) -> None:
+        """End the exercise and glide back to the prescription's reference point."""
+        from backend.control.exercise import RETURN_SPEED_M_PER_S, return_controller
+
+        exercise = self._modes.exercise
+        assert exercise is not None
+        self._end_exercise("stopped by the therapist", now_s)
+        glide = return_controller(self._cfg.geometry, exercise.prescription, self.limits, state.p_m)
+        if glide is None:
+            self._modes.set_prescription(exercise.prescription, now_s)
+            self._emit(EventKind.MODE, "at the reference point: prescription running", now_s)
+            return
+        self._modes.start_exercise(glide, now_s)
+        self._emit(
+            EventKind.MODE,
+            f"returning to the reference point at {RETURN_SPEED_M_PER_S * 100:.0f} cm/s",
+            now_s,
+        )
+
     def _end_exercise(self, reason: str, now_s: float) -> None:
         """Log the end of a running exercise (the caller changes the mode)."""
         exercise = self._modes.exercise
-        if exercise is None:
+        if exercise is None or exercise.returning:
             return
         for message in exercise.pending_events:
             self._emit(EventKind.EXERCISE, message, now_s)
@@ -635,7 +670,7 @@ class Supervisor:
         )
 
     def _set_limits(self, cmd: SetLimits, now_s: float) -> None:
-        if self._modes.exercise is not None:
+        if self._exercise_running(finished_counts=True):
             self._reject(cmd, "an exercise is running: stop it first", now_s)
             return
         try:

@@ -205,7 +205,7 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     c.app.state.ctx.sessions.flush_outcomes()  # type: ignore[attr-defined]
     assert _count(c, SessionOutcome, session_id=uuid.UUID(sid)) == 1
     m1 = c.get(f"/api/sessions/{sid}/measures", headers=h).json()
-    assert m1["cached"] is True and m1["segmentation_version"] == "1"
+    assert m1["cached"] is True and m1["segmentation_version"] == "2"  # low-passed positions
     values = {v["measure"]: v for v in m1["values"]}
     assert values["n_movements"]["value"] == 8 == len(m1["movements"])
     assert [mv["trial_index"] for mv in m1["movements"]] == list(range(8))
@@ -214,6 +214,11 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
         assert -0.5 < mv["reaction_time_s"] < 2.0, mv
         assert 0.0 <= mv["assisted_share"] <= 1.0
         assert mv["endpoint_error_m"] < 0.03  # the hand got near every target
+    # Smooth reaches after the 10 Hz low-pass (raw encoder positions gave ~40 false peaks and
+    # 3-5x the peak speed): the virtual patient moves at ~0.1 m/s mean.
+    peaks = sorted(mv["n_speed_peaks"] for mv in m1["movements"])
+    assert peaks[len(peaks) // 2] <= 4, peaks
+    assert all(mv["peak_speed_m_per_s"] < 0.4 for mv in m1["movements"]), m1["movements"]
     assert values["workspace_area_cm2"]["unit"] == "cm2" and values["workspace_area_cm2"]["value"]
     assert values["movement_time_s"]["unit"] == "s" and values["movement_time_s"]["label"]
     assert 0.0 <= m1["assisted_share"] <= 1.0 and 0.0 < m1["mean_k_scale"] <= 1.0
@@ -233,19 +238,24 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     assert stopped["trials_ended"] >= 4 and stopped["status"] is None
     r = c.post(f"/api/sessions/{sid2}/exercise/stop", headers=h)
     assert r.status_code == 409 and "no exercise" in r.json()["detail"]
-    # the arm holds after a stop: a new exercise needs the prescription rendered again
-    r = c.post(f"/api/sessions/{sid2}/exercise", json=weaker, headers=h)
-    assert r.status_code == 409 and "pause and resume" in r.json()["detail"]
-    _act(c, h, sid2, "pause")
-    _act(c, h, sid2, "resume")
+    # after a stop the spring glides back to the reference point: the next one may start
     trace = {"kind": "trace", "mode": "passive", "path": "circle", "size_m": 0.03, "lead_in_s": 0.5}
+    r = c.post(f"/api/sessions/{sid2}/exercise", json=trace, headers=h)
+    assert r.status_code == 201, r.text
+    time.sleep(0.5)
+    _act(c, h, sid2, "pause")  # pausing ends it (HOLD); resuming renders the prescription
+    _act(c, h, sid2, "resume")
     r = c.post(f"/api/sessions/{sid2}/exercise", json=trace, headers=h)
     assert r.status_code == 201, r.text
     assert len(r.json()["geometry"]["paths_m"]) == 1
     time.sleep(1.0)
     _act(c, h, sid2, "end")
     runs = _exercises(c, h, sid2)
-    assert [e["end_reason"] for e in runs] == ["stopped by ther_ex", "session ended by ther_ex"]
+    assert [e["end_reason"] for e in runs] == [
+        "stopped by ther_ex",
+        "session paused by ther_ex",
+        "session ended by ther_ex",
+    ]
     c.app.state.ctx.sessions.flush_outcomes()  # type: ignore[attr-defined]
     m2 = c.get(f"/api/sessions/{sid2}/measures", headers=h).json()
     assert m2["cached"] is True and len(m2["movements"]) >= 4

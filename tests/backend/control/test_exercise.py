@@ -169,14 +169,41 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         assert hand_to_target.min() < 0.015
         assert monitor.violations(cfg.limits) == []
 
-        # Stop: HOLD where the arm is (no pull back), the exercise and its push end.
+        # A finished exercise still holds its last target; a new one may replace it.
+        client.send(m.StartExercise(session_token=TOKEN, spec=reach(ExerciseMode.ACTIVE)))
+        s = wait(client, lambda s: s.exercise is not None and not s.exercise.finished, 3.0)
+        assert s.exercise is not None and s.exercise.mode is ExerciseMode.ACTIVE
+        time.sleep(1.0)  # the hand moves off the reference point (the patient is gone)
+        client.send(m.SetExternalForce(f_on_arm_n=(0.0, 6.0)))
+        time.sleep(0.5)
+        # Stop: the spring glides back to the prescription's reference point, then the
+        # prescription runs (never a pull back at once).
+        client.send(m.SetExternalForce(f_on_arm_n=(0.0, 0.0)))
         client.send(m.StopExercise(session_token=TOKEN))
-        s = wait(client, lambda s: s.exercise is None and s.mode.value == "hold", 3.0)
-        time.sleep(0.2)
-        log = messages(client.drain_events(), m.EventKind.EXERCISE)
+        s = wait(client, lambda s: s.exercise is None, 3.0)
+        assert s.mode.value == "stiffness_hybrid" and s.armed
+        s = wait(
+            client,
+            lambda s: math.dist(s.command.q_des_rad, Q0) < 1e-9 and s.ramp_progress >= 1.0,
+            10.0,
+        )
+        time.sleep(0.5)
+        events = client.drain_events()
+        log = messages(events, m.EventKind.EXERCISE)
+        modes = messages(events, m.EventKind.MODE)
+        assert any(x.startswith("exercise stopped: replaced by a new exercise") for x in log)
         assert any(x.startswith("exercise stopped: stopped by the therapist") for x in log)
+        assert any(x.startswith("returning to the reference point at 5 cm/s") for x in modes)
+        assert "back at the reference point: prescription running" in modes
         rows = drain_rows(client)
-        assert (rows["trial_index"][-10:] == -1).all()
+        glide = rows[np.isfinite(rows["p_ref_m"][:, 0]) & (rows["trial_index"] == -1)]
+        assert len(glide) > 10  # the glide is recorded, but as no trial of the patient's
+        consecutive = np.diff(glide["cycle"].astype(np.int64)) == 1
+        steps = np.hypot(*np.diff(glide["p_ref_m"], axis=0).T)[consecutive]
+        assert steps.max() <= 0.05 * 0.05 + 1e-9  # never faster than the glide's limits
+        s = client.latest_state()
+        assert s is not None and math.dist(s.p_m, P0) < 0.005
+        assert monitor.violations(cfg.limits) == []
 
 
 def test_refusals_change_nothing() -> None:

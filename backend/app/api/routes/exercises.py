@@ -100,13 +100,15 @@ def start_exercise(
     "/sessions/{session_id}/exercise/stop",
     response_model=ExerciseOut,
     responses=errors(401, 403, 404, 409, 422, 503),
-    summary="Stop the running exercise (the arm holds where it is)",
+    summary="Stop the running exercise (the spring glides back to the reference point)",
 )
 def stop_exercise(
     session_id: uuid.UUID, p: TherapistControl, ctx: CtxDep, db: ReadDb
 ) -> ExerciseOut:
     """Ends the running exercise; the answer is its closed run (end reason "stopped by
-    <user>"). 409: no exercise is running, or another client holds the session's lease."""
+    <user>"). The arm's spring then glides back to the prescription's reference point at
+    5 cm/s and the prescription runs again (the next exercise may start at once). 409: no
+    exercise is running, or another client holds the session's lease."""
     row = session_for(ctx, db, p, session_id, write=True)
     try:
         run = ctx.sessions.stop_exercise(
