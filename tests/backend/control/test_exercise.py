@@ -201,8 +201,8 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         consecutive = np.diff(glide["cycle"].astype(np.int64)) == 1
         steps = np.hypot(*np.diff(glide["p_ref_m"], axis=0).T)[consecutive]
         assert steps.max() <= 0.05 * 0.05 + 1e-9  # never faster than the glide's limits
-        s = client.latest_state()
-        assert s is not None and math.dist(s.p_m, P0) < 0.005
+        last = client.latest_state()
+        assert last is not None and math.dist(last.p_m, P0) < 0.005
         assert monitor.violations(cfg.limits) == []
 
 
