@@ -176,6 +176,7 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     else if (!s.holds_robot) why = "This page does not hold control of the robot.";
     else if (s.state !== "running" && !running()) why = "Start therapy first: an exercise runs on a running session.";
     else if (running()) why = "An exercise is running; stop it to start another.";
+    else if (st.mode === "hold") why = "The arm holds where the last exercise ended: pause and resume the session to start another.";
     $("ex-why").textContent = why;
   }
 
@@ -223,6 +224,7 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     const ex = msg.exercise ?? null;
     const r = msg.robot;
     if (r) {
+      if (r.mode !== st.mode) { st.mode = r.mode; refresh(); }
       st.hand = r.p_m;
       st.trail.push({ t: r.t_monotonic_s, p: r.p_m });
       while (st.trail.length && st.trail[0].t < r.t_monotonic_s - TRAIL_S) st.trail.shift();

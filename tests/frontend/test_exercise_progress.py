@@ -188,3 +188,64 @@ def test_reaching_sessions_and_progress(page: Page, live_service: LiveService) -
         bundle
     )
     assert time.monotonic() - t0 < 150.0, "the exercise test should stay under 2.5 min"
+
+
+def test_trace_and_free_exploration_can_be_stopped(page: Page, live_service: LiveService) -> None:
+    user, password = live_service.therapist
+    page.goto(live_service.base_url + "/")
+    page.fill("#login-user", user)
+    page.fill("#login-pass", password)
+    page.click("#login-go")
+    expect(page.locator("h1")).to_have_text("Patients")
+    page.click("#pt-new")
+    page.click("#pt-save")
+    expect(page.locator("h1")).to_contain_text("Patient P-")
+    page.select_option("#ed-method", "hybrid")
+    expect(page.locator("#ed-activate")).to_be_enabled()
+    page.click("#ed-activate")
+    expect(page.locator("#ed-save-msg")).to_have_text("Saved and activated.")
+    page.click("#rx-start")
+    for action, state in (("calibrate", "calibrated"), ("arm", "armed"), ("start", "running")):
+        page.click(f"[data-action={action}]")
+        expect(page.locator("#ss-state")).to_have_text(state)
+
+    # a passive circle: its path is drawn, the keyboard reaches Start, Stop ends it
+    page.select_option("#ex-kind", "trace")
+    expect(page.locator("#ex-reach")).to_be_hidden()
+    page.select_option("#ex-mode", "passive")
+    page.select_option("#ex-path", "circle")
+    page.fill("#ex-size", "3")
+    page.fill("#ex-speed", "4")
+    page.locator("#ex-start").focus()
+    page.keyboard.press("Enter")
+    expect(page.locator("#ex-msg")).to_contain_text("Started")
+    expect(page.locator("#ex-what")).to_contain_text("Trace a path, passive")
+    expect(page.locator("#ex-svg [data-path]")).to_have_count(1)
+    expect(page.locator("#ex-svg #ex-ref")).to_be_visible()
+    shot(page, "25-exercise-trace")
+    page.click("#ex-stop")
+    expect(page.locator("#ex-msg")).to_contain_text("Stopped")
+    # free exploration next: no targets, no path. Right after a stop the arm glides back to
+    # the prescription's reference point; when it has ended in HOLD, the service refuses a
+    # new exercise in its own words and the page says how to go on (pause and resume).
+    page.select_option("#ex-kind", "free_exploration")
+    page.fill("#ex-dur", "30")
+    expect(page.locator("#ex-start")).to_be_enabled()
+    page.click("#ex-start")
+    msg = page.locator("#ex-msg")
+    expect(msg).to_contain_text(re.compile("Started|pause and resume the session first"))
+    if "pause and resume" in msg.inner_text():
+        expect(msg).to_have_class("error-text")
+        expect(page.locator("#ex-why")).to_contain_text("pause and resume the session")
+        for action, state in (("pause", "paused"), ("resume", "running")):
+            page.click(f"[data-action={action}]")
+            expect(page.locator("#ss-state")).to_have_text(state)
+        expect(page.locator("#ex-start")).to_be_enabled()
+        page.click("#ex-start")
+    expect(page.locator("#ex-msg")).to_contain_text("Started")
+    expect(page.locator("#ex-trial")).to_contain_text(re.compile(r"\d+ of 30 s"))
+    expect(page.locator("#ex-svg [data-target]")).to_have_count(0)
+    page.click("#ex-stop")
+    expect(page.locator("#ex-msg")).to_contain_text("Stopped")
+    page.click("[data-action=end]")
+    expect(page.locator("#ss-state")).to_have_text("ended")
