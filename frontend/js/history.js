@@ -72,19 +72,25 @@ export async function renderHistory(root, patientId) {
   await showProgress(root, patientId);
 }
 
+let measuresAsked = 0; // the latest request wins when two are out
+
 async function showMeasures(root, sessionId, when) {
+  const asked = ++measuresAsked;
   const $ = (x) => root.querySelector(`#${x}`);
   $("hs-measures-panel").hidden = false;
   $("hs-measures-title").textContent = `Measures of the session of ${when}`;
   $("hs-measures").innerHTML = `<p class="muted">Computing the measures…</p>`;
+  const box = $("hs-measures");
   let m;
   try {
     m = await get(`/api/sessions/${sessionId}/measures`);
   } catch (err) {
-    $("hs-measures").innerHTML = `<p class="error-text" data-measures-error>${esc(err.message)}</p>`;
+    if (asked !== measuresAsked) return;
+    box.innerHTML = `<p class="error-text" data-measures-error>${esc(err.message)}</p>`;
     return;
   }
-  $("hs-measures").innerHTML = `
+  if (asked !== measuresAsked) return;
+  box.innerHTML = `
     <dl class="kv"><dt>assistance</dt><dd id="hs-m-help">mean stiffness scale ${fmtPct(m.mean_k_scale)} of the prescription;
       assisted ${fmtPct(m.assisted_share)} of the exercise time</dd>
       <dt>movements</dt><dd>${m.movements.length}</dd>

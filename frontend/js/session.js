@@ -99,6 +99,7 @@ export async function renderSession(root, id, { canControl }) {
   const mine = active;
 
   function setMsg(text, isError = false) {
+    if (active !== mine) return; // the page changed while a request was out
     $("ss-msg").className = isError ? "error-text" : "";
     $("ss-msg").textContent = text;
   }
@@ -118,6 +119,7 @@ export async function renderSession(root, id, { canControl }) {
   }
 
   function drawActions() {
+    if (active !== mine) return;
     const s = state.session;
     $("ss-state").textContent = s.state;
     const allowed = canControl ? ACTIONS[s.state] || [] : [];
@@ -166,9 +168,11 @@ export async function renderSession(root, id, { canControl }) {
     if (!state.session.holds_robot) return;
     try {
       const lease = await post(`/api/sessions/${id}/heartbeat`);
+      if (active !== mine) return;
       $("ss-lease").textContent = `This page holds control of the robot (lease ${fmt(lease.lease_remaining_s, 1)} s).`;
     } catch (err) {
       state.session.holds_robot = false;
+      if (active !== mine) return;
       $("ss-lease").textContent = `Control lost: ${err.message}`;
     }
   }, 1000);

@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
-from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS, LiveService
+from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS, THERAPIST, LiveService
+from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -26,6 +27,15 @@ expect.set_options(timeout=30_000)
 N_TARGETS = 4
 DISTANCE_CM = 6
 EXERCISE_TIMEOUT_MS = 90_000
+
+
+@pytest.fixture(scope="module")
+def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveService]:
+    """A service of this module's own: the dashboard tests leave the shared one's simulated arm
+    limp wherever their e-stop left it (a new session would first have to bring it back)."""
+    data = tmp_path_factory.mktemp("exercise-service-data")
+    with running_service(data, users=[(*THERAPIST, "therapist")]) as base:
+        yield LiveService(base_url=base, therapist=THERAPIST)
 
 
 @pytest.fixture
@@ -52,14 +62,25 @@ def shot(page: Page, name: str) -> None:
     page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
 
 
+def _start_therapy(page: Page) -> None:
+    """Calibrate, acknowledge what an earlier test's e-stop latched (the service is shared),
+    arm, start."""
+    page.click("[data-action=calibrate]")
+    expect(page.locator("#ss-state")).to_have_text("calibrated")
+    page.click("[data-action=recover]")
+    expect(page.locator("#ss-msg")).to_have_text("Acknowledge alarms: done.")
+    expect(page.locator(".alarm")).to_have_count(0)
+    for action, state in (("arm", "armed"), ("start", "running")):
+        page.click(f"[data-action={action}]")
+        expect(page.locator("#ss-state")).to_have_text(state)
+
+
 def _reaching_session(page: Page, n: int) -> None:
     """From the patient page: a session with one short assist-as-needed reaching exercise."""
     page.click("#rx-start")
     expect(page.locator("#ss-estop")).to_be_visible()
     expect(page.locator("#ex-start")).to_be_disabled()  # not running yet
-    for action, state in (("calibrate", "calibrated"), ("arm", "armed"), ("start", "running")):
-        page.click(f"[data-action={action}]")
-        expect(page.locator("#ss-state")).to_have_text(state)
+    _start_therapy(page)
     expect(page.locator("#ss-lease")).to_contain_text("holds control")
     expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "stiffness_hybrid")
 
@@ -205,9 +226,7 @@ def test_trace_and_free_exploration_can_be_stopped(page: Page, live_service: Liv
     page.click("#ed-activate")
     expect(page.locator("#ed-save-msg")).to_have_text("Saved and activated.")
     page.click("#rx-start")
-    for action, state in (("calibrate", "calibrated"), ("arm", "armed"), ("start", "running")):
-        page.click(f"[data-action={action}]")
-        expect(page.locator("#ss-state")).to_have_text(state)
+    _start_therapy(page)
 
     # a passive circle: its path is drawn, the keyboard reaches Start, Stop ends it
     page.select_option("#ex-kind", "trace")
