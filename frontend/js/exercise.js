@@ -61,7 +61,7 @@ export function exercisePanelHtml({ simulated }) {
           ${num("ex-weak", "Weakness", "%, 0 = healthy", 50, { min: 0, max: 100, step: 5 })}
         </div></fieldset>` : ""}
         <div class="big-controls">
-          <button type="submit" id="ex-start">Start exercise</button>
+          <button type="button" id="ex-start">Start exercise</button>
           <button type="button" id="ex-stop" class="secondary">Stop exercise</button>
         </div>
         <p id="ex-why" class="muted" role="status"></p>
@@ -180,8 +180,9 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     $("ex-why").textContent = why;
   }
 
-  $("ex-form").addEventListener("submit", async (ev) => {
-    ev.preventDefault();
+  // Only the Start button starts an exercise (motion): Enter in a field submits nothing.
+  $("ex-form").addEventListener("submit", (ev) => ev.preventDefault());
+  $("ex-start").addEventListener("click", async () => {
     if ($("ex-start").disabled) return;
     let body;
     try { body = request(); } catch (err) { setMsg(err.message, true); return; }

@@ -235,6 +235,9 @@ def test_trace_and_free_exploration_can_be_stopped(page: Page, live_service: Liv
     page.select_option("#ex-path", "circle")
     page.fill("#ex-size", "3")
     page.fill("#ex-speed", "4")
+    page.locator("#ex-size").press("Enter")  # Enter in a field starts nothing
+    page.wait_for_timeout(300)
+    expect(page.locator("#ex-msg")).to_have_text("")
     page.locator("#ex-start").focus()
     page.keyboard.press("Enter")
     expect(page.locator("#ex-msg")).to_contain_text("Started")
