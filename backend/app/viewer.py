@@ -156,9 +156,18 @@ class ExerciseGeometryCache:
             self._cache[spec] = value
         return value
 
-    def view(self, status: ExerciseStatus) -> ExerciseView:
-        """The view's value of ``status`` (the control process's ExerciseStatus)."""
+    def view(self, status: ExerciseStatus) -> ExerciseView | None:
+        """The view's value of ``status`` (the control process's ExerciseStatus); None when it
+        holds a non-finite number (the frame is drawn without the exercise, not dropped)."""
         geo = self.get(status.spec)
+        try:
+            return self._view(status, geo)
+        except ValueError:
+            _log.warning("viewer: an exercise status with non-finite values is not drawn")
+            return None
+
+    @staticmethod
+    def _view(status: ExerciseStatus, geo: _Geometry) -> ExerciseView:
         return ExerciseView(
             kind=status.spec.kind,
             mode=status.spec.mode,

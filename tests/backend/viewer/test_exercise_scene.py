@@ -4,6 +4,7 @@ progress, and every frame's scene updates go out in one atomic group."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 
@@ -119,6 +120,7 @@ def test_banner_and_legend_say_the_progress() -> None:
     done = ExerciseGeometryCache().view(
         _status(finished=True, trial_index=None, trials_ended=8, trials_succeeded=6, assisted=False)
     )
+    assert done is not None
     text = exercise_progress_text(done)
     assert "finished: 6 of 8 trials succeeded" in text and "assisted now" not in text
     assert build_scene(G, _state(done)).exercise.cue_m is None  # type: ignore[union-attr]
@@ -132,11 +134,15 @@ def test_geometry_is_built_once_per_spec() -> None:
     assert cache.get(CIRCLE) is not a
 
 
-def test_exercise_view_rejects_non_finite_values() -> None:
+def test_a_non_finite_status_is_not_drawn() -> None:
     view = ExerciseGeometryCache().view(_status())
-    with pytest.raises(ValueError):
-        ExerciseGeometryCache().view(_status(p_ref_m=(math.nan, 0.3)))
+    assert view is not None
     assert view.kind is ExerciseKind.REACH and view.mode is ExerciseMode.ASSIST_AS_NEEDED
+    # the frame goes on without the exercise (the view must never freeze on a bad value)
+    assert ExerciseGeometryCache().view(_status(p_ref_m=(math.nan, 0.3))) is None
+    assert ExerciseGeometryCache().view(_status(k_scale=math.inf)) is None
+    with pytest.raises(ValueError):
+        dataclasses.replace(view, p_ref_m=np.array([math.nan, 0.0]))
 
 
 @pytest.fixture
