@@ -132,6 +132,7 @@ class ExerciseGeometryCache:
         self._max = max_entries
         self._cache: dict[ExerciseSpec, _Geometry] = {}
         self._lock = threading.Lock()
+        self._warned: set[ExerciseSpec] = set()  # once per exercise, not 40 times a second
 
     def get(self, spec: ExerciseSpec) -> _Geometry:
         with self._lock:
@@ -163,7 +164,9 @@ class ExerciseGeometryCache:
         try:
             return self._view(status, geo)
         except ValueError:
-            _log.warning("viewer: an exercise status with non-finite values is not drawn")
+            if status.spec not in self._warned:
+                self._warned.add(status.spec)
+                _log.warning("viewer: an exercise status with non-finite values is not drawn")
             return None
 
     @staticmethod
