@@ -52,8 +52,8 @@ __all__ = [
     "MIN_SINGULARITY_MARGIN_RAD",
     "RETURN_SPEED_M_PER_S",
     "ExerciseController",
+    "glide_controller",
     "reference_limits",
-    "return_controller",
     "workspace_check",
 ]
 
@@ -61,10 +61,14 @@ __all__ = [
 MIN_SINGULARITY_MARGIN_RAD = math.radians(10.0)
 #: Highest reference speed an exercise may command, m/s (also ≤ half the endpoint speed limit).
 MAX_REFERENCE_SPEED_M_PER_S = 0.25
-#: Speed of the glide back to the prescription's reference point after an exercise, m/s.
+#: Speed of the glide to the prescription's reference point (after an exercise, or to a
+#: prescription whose reference point is away from the hand), m/s.
 RETURN_SPEED_M_PER_S = 0.05
 #: Closer than this to the reference point, a stopped exercise hands over at once, m.
 RETURN_DONE_M = 1e-3
+#: A new prescription whose reference point is farther than this from the hand is glided to
+#: (never pulled in by the ramp alone: K·d would be felt at once), m.
+GLIDE_IN_MIN_M = 0.01
 
 
 def ik_scalar(
@@ -230,22 +234,28 @@ class ExerciseController:
                 self.pending_events.append(f"trial{trial}: target at ({x:.3f}, {y:.3f}) m")
 
 
-def return_controller(
+def glide_controller(
     geometry: ArmGeometry,
     prescription: Prescription,
     limits: SafetyLimits,
     p_from_m: tuple[float, float],
+    *,
+    done_m: float = RETURN_DONE_M,
 ) -> ExerciseController | None:
-    """The glide from ``p_from_m`` back to the prescription's reference point at
-    ``RETURN_SPEED_M_PER_S`` (passive, the prescription's full stiffness at the end, where its
-    law equals the prescription's); None when already there (within ``RETURN_DONE_M``)."""
+    """The glide from ``p_from_m`` to the prescription's reference point at
+    ``RETURN_SPEED_M_PER_S`` (passive; the prescription's full stiffness at the end, where its
+    law equals the prescription's). None when already within ``done_m`` of it.
+
+    Raises:
+        ExerciseError: the straight line leaves the exercise workspace (``workspace_check``).
+    """
     q0 = prescription.q0_rad
     x0, y0 = (float(v) for v in forward_kinematics(geometry, np.asarray(q0)))
-    if math.dist(p_from_m, (x0, y0)) < RETURN_DONE_M:
+    if math.dist(p_from_m, (x0, y0)) < done_m:
         return None
     exercise = trace(
         line_path(p_from_m, (x0, y0)),
-        workspace_ok=lambda _x, _y: True,  # the straight line between two checked points
+        workspace_ok=workspace_check(geometry, limits, q0),
         speed_m_per_s=RETURN_SPEED_M_PER_S,
         lead_in_s=0.0,
     )

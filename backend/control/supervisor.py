@@ -464,7 +464,7 @@ class Supervisor:
             if self._exercise_running():
                 self._reject(cmd, "an exercise is running: stop it first", now_s)
             else:
-                self._set_prescription(cmd, now_s)
+                self._set_prescription(cmd, state, now_s)
         elif isinstance(cmd, StartExercise):
             self._start_exercise(cmd, now_s)
         elif isinstance(cmd, StopExercise):
@@ -552,7 +552,13 @@ class Supervisor:
             self._pending_action = Action.SAFE_STATE
         self._emit(EventKind.FAULTS_ACKNOWLEDGED, f"acknowledged: {codes}", now_s)
 
-    def _set_prescription(self, cmd: SetPrescription, now_s: float) -> None:
+    def _set_prescription(self, cmd: SetPrescription, state: ArmState, now_s: float) -> None:
+        from backend.control.exercise import (
+            GLIDE_IN_MIN_M,
+            RETURN_SPEED_M_PER_S,
+            glide_controller,
+        )
+
         p = cmd.prescription
         if not self.armed:
             self._reject(cmd, "not armed", now_s)
@@ -564,7 +570,28 @@ class Supervisor:
         if problem is not None:
             self._reject(cmd, problem, now_s)
             return
-        self._modes.set_prescription(p, now_s)
+        try:
+            glide = glide_controller(
+                self._cfg.geometry, p, self.limits, state.p_m, done_m=GLIDE_IN_MIN_M
+            )
+        except ExerciseError as exc:
+            self._reject(
+                cmd,
+                f"the reference point is far from the hand and the straight way there leaves "
+                f"the workspace ({exc}): bring the arm nearer the reference pose first",
+                now_s,
+            )
+            return
+        if glide is None:
+            self._modes.set_prescription(p, now_s)
+        else:
+            self._modes.start_exercise(glide, now_s)
+            self._emit(
+                EventKind.MODE,
+                f"gliding to the prescription's reference point at "
+                f"{RETURN_SPEED_M_PER_S * 100:.0f} cm/s",
+                now_s,
+            )
         self._emit(
             EventKind.PRESCRIPTION,
             f"{p.method} prescription: Kp {p.kp_nm_per_rad} N·m/rad, Kd {p.kd_nms_per_rad} "
@@ -636,12 +663,23 @@ class Supervisor:
 
     def _stop_exercise(self, state: ArmState, now_s: float) -> None:
         """End the exercise and glide back to the prescription's reference point."""
-        from backend.control.exercise import RETURN_SPEED_M_PER_S, return_controller
+        from backend.control.exercise import RETURN_SPEED_M_PER_S, glide_controller
 
         exercise = self._modes.exercise
         assert exercise is not None
         self._end_exercise("stopped by the therapist", now_s)
-        glide = return_controller(self._cfg.geometry, exercise.prescription, self.limits, state.p_m)
+        try:
+            glide = glide_controller(
+                self._cfg.geometry, exercise.prescription, self.limits, state.p_m
+            )
+        except ExerciseError as exc:
+            self._modes.start_hold(state, now_s)
+            self._emit(
+                EventKind.MODE,
+                f"no straight way back to the reference point ({exc}): ramping into HOLD here",
+                now_s,
+            )
+            return
         if glide is None:
             self._modes.set_prescription(exercise.prescription, now_s)
             self._emit(EventKind.MODE, "at the reference point: prescription running", now_s)

@@ -176,7 +176,7 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     else if (!s.holds_robot) why = "This page does not hold control of the robot.";
     else if (s.state !== "running" && !running()) why = "Start therapy first: an exercise runs on a running session.";
     else if (running()) why = "An exercise is running; stop it to start another.";
-    else if (st.mode === "hold") why = "The arm holds where the last exercise ended: pause and resume the session to start another.";
+    else if (st.mode === "hold") why = "The arm holds its pose: pause and resume the session to render the prescription again.";
     $("ex-why").textContent = why;
   }
 

@@ -247,23 +247,12 @@ def test_trace_and_free_exploration_can_be_stopped(page: Page, live_service: Liv
     shot(page, "25-exercise-trace")
     page.click("#ex-stop")
     expect(page.locator("#ex-msg")).to_contain_text("Stopped")
-    # free exploration next: no targets, no path. Right after a stop the arm glides back to
-    # the prescription's reference point; when it has ended in HOLD, the service refuses a
-    # new exercise in its own words and the page says how to go on (pause and resume).
+    # free exploration next: no targets, no path. After a stop the arm glides back to the
+    # prescription's reference point, and the next exercise may start at once.
     page.select_option("#ex-kind", "free_exploration")
     page.fill("#ex-dur", "30")
     expect(page.locator("#ex-start")).to_be_enabled()
     page.click("#ex-start")
-    msg = page.locator("#ex-msg")
-    expect(msg).to_contain_text(re.compile("Started|pause and resume the session first"))
-    if "pause and resume" in msg.inner_text():
-        expect(msg).to_have_class("error-text")
-        expect(page.locator("#ex-why")).to_contain_text("pause and resume the session")
-        for action, state in (("pause", "paused"), ("resume", "running")):
-            page.click(f"[data-action={action}]")
-            expect(page.locator("#ss-state")).to_have_text(state)
-        expect(page.locator("#ex-start")).to_be_enabled()
-        page.click("#ex-start")
     expect(page.locator("#ex-msg")).to_contain_text("Started")
     expect(page.locator("#ex-trial")).to_contain_text(re.compile(r"\d+ of 30 s"))
     expect(page.locator("#ex-svg [data-target]")).to_have_count(0)

@@ -271,3 +271,34 @@ def test_passive_mode_carries_a_limp_hand_to_the_targets(method: Method) -> None
         err = np.hypot(*(out["p_m"] - out["p_cue_m"]).T)
         assert err.min() < 0.01, err.min()
         assert monitor.violations(cfg.limits) == []
+
+
+def test_a_prescription_away_from_the_hand_is_glided_to_not_pulled_in() -> None:
+    """Armed 8 cm from the prescription's reference point: a 1 s ramp alone would pull with
+    up to K·d (and trip the speed limit); the arm glides there at 5 cm/s instead."""
+    cfg = sim_config()
+    with running(cfg) as (client, monitor, _beats):
+        start = (Q0[0] + math.radians(12.0), Q0[1] - math.radians(4.0))
+        wait(client, lambda s: s.lease_held)
+        client.send(m.InjectFault(session_token=TOKEN, reset_pose_rad=start))
+        wait(client, lambda s: math.dist(s.q_rad, start) < 1e-3, 3.0)
+        arm_and_hold(client)
+        s0 = client.latest_state()
+        assert s0 is not None and math.dist(s0.p_m, P0) > 0.05
+        client.drain_events()
+        client.send(
+            m.SetPrescription(session_token=TOKEN, prescription=prescription(k_n_per_m=800.0))
+        )
+        s = wait(
+            client,
+            lambda s: math.dist(s.command.q_des_rad, Q0) < 1e-9 and s.ramp_progress >= 1.0,
+            15.0,
+        )
+        assert s.armed and not s.latched_faults and s.exercise is None
+        time.sleep(0.5)
+        modes = messages(client.drain_events(), m.EventKind.MODE)
+        assert "gliding to the prescription's reference point at 5 cm/s" in modes
+        assert "back at the reference point: prescription running" in modes
+        last = client.latest_state()
+        assert last is not None and math.dist(last.p_m, P0) < 0.005
+        assert monitor.violations(cfg.limits) == []
