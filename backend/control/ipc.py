@@ -29,7 +29,7 @@ import numpy as np
 from backend.control.config import ControlConfig
 from backend.control.errors import ControlProcessError
 from backend.control.loop import Channels, ControlLoop, process_main, run_control
-from backend.control.messages import Command, Event, StateSnapshot
+from backend.control.messages import Command, EStop, Event, StateSnapshot
 
 __all__ = ["ControlClient"]
 
@@ -100,6 +100,7 @@ class ControlClient:
             blackbox=ctx.Queue(_OUT_QUEUE),
             ready=ctx.Event(),
             stop=ctx.Event(),
+            estop=ctx.Event(),
         )
         self._channels = ch
         if self.in_process:
@@ -180,6 +181,8 @@ class ControlClient:
         ch = self._channels
         if ch is None:
             raise ControlProcessError("not started")
+        if isinstance(command, EStop) and ch.estop is not None:
+            ch.estop.set()  # acts at the next cycle start, before the queued command arrives
         try:
             ch.commands.put(command, timeout=timeout_s)
         except queue.Full as exc:

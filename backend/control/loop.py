@@ -39,6 +39,7 @@ from backend.control.controllers import ControlMode, ModeManager
 from backend.control.estimator import ArmState, estimate_state
 from backend.control.messages import (
     Command,
+    EStop,
     Event,
     EventKind,
     ExerciseStatus,
@@ -83,6 +84,10 @@ class Channels:
     blackbox: Any
     ready: Any
     stop: Any
+    estop: Any = None
+    """A shared flag set by :meth:`ControlClient.send` with every ``EStop`` (beside the queued
+    command, which carries the source): the loop checks it at every cycle start, so an e-stop
+    never waits behind the command queue's pickling and feeder thread."""
 
 
 class _Outbox:
@@ -263,6 +268,10 @@ class ControlLoop:
 
     def _drain_commands(self, now_s: float) -> list[Command]:
         out: list[Command] = []
+        flag = self._ch.estop
+        flagged = flag is not None and flag.is_set()
+        if flagged:
+            flag.clear()
         for _ in range(_MAX_COMMANDS_PER_CYCLE):
             try:
                 cmd = self._ch.commands.get_nowait()
@@ -272,6 +281,11 @@ class ControlLoop:
                 self._simulation_command(cmd, now_s)
             else:
                 out.append(cmd)
+        if flagged and not any(isinstance(c, EStop) for c in out):
+            # The queued EStop (with its source) is still on its way: stop now without it.
+            out.append(
+                EStop(source="a client (its command still queued)", issued_monotonic_s=now_s)
+            )
         return out
 
     def _simulation_command(

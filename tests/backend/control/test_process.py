@@ -98,3 +98,23 @@ def test_scheduling_requests_that_cannot_be_granted_are_reported_not_raised() ->
     finally:
         os.sched_setaffinity(0, before)
     assert "CPU affinity (4096,) refused" in words and "normal scheduling" in words
+
+
+def test_the_e_stop_flag_stops_the_arm_without_the_command_queue() -> None:
+    """``send(EStop)`` also sets a shared flag the loop checks every cycle: an e-stop never
+    waits behind the queue (here only the flag is set, as if the queued command were late)."""
+    from tests.backend.control.helpers import running
+
+    with running(sim_config()) as (client, monitor, _beats):
+        arm_and_hold(client)
+        channels = client._channels
+        assert channels is not None and channels.estop is not None
+        t0 = time.monotonic()
+        channels.estop.set()
+        s = wait(client, lambda s: any(f.code is FaultCode.ESTOP for f in s.latched_faults))
+        assert not s.armed
+        (fault,) = [f for f in s.latched_faults if f.code is FaultCode.ESTOP]
+        assert fault.message == "e-stop from a client (its command still queued)"
+        assert not channels.estop.is_set()  # consumed: a later RECOVER + ARM is not undone
+        zero = [c for c in monitor.commands(t0) if c.command and c.command.kp_nm_per_rad == 0.0]
+        assert zero  # the safe state reached the bus
