@@ -569,10 +569,13 @@ class FirmwareTwinGroup:
 
         def law(q1: float, q2: float, qd1: float, qd2: float) -> tuple[float, float]:
             nonlocal tau1, tau2, temp1, temp2, calls
+            # min(max(tau, lo), hi) as comparisons (the same value, NaN included; no calls)
             if on1:
-                tau1 = min(max(kp1 * (pd1 - (q1 - off1)) + kd1 * (vd1 - qd1) + ff1, lo1), hi1)
+                tau1 = kp1 * (pd1 - (q1 - off1)) + kd1 * (vd1 - qd1) + ff1
+                tau1 = lo1 if tau1 < lo1 else hi1 if tau1 > hi1 else tau1
             if on2:
-                tau2 = min(max(kp2 * (pd2 - (q2 - off2)) + kd2 * (vd2 - qd2) + ff2, lo2), hi2)
+                tau2 = kp2 * (pd2 - (q2 - off2)) + kd2 * (vd2 - qd2) + ff2
+                tau2 = lo2 if tau2 < lo2 else hi2 if tau2 > hi2 else tau2
             temp1 += (heat1 * tau1 * tau1 - (temp1 - amb1) / tc1) * dt
             temp2 += (heat2 * tau2 * tau2 - (temp2 - amb2) / tc2) * dt
             calls += 1
