@@ -8,15 +8,22 @@ then e-stop latency (request → the cycle that puts the zero-gain frames on the
 bound: cycle start + that cycle's work), and the bus load against 1 Mbit/s (4 frames a cycle,
 111–135 bits each).
 
+The control process asks for real-time scheduling (``LoopConfig.realtime_priority``); the
+scheduling it was granted is printed first. ``--normal-scheduling`` measures it without (what a
+developer machine without CAP_SYS_NICE gets).
+
     python benchmarks/control_loop.py              # 60 s per case, as the issue asks
     python benchmarks/control_loop.py --seconds 10
+    python benchmarks/control_loop.py --seconds 10 --normal-scheduling
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import multiprocessing
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -75,6 +82,7 @@ class Result:
     cpu_share: float
     estop_ms: list[float]
     faults: list[str]
+    scheduling: str
 
 
 def _beat(client: ControlClient, stop: threading.Event) -> None:
@@ -94,10 +102,13 @@ def _arm(client: ControlClient) -> None:
     _wait(client, lambda s: s.mode.value == "stiffness_hybrid" and s.ramp_progress >= 1.0)
 
 
-def run_case(rate_hz: float, load: bool, seconds: float, n_estops: int) -> Result:
+def run_case(
+    rate_hz: float, load: bool, seconds: float, n_estops: int, *, realtime: bool = True
+) -> Result:
+    loop = LoopConfig(rate_hz=rate_hz)
     config = ControlConfig(
         arm=SimArmConfig(),
-        loop=LoopConfig(rate_hz=rate_hz),
+        loop=loop if realtime else dataclasses.replace(loop, realtime_priority=None),
         # Measure, do not trip: the overrun watchdog's count/share limits are off here.
         supervisor=SupervisorConfig(
             auto_confirm_calibration=True,
@@ -115,8 +126,12 @@ def run_case(rate_hz: float, load: bool, seconds: float, n_estops: int) -> Resul
     beat = threading.Thread(target=_beat, args=(client, stop), daemon=True)
     beat.start()
     faults: list[str] = []
+    scheduling = "?"
     try:
         _wait(client, lambda s: s.lease_held)
+        started = [e for e in client.drain_events() if e.kind is m.EventKind.STARTED]
+        if started:
+            scheduling = started[0].message
         _arm(client)
         client.drain_blackbox()
         t0 = time.monotonic()
@@ -171,6 +186,7 @@ def run_case(rate_hz: float, load: bool, seconds: float, n_estops: int) -> Resul
         cpu,
         latencies,
         faults,
+        scheduling,
     )
 
 
@@ -179,14 +195,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=60.0, help="run time per case, s (60)")
     p.add_argument("--estops", type=int, default=10, help="e-stops measured per case (10)")
     p.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0])
+    p.add_argument(
+        "--normal-scheduling",
+        action="store_true",
+        help="run the control process without real-time priority",
+    )
+    p.add_argument("--no-load", action="store_true", help="only the idle cases")
     args = p.parse_args(argv)
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
     print(
         f"{'rate':>6} {'load':>5} {'achieved':>9} {'err p50':>8} {'p99':>7} {'p99.9':>7} "
         f"{'missed':>7} {'cpu':>5} {'e-stop ms (max/mean)':>21} {'bus load':>12}"
     )
+    printed: set[str] = set()
     for rate in args.rates:
-        for load in (False, True):
-            r = run_case(rate, load, args.seconds, args.estops)
+        for loaded in (False,) if args.no_load else (False, True):
+            r = run_case(
+                rate, loaded, args.seconds, args.estops, realtime=not args.normal_scheduling
+            )
+            if r.scheduling not in printed:
+                printed.add(r.scheduling)
+                print(f"  [{r.scheduling}]")
             lo, hi = (r.achieved_hz * FRAMES_PER_CYCLE * b / 1e6 for b in BITS_PER_FRAME)
             es = (
                 f"{max(r.estop_ms):6.2f}/{np.mean(r.estop_ms):5.2f} (n={len(r.estop_ms)})"
@@ -194,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                 else "n/a"
             )
             print(
-                f"{rate:6.0f} {'yes' if load else 'no':>5} {r.achieved_hz:9.1f} "
+                f"{rate:6.0f} {'yes' if loaded else 'no':>5} {r.achieved_hz:9.1f} "
                 f"{r.err_p50_ms:7.3f}m {r.err_p99_ms:6.3f}m {r.err_p999_ms:6.3f}m "
                 f"{r.missed_share * 100:6.2f}% {r.cpu_share * 100:4.0f}% {es:>21} "
                 f"{lo * 100:4.1f}–{hi * 100:4.1f} %" + (f"  faults {r.faults}" if r.faults else ""),
