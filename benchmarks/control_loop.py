@@ -109,9 +109,12 @@ def run_case(
     config = ControlConfig(
         arm=SimArmConfig(),
         loop=loop if realtime else dataclasses.replace(loop, realtime_priority=None),
-        # Measure, do not trip: the overrun watchdog's count/share limits are off here.
+        # Measure, do not trip: the overrun watchdog's count/share limits are off here, and the
+        # heartbeat lease is long (a real-time control process and the CPU burner can starve
+        # this client's heartbeat thread on 2 CPUs).
         supervisor=SupervisorConfig(
             auto_confirm_calibration=True,
+            heartbeat_timeout_s=5.0,
             max_consecutive_overruns=10**9,
             overrun_share_max=1.0,
             max_cycle_gap_s=1.0,
@@ -141,6 +144,8 @@ def run_case(
             rows_list.extend(client.drain_blackbox())
         s0 = client.latest_state()
         rows_list.extend(client.drain_blackbox())
+        if not rows_list:
+            raise RuntimeError(f"no black-box rows in {seconds} s (the client was starved?)")
         rows = np.concatenate(rows_list)
         cpu = s0.stats.cpu_share if s0 else math.nan
         span = float(rows["t_cycle_start_s"][-1] - rows["t_cycle_start_s"][0])
@@ -211,9 +216,13 @@ def main(argv: list[str] | None = None) -> int:
     printed: set[str] = set()
     for rate in args.rates:
         for loaded in (False,) if args.no_load else (False, True):
-            r = run_case(
-                rate, loaded, args.seconds, args.estops, realtime=not args.normal_scheduling
-            )
+            try:
+                r = run_case(
+                    rate, loaded, args.seconds, args.estops, realtime=not args.normal_scheduling
+                )
+            except (RuntimeError, TimeoutError) as exc:  # one failed case, not the whole run
+                print(f"{rate:6.0f} {'yes' if loaded else 'no':>5}  failed: {str(exc)[:300]}")
+                continue
             if r.scheduling not in printed:
                 printed.add(r.scheduling)
                 print(f"  [{r.scheduling}]")
