@@ -47,10 +47,19 @@ export async function renderPatient(root, id, { canEdit }) {
   </div>
   ${canEdit ? `<h2>New prescription version</h2><div id="rx-editor"></div>` : ""}`;
   const $ = (x) => root.querySelector(`#${x}`);
+  const rows = $("rx-rows");
+  const gone = () => !rows.isConnected; // the page changed while a request was out
   let prescriptions = [];
 
+  function showError(err) {
+    if (gone()) return;
+    $("rx-msg").className = "error-text"; $("rx-msg").textContent = err.message;
+  }
+
   async function loadRx() {
-    prescriptions = await get(`/api/patients/${id}/prescriptions`);
+    const list = await get(`/api/patients/${id}/prescriptions`);
+    if (gone()) return;
+    prescriptions = list;
     prescriptions.sort((a, b) => b.version - a.version);
     $("rx-rows").innerHTML = prescriptions.length ? prescriptions.map((rx) => `
       <tr data-rx="${rx.id}"><td>v${rx.version}</td><td><span class="badge ${STATUS_BADGE[rx.status] ?? ""}">${rx.status}</span></td>
@@ -60,7 +69,7 @@ export async function renderPatient(root, id, { canEdit }) {
       : `<tr><td colspan="6" class="muted">No prescription yet.</td></tr>`;
     root.querySelectorAll("[data-activate]").forEach((b) => b.addEventListener("click", async () => {
       try { await post(`/api/prescriptions/${b.dataset.activate}/activate`); await loadRx(); }
-      catch (err) { $("rx-msg").className = "error-text"; $("rx-msg").textContent = err.message; }
+      catch (err) { showError(err); }
     }));
     if (canEdit) $("rx-start").disabled = !prescriptions.some((p) => p.status === "active");
   }
@@ -70,6 +79,7 @@ export async function renderPatient(root, id, { canEdit }) {
       const msg = $("pi-msg");
       try {
         const p = await savePatient(id, readPatientForm(root, "ed"));
+        if (gone()) return;
         $("pi-caps").textContent = capsText(p.caps);
         msg.className = ""; msg.textContent = "Saved.";
       } catch (err) { msg.className = "error-text"; msg.textContent = err.message; }
@@ -83,7 +93,8 @@ export async function renderPatient(root, id, { canEdit }) {
       } catch (err) { msg.className = "error-text"; msg.textContent = err.message; }
     });
     const latest = () => prescriptions.find((p) => p.status === "active") || prescriptions[0] || null;
-    await loadRx().catch((err) => { $("rx-msg").className = "error-text"; $("rx-msg").textContent = err.message; });
+    await loadRx().catch(showError);
+    if (gone()) return;
     renderEditor($("rx-editor"), {
       initial: latest()?.request ?? null,
       onSave: async (request, { activate }) => {
@@ -92,6 +103,6 @@ export async function renderPatient(root, id, { canEdit }) {
       },
     });
   } else {
-    await loadRx().catch((err) => { $("rx-msg").className = "error-text"; $("rx-msg").textContent = err.message; });
+    await loadRx().catch(showError);
   }
 }
