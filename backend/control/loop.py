@@ -500,9 +500,11 @@ def run_control(
     ``on_loop`` receives the loop object before it runs (in-process tests use it to reach the
     simulated arm). Errors while building the arm are reported as an event and re-raised.
     """
-    if isinstance(config.arm, SimArmConfig):
+    if isinstance(config.arm, SimArmConfig) and config.arm.twin_mode == "thread":
         # The firmware twins run in a thread of this process: hand the GIL over quickly so
         # their replies are not held back by the default 5 ms switch interval (process-wide).
+        # In lock-step mode (the default) there is no such thread, and a short interval only
+        # hands the GIL to the queues' feeder threads in the middle of a cycle.
         sys.setswitchinterval(_SIM_SWITCH_INTERVAL_S)
     try:
         arm = make_arm(config.arm, config.geometry)

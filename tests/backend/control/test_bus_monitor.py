@@ -48,8 +48,10 @@ def live() -> Iterator[tuple[ControlClient, BusMonitor]]:
 
 
 def ensure_armed(client: ControlClient) -> None:
-    """Recover, put the arm back at (30°, 30°) at rest, and arm (retried: under load a
-    snapshot may lag a cycle's worth of commands)."""
+    """Recover, put the arm back at (30°, 30°) at rest, undo the fuzzed patient limits, and
+    arm (retried: under load a snapshot may lag a cycle's worth of commands). Without the
+    reset, a fuzzed force limit below the sensor's noise (seen: 2.6e-59 N) stays set and every
+    later example fails to arm."""
     home = (math.radians(30), math.radians(30))
     for _ in range(5):
         s = client.latest_state()
@@ -58,6 +60,8 @@ def ensure_armed(client: ControlClient) -> None:
         client.send(m.SetExternalForce(f_on_arm_n=(0.0, 0.0)))
         client.send(m.Recover(session_token=TOKEN))
         wait(client, lambda s: not s.latched_faults and not s.motors_enabled)
+        client.send(m.SetLimits(session_token=TOKEN, limits=PatientLimits()))
+        wait(client, lambda s: s.limits == client.config.limits)
         client.send(m.InjectFault(reset_pose_rad=home))
         wait(client, lambda s: max(abs(a - b) for a, b in zip(s.q_rad, home, strict=True)) < 0.01)
         client.send(m.Arm(session_token=TOKEN))
