@@ -49,6 +49,14 @@ from backend.control.config import ControlConfig, SafeStateKind, SafetyLimits
 from backend.control.controllers import ControlMode, ModeManager, Prescription
 from backend.control.errors import LimitsError
 from backend.control.estimator import ArmState
+from backend.control.exercise import (
+    GLIDE_IN_MIN_M,
+    RETURN_SPEED_M_PER_S,
+    ExerciseController,
+    glide_controller,
+    reference_limits,
+    workspace_check,
+)
 from backend.control.messages import (
     Arm,
     Command,
@@ -553,12 +561,6 @@ class Supervisor:
         self._emit(EventKind.FAULTS_ACKNOWLEDGED, f"acknowledged: {codes}", now_s)
 
     def _set_prescription(self, cmd: SetPrescription, state: ArmState, now_s: float) -> None:
-        from backend.control.exercise import (
-            GLIDE_IN_MIN_M,
-            RETURN_SPEED_M_PER_S,
-            glide_controller,
-        )
-
         p = cmd.prescription
         if not self.armed:
             self._reject(cmd, "not armed", now_s)
@@ -600,12 +602,6 @@ class Supervisor:
         )
 
     def _start_exercise(self, cmd: StartExercise, now_s: float) -> None:
-        from backend.control.exercise import (
-            ExerciseController,
-            reference_limits,
-            workspace_check,
-        )
-
         p = self._modes.prescription
         reason = None
         if not self.armed:
@@ -663,8 +659,6 @@ class Supervisor:
 
     def _stop_exercise(self, state: ArmState, now_s: float) -> None:
         """End the exercise and glide back to the prescription's reference point."""
-        from backend.control.exercise import RETURN_SPEED_M_PER_S, glide_controller
-
         exercise = self._modes.exercise
         assert exercise is not None
         self._end_exercise("stopped by the therapist", now_s)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from playwright.sync_api import Page, sync_playwright
 
 from tests.live_service import running_service
 
@@ -45,3 +47,30 @@ def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServi
     data = tmp_path_factory.mktemp("service-data")
     with running_service(data, users=[(*THERAPIST, "therapist")]) as base:
         yield LiveService(base_url=base, therapist=THERAPIST)
+
+
+@contextmanager
+def browser_page(chromium_path: str, last_shot: str) -> Iterator[Page]:
+    """A Chromium page (1280x900, downloads on) that fails the test on any uncaught page
+    error, and leaves a full-page screenshot ``<last_shot>.png`` in ARTIFACTS at the end."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
+        context = browser.new_context(
+            viewport={"width": 1280, "height": 900}, accept_downloads=True
+        )
+        pg = context.new_page()
+        errors: list[str] = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.set_default_timeout(20_000)
+        try:
+            yield pg
+        finally:
+            pg.screenshot(path=str(ARTIFACTS / f"{last_shot}.png"), full_page=True)
+            browser.close()
+        assert errors == [], errors
+
+
+def shot(page: Page, name: str) -> None:
+    """A full-page screenshot ``<name>.png`` in ARTIFACTS."""
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)

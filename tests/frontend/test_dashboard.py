@@ -9,9 +9,9 @@ import re
 from collections.abc import Iterator
 
 import pytest
-from playwright.sync_api import Page, expect, sync_playwright
+from playwright.sync_api import Page, expect
 
-from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS, LiveService
+from tests.frontend.conftest import ARTIFACTS, LiveService, browser_page, shot
 
 # The simulated arm answers within a cycle, but a loaded 2-core CI machine may take seconds.
 expect.set_options(timeout=30_000)
@@ -19,26 +19,8 @@ expect.set_options(timeout=30_000)
 
 @pytest.fixture
 def page(chromium_path: str) -> Iterator[Page]:
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
-        context = browser.new_context(
-            viewport={"width": 1280, "height": 900}, accept_downloads=True
-        )
-        pg = context.new_page()
-        errors: list[str] = []
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.set_default_timeout(20_000)
-        try:
-            yield pg
-        finally:
-            pg.screenshot(path=str(ARTIFACTS / "last.png"), full_page=True)
-            browser.close()
-        assert errors == [], errors
-
-
-def shot(page: Page, name: str) -> None:
-    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+    with browser_page(chromium_path, "last") as pg:
+        yield pg
 
 
 def _number(text: str, pattern: str) -> float:

@@ -14,9 +14,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import Page, expect, sync_playwright
+from playwright.sync_api import Page, expect
 
-from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS, THERAPIST, LiveService
+from tests.frontend.conftest import (
+    THERAPIST,
+    LiveService,
+    browser_page,
+    shot,
+)
 from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(300)
@@ -40,26 +45,8 @@ def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServi
 
 @pytest.fixture
 def page(chromium_path: str) -> Iterator[Page]:
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium_path, args=CHROMIUM_ARGS)
-        context = browser.new_context(
-            viewport={"width": 1280, "height": 900}, accept_downloads=True
-        )
-        pg = context.new_page()
-        errors: list[str] = []
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.set_default_timeout(20_000)
-        try:
-            yield pg
-        finally:
-            pg.screenshot(path=str(ARTIFACTS / "last-exercise.png"), full_page=True)
-            browser.close()
-        assert errors == [], errors
-
-
-def shot(page: Page, name: str) -> None:
-    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+    with browser_page(chromium_path, "last-exercise") as pg:
+        yield pg
 
 
 def _start_therapy(page: Page) -> None:
