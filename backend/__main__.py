@@ -31,7 +31,12 @@ def main(argv: list[str] | None = None) -> None:
     logging.getLogger(__name__).info(
         "serving on http://%s:%d (docs at /docs)", settings.host, settings.port
     )
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    uvicorn.run(
+        create_app(settings, freeze_heap=True),
+        host=settings.host,
+        port=settings.port,
+        log_level="info",
+    )
 
 
 if __name__ == "__main__":

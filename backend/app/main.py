@@ -7,6 +7,7 @@ the rest when the server starts, and stops them in reverse order.
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -66,8 +67,15 @@ TAGS = [
 ]
 
 
-def create_app(settings: Settings) -> FastAPI:
-    """Build the application from ``settings`` (documentation served offline at /docs)."""
+def create_app(settings: Settings, *, freeze_heap: bool = False) -> FastAPI:
+    """Build the application from ``settings`` (documentation served offline at /docs).
+
+    ``freeze_heap`` (the service's own process, ``python -m backend``): once started, move
+    every object alive into the garbage collector's permanent generation (``gc.freeze``). A
+    full collection then scans only what the service made since start-up: unfrozen, the
+    ~170 000 objects of the started service took ~100 ms to scan on the 2-vCPU target, a pause
+    of every request, live stream and heartbeat. Tests leave it off (one process, many apps).
+    """
 
     viewer = None
     if settings.viewer and settings.robot is not RobotMode.DISABLED:
@@ -79,6 +87,9 @@ def create_app(settings: Settings) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         async with lifespan_context(settings, viewer=viewer) as ctx:
             app.state.ctx = ctx
+            if freeze_heap:
+                gc.collect()
+                gc.freeze()
             yield
 
     app = FastAPIOffline(

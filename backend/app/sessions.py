@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import queue
 import secrets
 import threading
@@ -121,6 +122,8 @@ class _Control:
     exercise_t0_s: float = 0.0
     exercise_status: ExerciseStatus | None = None
     """The latest status the control process reported of the open run."""
+    exercise_status_t_s: float = -math.inf
+    """The snapshot time of ``exercise_status`` (an older snapshot never replaces it)."""
     exercise_end: tuple[str, float] | None = None
     """The control process reported the open run's end: (its message, when), not yet closed."""
 
@@ -278,6 +281,8 @@ class SessionManager:
                 # taken first: the control process's own "exercise stopped" event must not
                 # close the run with its reason before the session's is written
                 run_id = self._take_exercise(c) if action in _ENDS_EXERCISE else None
+                if run_id is not None:
+                    self._note_exercise_status(c, self._robot.latest())
                 try:
                     note = self._act(c, action, rx)
                 except BaseException:
@@ -379,6 +384,7 @@ class SessionManager:
                 raise
             with self._exercise_lock:
                 c.exercise_id, c.exercise_t0_s, c.exercise_status = run.id, t, None
+                c.exercise_status_t_s = t  # a snapshot from before the start is not its status
                 c.exercise_end = None
             _log.info("session %s: exercise %s started (%s)", session_id, run.id, describe(spec))
             return run
@@ -396,6 +402,7 @@ class SessionManager:
         with self._ctl_lock:
             c = self._holder_control(session_id, holder)
             st = self._robot.latest()
+            self._note_exercise_status(c, st)
             live = st is not None and st.exercise is not None
             if c.exercise_id is None and not live:
                 raise SessionConflictError("no exercise is running in this session")
@@ -406,7 +413,7 @@ class SessionManager:
             except BaseException:
                 self._restore_exercise(c, run_id)
                 raise
-            self._await_exercise_stop(t)
+            self._await_exercise_stop(c, t)
             if run_id is not None:
                 self._write_exercise_end(
                     run_id, f"stopped by {actor}", c.exercise_status, actor=actor, user_id=user_id
@@ -476,10 +483,12 @@ class SessionManager:
             f"the control process did not confirm the exercise in {_EXERCISE_WAIT_S:.0f} s"
         )
 
-    def _await_exercise_stop(self, t_sent: float) -> None:
-        """Wait (best effort) until the control process no longer runs an exercise."""
+    def _await_exercise_stop(self, c: _Control, t_sent: float) -> None:
+        """Wait (best effort) until the control process no longer runs an exercise, keeping
+        its last status (a trial may end between the request and the stop)."""
         deadline = t_sent + _EXERCISE_WAIT_S
         while time.monotonic() < deadline:
+            self._note_exercise_status(c, self._robot.latest())
             for e in self._events_since(t_sent):
                 if e.kind == "exercise" and e.message.startswith(
                     ("exercise stopped", "exercise finished")
@@ -609,14 +618,22 @@ class SessionManager:
         status = c.exercise_status
         self._writes.q.put(lambda s: self._end_run(s, run_id, reason, status))
 
+    @staticmethod
+    def _note_exercise_status(c: _Control, st: RobotState | None) -> None:
+        """Keep the exercise status of ``st`` when it has one and is the newest seen (the
+        pump and a request both read snapshots; the counts a run is closed with must be the
+        last ones, not the pump's last look)."""
+        if st is None or st.exercise is None or st.t_monotonic_s < c.exercise_status_t_s:
+            return
+        c.exercise_status, c.exercise_status_t_s = st.exercise, st.t_monotonic_s
+
     def _track_exercise(self, c: _Control, st: RobotState | None) -> None:
         """Keep the open run's latest status; close it once the control process reported its
         end (as soon as a snapshot at least as new as the event gives the final counts) or no
         longer runs it (a missed end event)."""
         if c.exercise_id is None or st is None:
             return
-        if st.exercise is not None:
-            c.exercise_status = st.exercise
+        self._note_exercise_status(c, st)
         end = c.exercise_end
         if end is not None:
             reason, t_event_s = end
@@ -1005,6 +1022,8 @@ class SessionManager:
     ) -> None:
         from_state = c.state
         run_id = self._take_exercise(c)
+        if run_id is not None:
+            self._note_exercise_status(c, self._robot.latest())
         self._release_locked(c)
         with self._db.writer() as s:
             if run_id is not None:
@@ -1115,6 +1134,9 @@ class SessionManager:
                 _log.exception("session pump failed (continuing)")
             delay = next_due - time.monotonic()
             if delay < -period:
+                late_s = -delay
+                if late_s > 0.25:
+                    _log.warning("session pump ran %.0f ms late", late_s * 1e3)
                 next_due = time.monotonic()
             elif delay > 0:
                 self._stop.wait(delay)

@@ -18,6 +18,7 @@ in-process mode) or as the target of a spawned process (:func:`process_main`).
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import math
 import multiprocessing
@@ -494,11 +495,16 @@ def run_control(
     *,
     on_loop: Callable[[ControlLoop], None] | None = None,
     scheduling: str = "in-process (the caller's scheduling)",
+    freeze_heap: bool = False,
 ) -> None:
     """Build the arm and run the loop until ``channels.stop`` is set; then safe state.
 
     ``on_loop`` receives the loop object before it runs (in-process tests use it to reach the
     simulated arm). Errors while building the arm are reported as an event and re-raised.
+    ``freeze_heap`` (the spawned control process): once built, move every object alive into
+    the garbage collector's permanent generation (``gc.freeze``), so a full collection during
+    the loop scans only what the loop made since. Unfrozen, a full collection of the ~50 000
+    objects the imports leave took ~20 ms on the 2-vCPU target: ten missed cycles at 500 Hz.
     """
     if isinstance(config.arm, SimArmConfig) and config.arm.twin_mode == "thread":
         # The firmware twins run in a thread of this process: hand the GIL over quickly so
@@ -522,6 +528,9 @@ def run_control(
         loop.scheduling = scheduling
         if on_loop is not None:
             on_loop(loop)
+        if freeze_heap:
+            gc.collect()
+            gc.freeze()
         channels.ready.set()
         loop.run(channels.stop)
     finally:
@@ -593,4 +602,4 @@ def process_main(config: ControlConfig, channels: Channels) -> None:
     scheduling = apply_scheduling(config.loop)
     if "refused" in scheduling:
         _log.warning("control process scheduling: %s", scheduling)
-    run_control(config, channels, scheduling=scheduling)
+    run_control(config, channels, scheduling=scheduling, freeze_heap=True)

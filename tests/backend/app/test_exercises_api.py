@@ -378,3 +378,29 @@ def test_a_refusal_of_the_control_process_is_a_409_with_its_reason(sim: TestClie
     _act(c, h, sid, "pause")
     assert _exercises(c, h, sid)[0]["end_reason"] == "session paused by ther_rej"
     _act(c, h, sid, "end")
+
+
+def test_a_run_is_closed_with_the_newest_status_never_an_older_snapshot() -> None:
+    """The pump and a request both read snapshots: the counts kept are the newest snapshot's
+    (the stop once answered with the pump's last look, a trial short)."""
+    from types import SimpleNamespace
+    from typing import cast
+
+    from backend.app.robot import RobotState
+    from backend.app.sessions import SessionManager, _Control
+
+    c = cast(_Control, SimpleNamespace(exercise_status=None, exercise_status_t_s=10.0))
+
+    def snap(t_s: float, trials: int | None) -> RobotState:
+        ex = None if trials is None else SimpleNamespace(trials_ended=trials)
+        return cast(RobotState, SimpleNamespace(t_monotonic_s=t_s, exercise=ex))
+
+    note = SessionManager._note_exercise_status
+    note(c, snap(9.0, 7))  # from before the exercise started
+    assert c.exercise_status is None
+    note(c, snap(11.0, 3))
+    note(c, snap(12.0, 4))
+    note(c, snap(11.5, 3))  # the pump's older look, arriving late
+    note(c, snap(13.0, None))  # the exercise is gone: its last status stays
+    assert c.exercise_status is not None and c.exercise_status.trials_ended == 4
+    assert c.exercise_status_t_s == 12.0
