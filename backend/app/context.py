@@ -12,7 +12,7 @@ import contextlib
 import logging
 import secrets
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from sqlalchemy import func, select
@@ -25,6 +25,7 @@ from backend.app.settings import RobotMode, Settings
 from backend.app.validation_runs import ValidationRuns
 
 if TYPE_CHECKING:
+    from backend.app.deps import PrincipalCache
     from backend.app.live import LiveHub
     from backend.app.sessions import SessionManager
     from backend.app.viewer import ServiceViewer
@@ -48,6 +49,13 @@ class AppContext:
     live: LiveHub
     validation: ValidationRuns
     viewer: ServiceViewer | None = None
+    principals: PrincipalCache = field(default_factory=lambda: _principal_cache())
+
+
+def _principal_cache() -> PrincipalCache:
+    from backend.app.deps import PrincipalCache
+
+    return PrincipalCache()
 
 
 def _secret_key(settings: Settings) -> str:

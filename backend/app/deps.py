@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import datetime as dt
 import enum
+import hashlib
+import threading
+import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.security import OAuth2PasswordBearer
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -101,10 +105,57 @@ _UNAUTHORIZED = HTTPException(
 )
 
 
+class PrincipalCache:
+    """Credentials validated in the last ``ttl_s`` seconds, so a request does not read its
+    token's rows again (two queries that were a third of a short request's time).
+
+    An entry is current only while the database's ``credentials_version`` is the one it was
+    read under: any change to users, auth sessions or API tokens in this process (log-out,
+    revocation, deactivation, a role change) makes every entry stale at once. ``ttl_s`` bounds
+    how long a change made by another process (another service instance on the same
+    PostgreSQL) can go unseen. Keys are SHA-256 digests; the tokens themselves are not kept.
+    """
+
+    def __init__(self, ttl_s: float = 2.0, max_entries: int = 4096) -> None:
+        self.ttl_s = ttl_s
+        self.max_entries = max_entries
+        self._entries: dict[bytes, tuple[Principal, float, int]] = {}
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def key(token: str) -> bytes:
+        return hashlib.sha256(token.encode()).digest()
+
+    def get(self, key: bytes, version: int) -> Principal | None:
+        """The cached principal, or None (not cached, expired, or read under another version)."""
+        hit = self._entries.get(key)
+        if hit is None:
+            return None
+        principal, valid_until_s, read_version = hit
+        if read_version != version or time.monotonic() >= valid_until_s:
+            return None
+        return principal
+
+    def put(self, key: bytes, principal: Principal, version: int, expires_at: dt.datetime) -> None:
+        """Keep ``principal`` (read under ``version``) until the TTL or its credential's expiry,
+        whichever comes first."""
+        left_s = (expires_at - utcnow()).total_seconds()
+        valid_until_s = time.monotonic() + min(self.ttl_s, left_s)
+        with self._lock:
+            if len(self._entries) >= self.max_entries:
+                self._entries.clear()
+            self._entries[key] = (principal, valid_until_s, version)
+
+
 def authenticate(ctx: AppContext, db: Session, token: str | None) -> Principal | None:
     """The principal of a bearer token or cookie value, or None when it is not valid."""
     if not token:
         return None
+    key = PrincipalCache.key(token)
+    version = ctx.db.credentials_version  # before the reads: a change during them is seen
+    cached = ctx.principals.get(key, version)
+    if cached is not None:
+        return cached
     now = utcnow()
     if token.startswith(API_TOKEN_PREFIX):
         row = db.scalar(select(ApiToken).where(ApiToken.token_hash == hash_api_token(token)))
@@ -112,7 +163,7 @@ def authenticate(ctx: AppContext, db: Session, token: str | None) -> Principal |
             return None
         user = db.get(User, row.user_id)
         scopes = frozenset(Scope(s) for s in row.scopes.split(",") if s)
-        via, cred = Via.API_TOKEN, str(row.id)
+        via, cred, expires_at = Via.API_TOKEN, str(row.id), row.expires_at
     else:
         try:
             claims = decode_access_token(ctx.secret_key, token)
@@ -123,10 +174,10 @@ def authenticate(ctx: AppContext, db: Session, token: str | None) -> Principal |
             return None
         user = db.get(User, claims.user_id)
         scopes = frozenset(Scope)
-        via, cred = Via.PASSWORD, claims.jti
+        via, cred, expires_at = Via.PASSWORD, claims.jti, min(sess.expires_at, claims.expires_at)
     if user is None or not user.active:
         return None
-    return Principal(
+    principal = Principal(
         user_id=user.id,
         username=user.username,
         role=user.role,
@@ -134,13 +185,26 @@ def authenticate(ctx: AppContext, db: Session, token: str | None) -> Principal |
         credential_id=cred,
         scopes=scopes,
     )
+    ctx.principals.put(key, principal, version, expires_at)
+    return principal
 
 
-def get_principal(
-    request: Request, ctx: CtxDep, db: ReadDb, bearer: Annotated[str | None, Depends(_oauth2)]
+def _authenticate_fresh(ctx: AppContext, token: str) -> Principal | None:
+    with ctx.db.reader() as s:
+        return authenticate(ctx, s, token)
+
+
+async def get_principal(
+    request: Request, ctx: CtxDep, bearer: Annotated[str | None, Depends(_oauth2)]
 ) -> Principal:
-    """The authenticated caller, or 401."""
-    p = authenticate(ctx, db, bearer or request.cookies.get(COOKIE_NAME))
+    """The authenticated caller, or 401. A credential validated moments ago is answered from
+    memory on the event loop; otherwise its rows are read in the thread pool."""
+    token = bearer or request.cookies.get(COOKIE_NAME)
+    if not token:
+        raise _UNAUTHORIZED
+    p = ctx.principals.get(PrincipalCache.key(token), ctx.db.credentials_version)
+    if p is None:
+        p = await run_in_threadpool(_authenticate_fresh, ctx, token)
     if p is None:
         raise _UNAUTHORIZED
     return p

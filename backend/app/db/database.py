@@ -6,6 +6,11 @@ survives a kill -9 or power cut) and a foreign-key check; every write transactio
 is serialised by one lock (SQLite 3.7.0-3.51.2 can corrupt a WAL database with concurrent
 writers). PostgreSQL is used by URL with ``synchronous_commit=on``; the same lock keeps the
 single-writer discipline (writes are short, so it costs little).
+
+``credentials_version`` counts the changes of users, auth sessions and API tokens made through
+this database: the service caches validated credentials for a moment and a change makes every
+cached one stale at once (a revoked token or a deactivated account is refused at its next
+request).
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from alembic.config import Config
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
+
+from backend.app.db.models import ApiToken, AuthSession, User
 
 __all__ = ["Database"]
 
@@ -45,6 +52,11 @@ class Database:
             if u.database and u.database != ":memory:":
                 Path(u.database).parent.mkdir(parents=True, exist_ok=True)
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
+            # As many pooled connections as the thread pool has threads (40): a request holds
+            # one from its first query to its end, and the default 5 (+10 overflow, closed on
+            # return) opened and closed a connection, pragmas included, per request under load.
+            kwargs["pool_size"] = 40
+            kwargs["max_overflow"] = 10
         else:
             kwargs["pool_pre_ping"] = True
             kwargs["pool_size"] = 10
@@ -54,6 +66,30 @@ class Database:
             event.listen(self.engine, "connect", _sqlite_pragmas)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
         self.write_lock = threading.RLock()
+        self._version_lock = threading.Lock()
+        self.credentials_version = 0
+        """Bumped by every flush, commit and rollback that touches users, auth sessions or API
+        tokens (a read that began before a bump is never cached as current)."""
+        event.listen(self._sessions, "after_flush", self._after_flush)
+        event.listen(self._sessions, "after_commit", self._after_end)
+        event.listen(self._sessions, "after_soft_rollback", self._after_soft_rollback)
+
+    def _after_flush(self, session: Session, _context: Any) -> None:
+        kinds = (User, AuthSession, ApiToken)
+        if any(isinstance(o, kinds) for o in (*session.new, *session.dirty, *session.deleted)):
+            session.info["credentials_touched"] = True
+            self._bump_credentials()
+
+    def _after_end(self, session: Session) -> None:
+        if session.info.pop("credentials_touched", False):
+            self._bump_credentials()
+
+    def _bump_credentials(self) -> None:
+        with self._version_lock:
+            self.credentials_version += 1
+
+    def _after_soft_rollback(self, session: Session, _previous: Any) -> None:
+        self._after_end(session)
 
     def migrate(self) -> None:
         """Apply every Alembic migration (idempotent)."""
