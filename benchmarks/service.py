@@ -178,6 +178,10 @@ class Phase:
     samples1: int = 0
     rest: dict[str, list[float]] = field(default_factory=dict)
     rest_errors: int = 0
+    rest_busy_s: float = 0.0
+    """From the first request sent to the last answer received."""
+    rest_cpu_s: float = 0.0
+    """CPU seconds of the REST client process."""
     ws: list[WsResult] = field(default_factory=list)
     client_loop_lag_s: list[float] = field(default_factory=list)
 
@@ -186,6 +190,8 @@ class Phase:
         return self.t1_s - self.t0_s
 
     def cpu_share(self, who: str) -> float:
+        if who == "rest clients":
+            return self.rest_cpu_s / self.wall_s
         return (self.cpu1[who] - self.cpu0[who]) / self.wall_s
 
     @property
@@ -203,6 +209,7 @@ class Bench:
         self.api = url + "/api"
         self.ws_base = "ws://" + url.removeprefix("http://") + "/api"
         self.requests = requests
+        self.rest_rate_hz = 0.0
         self.lost: str | None = None
         self.t_start_s = time.monotonic()
         self.pids = {"service": service_pid, "control": control_pid(service_pid)}
@@ -278,12 +285,13 @@ class Bench:
                 ws.append(w)
                 readers.append(asyncio.create_task(_read_ws(w, win, done)))
             await asyncio.sleep(1.0)
+        rest = await self.start_rest() if ph.with_rest else None
         ph.samples0, ph.cpu0 = await self.samples(c), self._cpu()
         ph.t0_s, win.t0_wall_s = time.monotonic(), time.time()
         t_end = ph.t0_s + self.seconds
         lag = asyncio.create_task(_loop_lag(t_end))
-        if ph.with_rest:
-            await self.rest_load(ph, t_end)
+        if rest is not None:
+            await self.finish_rest(ph, *rest)
         await asyncio.sleep(max(0.0, t_end - time.monotonic()))
         ph.t1_s, win.t1_wall_s, ph.cpu1 = time.monotonic(), time.time(), self._cpu()
         ph.client_loop_lag_s = await lag
@@ -295,37 +303,143 @@ class Bench:
             await w.close()
         return ph
 
-    async def rest_load(self, ph: Phase, t_end_s: float) -> None:
-        """``--requests`` per endpoint from ``clients`` concurrent workers, until ``t_end_s``."""
+    async def start_rest(self) -> tuple[Any, Any, Any]:
+        """Start the REST clients' process (:func:`rest_clients_main`) and wait until it is
+        ready; they run for ``seconds`` from the go signal. They do not share this process's
+        event loop with the live viewers, and speak HTTP/1.1 on raw sockets (an httpx client
+        used more CPU per request than the service, on the same two cores)."""
+        import multiprocessing
+
         endpoints: list[tuple[str, str, dict[str, Any] | None]] = [
             ("GET", "/patients", None),
             ("GET", f"/patients/{self.pid}/prescriptions", None),
             ("POST", "/stiffness/map", MAP_REQUEST),
             ("GET", f"/sessions/{self.sid}", None),
         ]
-        jobs: asyncio.Queue[tuple[str, str, dict[str, Any] | None]] = asyncio.Queue()
-        for _ in range(self.requests):
-            for e in endpoints:
-                jobs.put_nowait(e)
-        out: dict[str, list[float]] = {f"{m} {p}": [] for m, p, _ in endpoints}
-        ph.rest = out
-        limits = httpx.Limits(max_connections=self.clients, max_keepalive_connections=self.clients)
-        async with httpx.AsyncClient(
-            base_url=self.api, headers=self.headers, limits=limits, timeout=30
-        ) as c:
+        host, port = self.url.removeprefix("http://").split(":")
+        job = RestJob(
+            host=host,
+            port=int(port),
+            requests=[_raw_request(m, "/api" + p, host, self.headers, b) for m, p, b in endpoints],
+            names=[f"{m} {p}" for m, p, _ in endpoints],
+            clients=self.clients,
+            rate_hz=self.rest_rate_hz,
+            max_per_endpoint=self.requests,
+            seconds=self.seconds,
+        )
+        ctx = multiprocessing.get_context("spawn")
+        results: Any = ctx.Queue()
+        go = ctx.Event()
+        proc = ctx.Process(target=rest_clients_main, args=(job, go, results), name="rest-clients")
+        proc.start()
+        ready = await asyncio.to_thread(results.get, True, 60)
+        if ready != "ready":
+            raise RuntimeError(f"the REST clients did not start: {ready}")
+        return proc, go, results
 
-            async def worker() -> None:
-                while time.monotonic() < t_end_s:
-                    try:
-                        method, path, body = jobs.get_nowait()
-                    except asyncio.QueueEmpty:
-                        return
-                    t0 = time.perf_counter()
-                    r = await c.request(method, path, json=body)
-                    out[f"{method} {path}"].append(time.perf_counter() - t0)
-                    ph.rest_errors += int(r.is_error)
+    async def finish_rest(self, ph: Phase, proc: Any, go: Any, results: Any) -> None:
+        """Give the go signal; collect the clients' figures when they are done."""
+        go.set()
+        out: RestResult = await asyncio.to_thread(results.get, True, self.seconds + 60)
+        await asyncio.to_thread(proc.join, 10)
+        ph.rest, ph.rest_errors, ph.rest_busy_s = out.latencies_s, out.errors, out.busy_s
+        ph.rest_cpu_s = out.cpu_s
+        if out.failure:
+            raise RuntimeError(f"the REST clients failed: {out.failure}")
 
-            await asyncio.gather(*(worker() for _ in range(self.clients)))
+
+def _raw_request(
+    method: str, path: str, host: str, headers: dict[str, str], body: dict[str, Any] | None
+) -> bytes:
+    """One HTTP/1.1 keep-alive request, encoded once."""
+    data = b"" if body is None else json.dumps(body).encode()
+    lines = [f"{method} {path} HTTP/1.1", f"Host: {host}", "Accept: application/json"]
+    lines += [f"{k}: {v}" for k, v in headers.items()]
+    if body is not None:
+        lines += ["Content-Type: application/json", f"Content-Length: {len(data)}"]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode() + data
+
+
+@dataclass
+class RestJob:
+    """What the REST client process does."""
+
+    host: str
+    port: int
+    requests: list[bytes]
+    names: list[str]
+    clients: int
+    rate_hz: float
+    """Requests per second per client; 0: closed loop (the next as soon as the answer came)."""
+    max_per_endpoint: int
+    seconds: float
+
+
+@dataclass
+class RestResult:
+    latencies_s: dict[str, list[float]]
+    errors: int
+    busy_s: float
+    cpu_s: float
+    failure: str = ""
+
+
+def rest_clients_main(job: RestJob, go: Any, results: Any) -> None:
+    """Entry point of the REST client process: say "ready", wait for ``go``, run the clients,
+    put one :class:`RestResult`."""
+    results.put("ready")
+    go.wait(120)
+    t = os.times()
+    try:
+        lat, errors, busy_s = asyncio.run(_rest_clients(job))
+        failure = ""
+    except Exception as exc:  # reported to the parent, which stops the benchmark
+        lat, errors, busy_s, failure = {}, 0, 0.0, repr(exc)
+    t1 = os.times()
+    cpu = (t1.user + t1.system) - (t.user + t.system)
+    results.put(RestResult(lat, errors, busy_s, cpu, failure))
+
+
+async def _rest_clients(job: RestJob) -> tuple[dict[str, list[float]], int, float]:
+    out: dict[str, list[float]] = {n: [] for n in job.names}
+    errors = [0]
+    t0 = time.monotonic()
+    t_end = t0 + job.seconds
+    cap = job.max_per_endpoint * len(job.requests)
+    sent = [0]
+
+    async def client(k: int) -> None:
+        reader, writer = await asyncio.open_connection(job.host, job.port)
+        period = 1.0 / job.rate_hz if job.rate_hz > 0 else 0.0
+        due = time.perf_counter() + (period * k / job.clients)  # spread the paced clients
+        i = k
+        try:
+            while time.monotonic() < t_end and sent[0] < cap:
+                if period:
+                    await asyncio.sleep(max(0.0, due - time.perf_counter()))
+                    t_send = due  # from the intended send time: a late answer delays no sample
+                    due += period
+                else:
+                    t_send = time.perf_counter()
+                sent[0] += 1
+                j = i % len(job.requests)
+                i += 1
+                writer.write(job.requests[j])
+                head = await reader.readuntil(b"\r\n\r\n")
+                status = int(head[9:12])
+                lower = head.lower()
+                at = lower.find(b"content-length:")
+                if at < 0:
+                    raise RuntimeError(f"no Content-Length in {head[:200]!r}")
+                length = int(lower[at + 15 : lower.find(b"\r\n", at)])
+                await reader.readexactly(length)
+                out[job.names[j]].append(time.perf_counter() - t_send)
+                errors[0] += int(status >= 400)
+        finally:
+            writer.close()
+
+    await asyncio.gather(*(client(k) for k in range(job.clients)))
+    return out, errors[0], time.monotonic() - t0
 
 
 @dataclass
@@ -457,6 +571,7 @@ async def run(args: argparse.Namespace, data_dir: Path) -> None:
     with running_service(data_dir, rate_hz=args.rate_hz) as (url, pid):
         await asyncio.sleep(1.0)  # the control process is up: find it after start-up settled
         bench = Bench(url, pid, clients=args.clients, seconds=args.seconds, requests=args.requests)
+        bench.rest_rate_hz = args.rest_rate_hz
         async with httpx.AsyncClient(base_url=bench.api, timeout=30) as c:
             await bench.setup(c)
             stop = asyncio.Event()
@@ -497,7 +612,8 @@ def report(
     for ph in phases:
         print(
             f"  {ph.name:<5} service {ph.cpu_share('service'):.2f}, control process "
-            f"{ph.cpu_share('control'):.2f}, benchmark clients {ph.cpu_share('bench'):.2f}"
+            f"{ph.cpu_share('control'):.2f}, viewers (this process) "
+            f"{ph.cpu_share('bench'):.2f}, REST client process {ph.cpu_share('rest clients'):.2f}"
         )
     print(f"\nRecording (control loop {args.rate_hz:g} Hz; the need is {NEED_HZ:.0f} samples/s):")
     for ph in phases:
@@ -511,9 +627,16 @@ def report(
 
 def _report_rest(args: argparse.Namespace, bench: Bench, ph: Phase) -> None:
     with_ws = f" + {args.clients} live viewers" if ph.with_ws else ""
-    print(f"\nREST, {args.clients} concurrent clients{with_ws} (phase {ph.name}), ms:")
+    mode = (
+        f"each paced at {args.rest_rate_hz:g} requests/s, latency from the intended send time"
+        if args.rest_rate_hz > 0
+        else "closed loop: each sends its next request when the answer came"
+    )
+    print(f"\nREST, {args.clients} concurrent clients{with_ws} (phase {ph.name}), ms;")
+    print(f"  {mode}:")
     print(f"  {'endpoint':<46} {'n':>5} {'p50':>7} {'p99':>7} {'max':>7}")
-    for name, lat in ph.rest.items():
+    every = [x for lat in ph.rest.values() for x in lat]
+    for name, lat in [*ph.rest.items(), ("all", every)]:
         shown = name.replace(bench.sid, "{sid}").replace(bench.pid, "{pid}")
         print(
             f"  {shown:<46} {len(lat):>5} {_pct_ms(lat, 50):>7.1f} {_pct_ms(lat, 99):>7.1f} "
@@ -521,8 +644,9 @@ def _report_rest(args: argparse.Namespace, bench: Bench, ph: Phase) -> None:
         )
     n = sum(len(v) for v in ph.rest.values())
     print(
-        f"  {n} of {4 * args.requests} requests in the {ph.wall_s:.1f} s window "
-        f"({n / ph.wall_s:.0f}/s), {ph.rest_errors} errors; target p99 < 50 ms"
+        f"  {n} of {4 * args.requests} requests in {ph.rest_busy_s:.1f} s of the "
+        f"{ph.wall_s:.1f} s window ({n / max(ph.rest_busy_s, 1e-9):.0f}/s while they ran), "
+        f"{ph.rest_errors} errors; target p99 < 50 ms"
     )
 
 
@@ -558,7 +682,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="per phase (2 ... 120)")
     ap.add_argument("--clients", type=int, default=20, help="WebSocket and REST clients")
-    ap.add_argument("--requests", type=int, default=200, help="REST requests per endpoint")
+    ap.add_argument(
+        "--requests",
+        type=int,
+        default=5000,
+        help="at most this many REST requests per endpoint (the phase's end stops them first)",
+    )
+    ap.add_argument(
+        "--rest-rate-hz",
+        type=float,
+        default=0.0,
+        help="requests per second per REST client; 0 (default): closed loop, each client "
+        "sends its next request as soon as the answer came",
+    )
     ap.add_argument("--rate-hz", type=float, default=500.0, help="control loop rate (≤ 1000)")
     ap.add_argument("--micro-chunks", type=int, default=30, help="chunks in the micro-benchmark")
     ap.add_argument(
