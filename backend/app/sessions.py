@@ -111,6 +111,8 @@ class _Control:
     lease_expires_s: float
     state: SessionState
     chunker: Chunker
+    therapist_id: uuid.UUID | None = None
+    """The patient's therapist (who may see the session besides admins and researchers)."""
     last_heartbeat_s: float = 0.0
     samples: int = 0
     chunks: int = 0
@@ -138,6 +140,8 @@ class ControlView:
     lease_remaining_s: float
     prescription_id: uuid.UUID | None = None
     """The session's current prescription version (changes with :meth:`change_prescription`)."""
+    therapist_id: uuid.UUID | None = None
+    """The patient's therapist."""
 
 
 @dataclass
@@ -223,6 +227,7 @@ class SessionManager:
             c.holder_user,
             max(0.0, c.lease_expires_s - time.monotonic()),
             c.prescription_id,
+            c.therapist_id,
         )
 
     def holds_lease(self, holder: str) -> bool:
@@ -816,15 +821,29 @@ class SessionManager:
         except Exception:
             _log.exception("could not restore the stored prescription of session %s", c.session_id)
 
-    def estop(self, session_id: uuid.UUID | None, *, actor: str, user_id: uuid.UUID) -> bool:
-        """Software e-stop from anyone allowed to see the session: the control process goes
-        safe within a cycle; an active session is aborted. Returns whether one was aborted.
+    def estop_now(self, *, actor: str) -> None:
+        """Send the software e-stop and return at once (no lock, no database, no wait: the
+        routes call it on the event loop before anything else, so a busy service does not
+        delay it; the control process acts at its next cycle start).
 
         Raises:
             RobotUnavailableError: no control process (the hardware e-stop still works).
         """
         c = self._control
         self._robot.estop(c.token if c else "", f"service: {actor}")
+
+    def estop(
+        self, session_id: uuid.UUID | None, *, actor: str, user_id: uuid.UUID, sent: bool = False
+    ) -> bool:
+        """Software e-stop from anyone allowed to see the session: the control process goes
+        safe within a cycle; an active session is aborted. Returns whether one was aborted.
+        ``sent``: :meth:`estop_now` already sent it; this does the rest.
+
+        Raises:
+            RobotUnavailableError: no control process (the hardware e-stop still works).
+        """
+        if not sent:
+            self.estop_now(actor=actor)
         self._wait_until_disarmed(timeout_s=0.5)
         with self._ctl_lock:
             c = self._control
@@ -890,6 +909,7 @@ class SessionManager:
             lease_expires_s=time.monotonic() + self._settings.lease_timeout_s,
             state=S.CREATED,
             chunker=Chunker(self._settings.chunk_period_s),
+            therapist_id=patient.therapist_id,
         )
         self._control = c
         try:

@@ -152,3 +152,54 @@ def test_live_stream_refuses_bad_origin_and_strangers(sim: TestClient) -> None:
     ok = {**h, "Origin": "http://127.0.0.1:8000"}
     with c.websocket_connect(f"/api/sessions/{sid}/live", headers=ok) as ws:
         assert ws.receive_json()["controls_robot"] is False  # not holding the robot
+
+
+def test_estop_reaches_the_arm_while_the_thread_pool_is_exhausted(sim: TestClient) -> None:
+    """Every thread of the pool busy (a service under load): the session e-stop of the
+    controlling therapist is still sent at once, from the event loop; its answer follows when
+    a thread is free."""
+    import threading
+
+    import anyio.to_thread
+
+    c = sim
+    h = add_user(c, "ther_pool", "therapist")
+    sid = _session(c, h)
+    _ready(c, h, sid)
+    assert c.post(f"/api/sessions/{sid}/heartbeat", headers=h).status_code == 200  # cached
+    robot = c.app.state.ctx.robot  # type: ignore[attr-defined]
+    assert robot.latest().armed
+    portal = c.portal
+    assert portal is not None
+
+    async def hold() -> tuple[Any, list[object]]:
+        limiter = anyio.to_thread.current_default_thread_limiter()
+        borrowers = [object() for _ in range(int(limiter.total_tokens))]
+        for b in borrowers:
+            await limiter.acquire_on_behalf_of(b)
+        return limiter, borrowers
+
+    limiter, borrowers = portal.call(hold)
+    answer: list[Any] = []
+    caller = threading.Thread(
+        target=lambda: answer.append(c.post(f"/api/sessions/{sid}/estop", headers=h))
+    )
+    try:
+        caller.start()
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and robot.latest().armed:
+            time.sleep(0.01)
+        st = robot.latest()
+        assert not st.armed and any(a.code == "estop" for a in st.alarms)
+        assert not answer  # the rest of the request waits for a thread
+    finally:
+
+        def release() -> None:
+            for b in borrowers:
+                limiter.release_on_behalf_of(b)
+
+        portal.call(release)
+        caller.join(10)
+    assert answer and answer[0].status_code == 200, answer
+    assert answer[0].json()["state"] == "aborted"
+    assert _act(c, h, sid, "recover").status_code in (200, 409)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, status
+from fastapi.concurrency import run_in_threadpool
 
 from backend.app.db.models import Patient, Role, TherapySession
 from backend.app.deps import AnyUser, CtxDep, ReadDb
@@ -40,12 +41,20 @@ def robot_status(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
     responses=errors(401, 503),
     summary="Software e-stop of the robot (any authenticated user)",
 )
-def robot_estop(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
+async def robot_estop(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
     """The control process goes to the safe state within one cycle and latches the e-stop
     until a therapist recovers; the session holding the robot is aborted. The hardware e-stop
-    (a power cut) is independent of all software."""
+    (a power cut) is independent of all software.
+
+    The e-stop is sent on the event loop as soon as the caller is authenticated, before any
+    database work or thread-pool wait; aborting the session and the answer follow."""
     try:
-        ctx.sessions.estop(None, actor=p.username, user_id=p.user_id)
+        ctx.sessions.estop_now(actor=p.username)
     except RobotUnavailableError as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
-    return _status(ctx, db, p)
+
+    def rest() -> RobotStatus:
+        ctx.sessions.estop(None, actor=p.username, user_id=p.user_id, sent=True)
+        return _status(ctx, db, p)
+
+    return await run_in_threadpool(rest)

@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, HTTPException, Path, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
@@ -181,26 +182,46 @@ def heartbeat(session_id: uuid.UUID, p: TherapistControl, ctx: CtxDep, db: ReadD
     responses=errors(401, 404, 422, 503),
     summary="Software e-stop (any authenticated user who can see the session)",
 )
-def estop_session(session_id: uuid.UUID, p: AnyUser, ctx: CtxDep, db: ReadDb) -> SessionPublic:
+async def estop_session(
+    session_id: uuid.UUID, p: AnyUser, ctx: CtxDep, db: ReadDb
+) -> SessionPublic:
     """The control process goes to the safe state within one control cycle, whatever the
     session's state; an active session is aborted. The hardware e-stop is independent of
-    this."""
+    this.
+
+    For the session that holds the robot, the e-stop is sent on the event loop as soon as the
+    caller is authenticated and seen to be allowed (from memory: no database, no thread-pool
+    wait), so a busy service does not delay it; the session is aborted after that."""
     from backend.app.db.models import Role
 
-    if p.role is Role.ADMIN:
-        row = db.get(TherapySession, session_id)
-        if row is None:
-            raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
-    else:
-        row = session_for(ctx, db, p, session_id)
-    try:
-        ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id)
-    except RobotUnavailableError as exc:
-        raise _unavailable(exc) from exc
-    db.expire_all()
-    fresh = db.get(TherapySession, row.id)
-    assert fresh is not None
-    return session_public(ctx, db, fresh)
+    ctl = ctx.sessions.control()
+    sent = ctl is not None and (
+        ctl.session_id == session_id
+        and (p.role in (Role.ADMIN, Role.RESEARCHER) or ctl.therapist_id == p.user_id)
+    )
+    if sent:
+        try:
+            ctx.sessions.estop_now(actor=p.username)
+        except RobotUnavailableError as exc:
+            raise _unavailable(exc) from exc
+
+    def rest() -> SessionPublic:
+        if p.role is Role.ADMIN:
+            row = db.get(TherapySession, session_id)
+            if row is None:
+                raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
+        else:
+            row = session_for(ctx, db, p, session_id)
+        try:
+            ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id, sent=sent)
+        except RobotUnavailableError as exc:
+            raise _unavailable(exc) from exc
+        db.expire_all()
+        fresh = db.get(TherapySession, row.id)
+        assert fresh is not None
+        return session_public(ctx, db, fresh)
+
+    return await run_in_threadpool(rest)
 
 
 @router.post(
