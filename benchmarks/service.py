@@ -5,25 +5,36 @@ With one simulated session running the whole time it measures phases of ``--seco
 
 * **idle**: the session alone (its heartbeats and recording), no viewers, no REST load;
 * **load**: ``--clients`` live WebSocket viewers (50 Hz stream) and, at the same time,
-  ``--clients`` concurrent REST clients (one bounded asyncio httpx pool) sending a fixed
-  number of requests per endpoint, stopped at the end of the phase;
+  ``--clients`` concurrent REST clients cycling through four endpoints, stopped at the end of
+  the phase (or after ``--requests`` per endpoint). By default each client is a closed loop
+  (its next request leaves when the answer came: the figures are the service's saturation);
+  ``--rest-rate-hz R`` paces each client at R requests/s instead (latency counted from the
+  intended send time). The REST clients run in a process of their own, on raw HTTP/1.1
+  keep-alive sockets: an httpx client cost more CPU per request than the service did;
 * with ``--breakdown``, between them: the viewers alone (**ws**), the REST clients alone
-  (**rest**).
+  (**rest**);
+* **estop** (3 s, last: it ends the session): the same load, and 1.5 s into it the
+  controlling therapist's session e-stop; it prints when the control process latched it
+  (its event's monotonic time minus the send time; one clock on one machine) and when the
+  answer came.
 
-It prints: REST p50/p99 latency per endpoint; per-client WebSocket delivered rate (min /
-median; messages the server stamped inside the window), latency from ``t_server_s`` to
-receipt (p50/p95) and sequence gaps; the CPU share
-of the service and control processes (``/proc/<pid>/stat``, 1.0 = one core); the recording
+It prints: REST p50/p99 latency per endpoint and over all, and the rate served; per-client
+WebSocket delivered rate (min / median; messages the server stamped inside the window),
+latency from ``t_server_s`` to receipt (p50/p95) and sequence gaps; the CPU share of the
+service and control processes (``/proc/<pid>/stat``, 1.0 = one core), of the clients, and of
+the whole machine with the time the hypervisor stole (``/proc/stat``); the recording
 samples persisted per second (``recording_samples`` of the session over each phase) and a
 micro-benchmark of the recording path (``encode_chunk`` + one committed insert per 1 kHz
 second into the service's SQLite file, after the service stopped: one writer at a time);
 and the control loop's missed-deadline share in each phase, from the session's black-box
 CSV (a cycle missed its deadline when ``period_error_s`` exceeds one period).
 
-The clients run in this process (one asyncio loop) on the same machine as the service: on a
-loaded machine their CPU competes with the service's, so the figures are upper bounds.
+The viewers run in this process (one asyncio loop), the REST clients in another, on the same
+machine as the service: their CPU competes with the service's, so the figures are upper
+bounds of what the service alone would answer.
 
-Run: ``.venv/bin/python benchmarks/service.py [--seconds 10] [--clients 20] [--breakdown]``.
+Run: ``.venv/bin/python benchmarks/service.py [--seconds 10] [--clients 20] [--breakdown]
+[--rest-rate-hz 5]``.
 """
 
 from __future__ import annotations
@@ -132,6 +143,14 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+def machine_cpu_s() -> dict[str, float]:
+    """CPU seconds of the whole machine (``/proc/stat``): idle (idle + iowait; busy is the
+    rest: on this VM the user/system fields missed a real-time process's time) and stolen by
+    the hypervisor (a VM's neighbours)."""
+    f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    return {"idle": (f[3] + f[4]) / CLK_TCK, "steal": f[7] / CLK_TCK}
+
+
 def children(pid: int) -> list[int]:
     """The direct children of ``pid`` (the control process is one)."""
     out = []
@@ -170,6 +189,10 @@ class Phase:
     name: str
     with_ws: bool
     with_rest: bool
+    estop_at_s: float | None = None
+    """Send the session's e-stop this long into the window (the session ends there)."""
+    seconds: float | None = None
+    """The window (default: ``--seconds``)."""
     t0_s: float = 0.0
     t1_s: float = 0.0
     cpu0: dict[str, float] = field(default_factory=dict)
@@ -192,6 +215,8 @@ class Phase:
     def cpu_share(self, who: str) -> float:
         if who == "rest clients":
             return self.rest_cpu_s / self.wall_s
+        if who == "machine":
+            return (os.cpu_count() or 1) - self.cpu_share("idle")
         return (self.cpu1[who] - self.cpu0[who]) / self.wall_s
 
     @property
@@ -210,6 +235,8 @@ class Bench:
         self.ws_base = "ws://" + url.removeprefix("http://") + "/api"
         self.requests = requests
         self.rest_rate_hz = 0.0
+        self.estop: tuple[float, float, int] | None = None
+        """(sent at, answered after s, HTTP status) of the e-stop under load."""
         self.lost: str | None = None
         self.t_start_s = time.monotonic()
         self.pids = {"service": service_pid, "control": control_pid(service_pid)}
@@ -224,6 +251,7 @@ class Bench:
         return {
             **{who: cpu_s(pid) for who, pid in self.pids.items()},
             "bench": t.user + t.system,
+            **machine_cpu_s(),
         }
 
     async def setup(self, c: httpx.AsyncClient) -> None:
@@ -256,8 +284,10 @@ class Bench:
 
     async def heartbeats(self, c: httpx.AsyncClient, stop: asyncio.Event) -> None:
         """Renew the lease every 0.5 s; a refusal ends the session's part of the run."""
-        while not stop.is_set():
+        while not stop.is_set() and self.estop is None:
             r = await c.post(f"/sessions/{self.sid}/heartbeat", headers=self.headers)
+            if self.estop is not None:
+                return  # the e-stop ended the session while this was on its way
             if r.is_error:
                 s = (await c.get(f"/sessions/{self.sid}", headers=self.headers)).json()
                 self.lost = (
@@ -285,14 +315,20 @@ class Bench:
                 ws.append(w)
                 readers.append(asyncio.create_task(_read_ws(w, win, done)))
             await asyncio.sleep(1.0)
-        rest = await self.start_rest() if ph.with_rest else None
+        seconds = ph.seconds or self.seconds
+        rest = await self.start_rest(seconds) if ph.with_rest else None
         ph.samples0, ph.cpu0 = await self.samples(c), self._cpu()
         ph.t0_s, win.t0_wall_s = time.monotonic(), time.time()
-        t_end = ph.t0_s + self.seconds
+        t_end = ph.t0_s + seconds
         lag = asyncio.create_task(_loop_lag(t_end))
+        estop = None
+        if ph.estop_at_s is not None:
+            estop = asyncio.create_task(self.estop_after(c, ph.estop_at_s))
         if rest is not None:
             await self.finish_rest(ph, *rest)
         await asyncio.sleep(max(0.0, t_end - time.monotonic()))
+        if estop is not None:
+            await estop
         ph.t1_s, win.t1_wall_s, ph.cpu1 = time.monotonic(), time.time(), self._cpu()
         ph.client_loop_lag_s = await lag
         ph.samples1 = await self.samples(c)
@@ -303,7 +339,14 @@ class Bench:
             await w.close()
         return ph
 
-    async def start_rest(self) -> tuple[Any, Any, Any]:
+    async def estop_after(self, c: httpx.AsyncClient, delay_s: float) -> None:
+        """The controlling therapist's session e-stop, ``delay_s`` into the window."""
+        await asyncio.sleep(delay_s)
+        t_send = time.monotonic()
+        r = await c.post(f"/sessions/{self.sid}/estop", headers=self.headers)
+        self.estop = (t_send, time.monotonic() - t_send, r.status_code)
+
+    async def start_rest(self, seconds: float) -> tuple[Any, Any, Any]:
         """Start the REST clients' process (:func:`rest_clients_main`) and wait until it is
         ready; they run for ``seconds`` from the go signal. They do not share this process's
         event loop with the live viewers, and speak HTTP/1.1 on raw sockets (an httpx client
@@ -325,7 +368,7 @@ class Bench:
             clients=self.clients,
             rate_hz=self.rest_rate_hz,
             max_per_endpoint=self.requests,
-            seconds=self.seconds,
+            seconds=seconds,
         )
         ctx = multiprocessing.get_context("spawn")
         results: Any = ctx.Queue()
@@ -340,7 +383,7 @@ class Bench:
     async def finish_rest(self, ph: Phase, proc: Any, go: Any, results: Any) -> None:
         """Give the go signal; collect the clients' figures when they are done."""
         go.set()
-        out: RestResult = await asyncio.to_thread(results.get, True, self.seconds + 60)
+        out: RestResult = await asyncio.to_thread(results.get, True, 300)
         await asyncio.to_thread(proc.join, 10)
         ph.rest, ph.rest_errors, ph.rest_busy_s = out.latencies_s, out.errors, out.busy_s
         ph.rest_cpu_s = out.cpu_s
@@ -568,6 +611,8 @@ async def run(args: argparse.Namespace, data_dir: Path) -> None:
         phases += [Phase("ws", with_ws=True, with_rest=False)]
         phases += [Phase("rest", with_ws=False, with_rest=True)]
     phases += [Phase("load", with_ws=True, with_rest=True)]
+    # Last (it ends the session): the e-stop with the viewers and the REST clients at work.
+    phases += [Phase("estop", with_ws=True, with_rest=True, estop_at_s=1.5, seconds=3.0)]
     with running_service(data_dir, rate_hz=args.rate_hz) as (url, pid):
         await asyncio.sleep(1.0)  # the control process is up: find it after start-up settled
         bench = Bench(url, pid, clients=args.clients, seconds=args.seconds, requests=args.requests)
@@ -581,16 +626,19 @@ async def run(args: argparse.Namespace, data_dir: Path) -> None:
                 await bench.phase(c, ph)
             stop.set()
             await hb
-            r = await c.post(f"/sessions/{bench.sid}/end", headers=bench.headers)
-            if r.is_error and bench.lost is None:
-                r.raise_for_status()
+            if bench.estop is None:
+                r = await c.post(f"/sessions/{bench.sid}/end", headers=bench.headers)
+                if r.is_error and bench.lost is None:
+                    r.raise_for_status()
             await asyncio.sleep(1.0)  # the last chunk reaches the database
+            r = await c.get(f"/sessions/{bench.sid}/events", headers=bench.headers)
+            events = r.raise_for_status().json()
             r = await c.get(f"/sessions/{bench.sid}/recording.csv", headers=bench.headers)
             t_s, err_s = _read_csv(r.raise_for_status().text)
     micro = recording_microbench(
         f"sqlite:///{data_dir / 'rehab.sqlite3'}", bench.sid, seconds=args.micro_chunks
     )
-    report(args, bench, phases, t_s, err_s, micro)
+    report(args, bench, phases, t_s, err_s, micro, events)
 
 
 def report(
@@ -600,6 +648,7 @@ def report(
     t_s: NDArray[np.float64],
     err_s: NDArray[np.float64],
     micro: str,
+    events: list[dict[str, Any]],
 ) -> None:
     period_s = 1.0 / args.rate_hz
     if bench.lost:
@@ -613,16 +662,43 @@ def report(
         print(
             f"  {ph.name:<5} service {ph.cpu_share('service'):.2f}, control process "
             f"{ph.cpu_share('control'):.2f}, viewers (this process) "
-            f"{ph.cpu_share('bench'):.2f}, REST client process {ph.cpu_share('rest clients'):.2f}"
+            f"{ph.cpu_share('bench'):.2f}, REST client process {ph.cpu_share('rest clients'):.2f}; "
+            f"whole machine busy {ph.cpu_share('machine'):.2f}, stolen by the hypervisor "
+            f"{ph.cpu_share('steal'):.2f}"
         )
     print(f"\nRecording (control loop {args.rate_hz:g} Hz; the need is {NEED_HZ:.0f} samples/s):")
-    for ph in phases:
+    steady = [ph for ph in phases if ph.estop_at_s is None]  # the e-stop ends the recording
+    for ph in steady:
         print(f"  {ph.name:<5} persisted {ph.persisted_hz:6.1f} samples/s (recording_samples)")
     print(f"  micro-benchmark: {micro}")
     print(f"\nControl loop missed deadlines (black-box period_error_s > {1e3 * period_s:g} ms):")
-    for ph in phases:
+    for ph in steady:
         print(f"  {ph.name:<5} {loop_misses(t_s, err_s, ph, period_s)}")
+    _report_estop(bench, events)
     print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+def _report_estop(bench: Bench, events: list[dict[str, Any]]) -> None:
+    print(f"\nE-stop with {bench.clients} live viewers and {bench.clients} REST clients at work:")
+    if bench.estop is None:
+        print("  not sent")
+        return
+    t_send, answer_s, code = bench.estop
+    latched = [
+        e
+        for e in events
+        if e["source"] == "control"
+        and e["kind"] == "fault"
+        and "e-stop" in e["message"]
+        and (e["t_monotonic_s"] or 0.0) >= t_send
+    ]
+    acted = (
+        f"the control process latched it {1e3 * (latched[0]['t_monotonic_s'] - t_send):.1f} ms "
+        "after the request was sent"
+        if latched
+        else "NO e-stop event of the control process in the session's events"
+    )
+    print(f"  {acted}; the answer ({code}) came after {1e3 * answer_s:.1f} ms")
 
 
 def _report_rest(args: argparse.Namespace, bench: Bench, ph: Phase) -> None:
