@@ -503,8 +503,10 @@ def run_control(
     simulated arm). Errors while building the arm are reported as an event and re-raised.
     ``freeze_heap`` (the spawned control process): once built, move every object alive into
     the garbage collector's permanent generation (``gc.freeze``), so a full collection during
-    the loop scans only what the loop made since. Unfrozen, a full collection of the ~50 000
-    objects the imports leave took ~20 ms on the 2-vCPU target: ten missed cycles at 500 Hz.
+    the loop scans only what the loop made since. The loop makes few tracked objects (16 young
+    collections and no full one in 20 s at 500 Hz), so this is a guard, not a measured gain:
+    a full collection of the ~40 000 objects the start-up leaves takes ~20 ms on the 2-vCPU
+    target, ten missed cycles at 500 Hz.
     """
     if isinstance(config.arm, SimArmConfig) and config.arm.twin_mode == "thread":
         # The firmware twins run in a thread of this process: hand the GIL over quickly so
