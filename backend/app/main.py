@@ -72,9 +72,10 @@ def create_app(settings: Settings, *, freeze_heap: bool = False) -> FastAPI:
 
     ``freeze_heap`` (the service's own process, ``python -m backend``): once started, move
     every object alive into the garbage collector's permanent generation (``gc.freeze``). A
-    full collection then scans only what the service made since start-up: unfrozen, the
-    ~170 000 objects of the started service took ~100 ms to scan on the 2-vCPU target, a pause
-    of every request, live stream and heartbeat. Tests leave it off (one process, many apps).
+    full collection then scans only what the service made since start-up. Measured on the
+    2-vCPU target under the REST + live-stream load of ``benchmarks/service.py``: a full
+    collection every ~2 s, each a pause of every request, live stream and heartbeat of
+    83-120 ms unfrozen, 5-17 ms frozen. Tests leave it off (one process, many apps).
     """
 
     viewer = None
