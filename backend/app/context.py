@@ -138,9 +138,13 @@ async def lifespan_context(
 
     ``viewer`` (built and mounted by the app factory) is started last and stopped first.
     """
+    import anyio.to_thread
+
     from backend.app.live import LiveHub
     from backend.app.sessions import SessionManager
 
+    # The event loop's thread pool (the blocking routes run there): sized by the settings.
+    anyio.to_thread.current_default_thread_limiter().total_tokens = settings.worker_threads
     secret = _secret_key(settings)
     db = Database(settings.resolved_database_url())
     db.migrate()

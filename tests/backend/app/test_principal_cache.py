@@ -1,5 +1,6 @@
 """The cache of validated credentials: a request answered from it reads no credential rows, and
-every change to users, auth sessions or API tokens takes effect at the next request."""
+every change to users, auth sessions or API tokens takes effect at the next request. And the
+size of the thread pool the blocking routes run in."""
 
 from __future__ import annotations
 
@@ -105,3 +106,22 @@ def test_an_entry_lasts_until_its_ttl_its_expiry_or_a_new_version() -> None:
     for i in range(5):
         bounded.put(PrincipalCache.key(str(i)), p, 1, later)
     assert len(bounded._entries) <= 2
+
+
+def test_the_thread_pool_has_the_configured_size(tmp_path: Any) -> None:
+    """``REHAB_WORKER_THREADS`` sizes the pool the blocking routes run in (the event loop keeps
+    its share of the interpreter for the live stream and the e-stop)."""
+    import anyio.to_thread
+
+    from backend.app.main import create_app
+    from tests.backend.app.conftest import make_settings
+
+    with TestClient(create_app(make_settings(tmp_path, worker_threads=6))) as c:
+        portal = c.portal
+        assert portal is not None
+
+        def tokens() -> float:
+            return anyio.to_thread.current_default_thread_limiter().total_tokens
+
+        assert portal.call(tokens) == 6
+        assert c.get("/api/health").status_code == 200
