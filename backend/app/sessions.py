@@ -821,30 +821,38 @@ class SessionManager:
         except Exception:
             _log.exception("could not restore the stored prescription of session %s", c.session_id)
 
-    def estop_now(self, *, actor: str) -> None:
+    def estop_now(self, *, actor: str) -> float:
         """Send the software e-stop and return at once (no lock, no database, no wait: the
         routes call it on the event loop before anything else, so a busy service does not
-        delay it; the control process acts at its next cycle start).
+        delay it; the control process acts at its next cycle start). Returns when it was sent
+        (monotonic s).
 
         Raises:
             RobotUnavailableError: no control process (the hardware e-stop still works).
         """
         c = self._control
+        t_sent = time.monotonic()
         self._robot.estop(c.token if c else "", f"service: {actor}")
+        return t_sent
 
     def estop(
-        self, session_id: uuid.UUID | None, *, actor: str, user_id: uuid.UUID, sent: bool = False
+        self,
+        session_id: uuid.UUID | None,
+        *,
+        actor: str,
+        user_id: uuid.UUID,
+        sent_at_s: float | None = None,
     ) -> bool:
         """Software e-stop from anyone allowed to see the session: the control process goes
         safe within a cycle; an active session is aborted. Returns whether one was aborted.
-        ``sent``: :meth:`estop_now` already sent it; this does the rest.
+        ``sent_at_s``: :meth:`estop_now` already sent it then; this does the rest.
 
         Raises:
             RobotUnavailableError: no control process (the hardware e-stop still works).
         """
-        if not sent:
-            self.estop_now(actor=actor)
-        self._wait_until_disarmed(timeout_s=0.5)
+        if sent_at_s is None:
+            sent_at_s = self.estop_now(actor=actor)
+        self._wait_until_disarmed(sent_at_s, timeout_s=0.5)
         with self._ctl_lock:
             c = self._control
             if c is not None and (session_id is None or c.session_id == session_id):
@@ -852,16 +860,36 @@ class SessionManager:
                 return True
         return False
 
-    def _wait_until_disarmed(self, *, timeout_s: float) -> None:
-        """Give the control process a moment to report the safe state, so that its events still
-        belong to the session and the e-stop's answer reflects the arm's real state."""
+    def _wait_until_disarmed(self, t_sent_s: float, *, timeout_s: float) -> None:
+        """Give the control process a moment to report the safe state and its e-stop event
+        (they come on separate channels), so that the event still belongs to the session
+        before it is aborted and the e-stop's answer reflects the arm's real state."""
         deadline = time.monotonic() + timeout_s
+        st = self._robot.latest()
+        # An e-stop latched before this one was sent gets no second event (one per fault).
+        latched_before = (
+            st is not None
+            and st.t_monotonic_s < t_sent_s
+            and any(a.code == "estop" for a in st.alarms)
+        )
         while time.monotonic() < deadline:
             st = self._robot.latest()
-            if st is None or not st.armed:
+            if st is None or not self._robot.available:
+                return
+            if not st.armed and (
+                latched_before
+                or any(
+                    e.kind == "fault" and "e-stop" in e.message
+                    for e in self._events_since(t_sent_s)
+                )
+            ):
                 return
             time.sleep(0.01)
-        _log.error("the arm did not report the safe state within %.1f s of an e-stop", timeout_s)
+        _log.error(
+            "the control process did not report the e-stop within %.1f s (armed: %s)",
+            timeout_s,
+            None if (st := self._robot.latest()) is None else st.armed,
+        )
 
     # ------------------------------------------------------------------ robot actions
 

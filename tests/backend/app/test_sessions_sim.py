@@ -128,12 +128,24 @@ def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
         time.sleep(0.02)
     st = robot.latest()
     assert not st.armed and any(a.code == "estop" for a in st.alarms)
+    # the control process's e-stop is in the aborted session's log (it came before the abort)
+    c.app.state.ctx.sessions.flush_writes()  # type: ignore[attr-defined]
+    events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
+    latched = [
+        e
+        for e in events
+        if e["source"] == "control" and e["kind"] == "fault" and "e-stop" in e["message"]
+    ]
+    assert latched and "res_estop" in latched[0]["message"], events
     # a new session cannot arm before the e-stop is acknowledged (no automatic resume)
     sid2 = _session(c, h)
     assert _act(c, h, sid2, "calibrate").status_code == 200
     r = _act(c, h, sid2, "arm")
     assert r.status_code == 409 and "estop" in r.json()["detail"]
-    assert _act(c, h, sid2, "end").json()["state"] == "ended"
+    # another e-stop while latched (no second event) answers and changes nothing
+    r = c.post(f"/api/sessions/{sid2}/estop", headers=h)
+    assert r.status_code == 200, r.text
+    assert _act(c, h, sid2, "end").status_code in (200, 409)
 
 
 def test_live_stream_refuses_bad_origin_and_strangers(sim: TestClient) -> None:

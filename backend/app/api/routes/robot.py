@@ -49,12 +49,12 @@ async def robot_estop(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
     The e-stop is sent on the event loop as soon as the caller is authenticated, before any
     database work or thread-pool wait; aborting the session and the answer follow."""
     try:
-        ctx.sessions.estop_now(actor=p.username)
+        t_sent = ctx.sessions.estop_now(actor=p.username)
     except RobotUnavailableError as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
 
     def rest() -> RobotStatus:
-        ctx.sessions.estop(None, actor=p.username, user_id=p.user_id, sent=True)
+        ctx.sessions.estop(None, actor=p.username, user_id=p.user_id, sent_at_s=t_sent)
         return _status(ctx, db, p)
 
     return await run_in_threadpool(rest)

@@ -195,13 +195,13 @@ async def estop_session(
     from backend.app.db.models import Role
 
     ctl = ctx.sessions.control()
-    sent = ctl is not None and (
+    t_sent: float | None = None
+    if ctl is not None and (
         ctl.session_id == session_id
         and (p.role in (Role.ADMIN, Role.RESEARCHER) or ctl.therapist_id == p.user_id)
-    )
-    if sent:
+    ):
         try:
-            ctx.sessions.estop_now(actor=p.username)
+            t_sent = ctx.sessions.estop_now(actor=p.username)
         except RobotUnavailableError as exc:
             raise _unavailable(exc) from exc
 
@@ -213,7 +213,7 @@ async def estop_session(
         else:
             row = session_for(ctx, db, p, session_id)
         try:
-            ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id, sent=sent)
+            ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id, sent_at_s=t_sent)
         except RobotUnavailableError as exc:
             raise _unavailable(exc) from exc
         db.expire_all()
