@@ -36,6 +36,9 @@ def main(argv: list[str] | None = None) -> None:
         host=settings.host,
         port=settings.port,
         log_level="info",
+        # The C parser: ~30 % more REST requests per second than h11 on the 2-vCPU target
+        # (benchmarks/service.py, 20 closed-loop clients).
+        http="httptools",
     )
 
 
