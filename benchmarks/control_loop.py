@@ -5,8 +5,9 @@ process runs the hybrid controller (armed, at (30°, 30°), 1500 N/m) and the bl
 analysed: achieved rate, period error p50/p99/p99.9 (cycle start − deadline), missed-deadline
 share (overruns + skipped deadlines over deadlines), CPU share of the control process;
 then e-stop latency (request → the cycle that puts the zero-gain frames on the bus; an upper
-bound: cycle start + that cycle's work), and the bus load against 1 Mbit/s (4 frames a cycle,
-111–135 bits each).
+bound: cycle start + that cycle's work), the bus load against 1 Mbit/s (4 frames a cycle,
+111–135 bits each), and the CPU time the hypervisor stole while the loop was measured (on a VM
+a descheduled vCPU misses deadlines whatever the process's priority).
 
 The control process asks for real-time scheduling (``LoopConfig.realtime_priority``); the
 scheduling it was granted is printed first. ``--normal-scheduling`` measures it without (what a
@@ -83,6 +84,15 @@ class Result:
     estop_ms: list[float]
     faults: list[str]
     scheduling: str
+    steal_share: float
+    """CPU time the hypervisor gave other guests while the loop was measured (1.0 = one CPU):
+    a VM's vCPU that is not running misses deadlines whatever its priority."""
+
+
+def _steal_s() -> float:
+    """Stolen CPU seconds of the machine so far (``/proc/stat``, the 8th field of "cpu")."""
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
 
 
 def _beat(client: ControlClient, stop: threading.Event) -> None:
@@ -137,11 +147,12 @@ def run_case(
             scheduling = started[0].message
         _arm(client)
         client.drain_blackbox()
-        t0 = time.monotonic()
+        t0, steal0 = time.monotonic(), _steal_s()
         rows_list = []
         while time.monotonic() - t0 < seconds:
             time.sleep(0.2)
             rows_list.extend(client.drain_blackbox())
+        steal = (_steal_s() - steal0) / (time.monotonic() - t0)
         s0 = client.latest_state()
         rows_list.extend(client.drain_blackbox())
         if not rows_list:
@@ -192,6 +203,7 @@ def run_case(
         latencies,
         faults,
         scheduling,
+        steal,
     )
 
 
@@ -211,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
     print(
         f"{'rate':>6} {'load':>5} {'achieved':>9} {'err p50':>8} {'p99':>7} {'p99.9':>7} "
-        f"{'missed':>7} {'cpu':>5} {'e-stop ms (max/mean)':>21} {'bus load':>12}"
+        f"{'missed':>7} {'cpu':>5} {'e-stop ms (max/mean)':>21} {'bus load':>12} {'steal':>6}"
     )
     printed: set[str] = set()
     for rate in args.rates:
@@ -236,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{rate:6.0f} {'yes' if loaded else 'no':>5} {r.achieved_hz:9.1f} "
                 f"{r.err_p50_ms:7.3f}m {r.err_p99_ms:6.3f}m {r.err_p999_ms:6.3f}m "
                 f"{r.missed_share * 100:6.2f}% {r.cpu_share * 100:4.0f}% {es:>21} "
-                f"{lo * 100:4.1f}–{hi * 100:4.1f} %" + (f"  faults {r.faults}" if r.faults else ""),
+                f"{lo * 100:4.1f}–{hi * 100:4.1f} % {r.steal_share * 100:5.1f}%"
+                + (f"  faults {r.faults}" if r.faults else ""),
                 flush=True,
             )
     return 0
