@@ -62,7 +62,7 @@ class Settings(BaseSettings):
     lease_timeout_s: Annotated[float, Field(gt=0.5, le=60, allow_inf_nan=False)] = 5.0
     live_rate_hz: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
     chunk_period_s: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] = 1.0
-    worker_threads: Annotated[int, Field(ge=4, le=200)] = 16
+    worker_threads: Annotated[int, Field(ge=4, le=40)] = 16
     """Threads that run the blocking routes (database work). Fewer threads leave the event
     loop, which sends the live stream and the e-stop, a larger share of the interpreter when
     REST clients saturate the service: with 20 closed-loop REST clients and 20 viewers

@@ -52,9 +52,10 @@ class Database:
             if u.database and u.database != ":memory:":
                 Path(u.database).parent.mkdir(parents=True, exist_ok=True)
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
-            # As many pooled connections as the thread pool has threads (40): a request holds
-            # one from its first query to its end, and the default 5 (+10 overflow, closed on
-            # return) opened and closed a connection, pragmas included, per request under load.
+            # More pooled connections than the thread pool has threads (REHAB_WORKER_THREADS,
+            # at most 40) plus the service's own: a request holds one from its first query to
+            # its end, and the default 5 (+10 overflow, closed on return) opened and closed a
+            # connection, pragmas included, per request under load.
             kwargs["pool_size"] = 40
             kwargs["max_overflow"] = 10
         else:
