@@ -492,18 +492,22 @@ class SessionManager:
         """Wait (best effort) until the control process no longer runs an exercise, keeping
         its last status (a trial may end between the request and the stop)."""
         deadline = t_sent + _EXERCISE_WAIT_S
+        t_end_s = t_sent  # the stop event's time, once seen
         while time.monotonic() < deadline:
-            self._note_exercise_status(c, self._robot.latest())
+            st = self._robot.latest()
+            self._note_exercise_status(c, st)
             for e in self._events_since(t_sent):
                 if e.kind == "exercise" and e.message.startswith(
                     ("exercise stopped", "exercise finished")
                 ):
-                    return
+                    t_end_s = max(t_end_s, e.t_monotonic_s)
                 if e.kind == "command_rejected" and e.message.startswith("StopExercise"):
                     _log.info("StopExercise answered: %s", e.message)
                     return
-            st = self._robot.latest()
-            if st is not None and st.t_monotonic_s > t_sent and st.exercise is None:
+            # Done when a snapshot from after the stop (and after its event: snapshots and
+            # events come on separate channels) no longer shows the exercise; the next request
+            # then sees it gone.
+            if st is not None and st.t_monotonic_s > t_end_s and st.exercise is None:
                 return
             time.sleep(0.01)
         _log.warning("the control process did not confirm the exercise's stop")
