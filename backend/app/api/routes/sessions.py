@@ -176,6 +176,14 @@ def heartbeat(session_id: uuid.UUID, p: TherapistControl, ctx: CtxDep, db: ReadD
         raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
 
 
+def _reread(ctx: CtxDep, db: ReadDb, session_id: uuid.UUID) -> SessionPublic:
+    """The session as the manager just wrote it (the read session's copy is dropped)."""
+    db.expire_all()
+    fresh = db.get(TherapySession, session_id)
+    assert fresh is not None
+    return session_public(ctx, db, fresh)
+
+
 @router.post(
     "/sessions/{session_id}/estop",
     response_model=SessionPublic,
@@ -216,10 +224,7 @@ async def estop_session(
             ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id, sent_at_s=t_sent)
         except RobotUnavailableError as exc:
             raise _unavailable(exc) from exc
-        db.expire_all()
-        fresh = db.get(TherapySession, row.id)
-        assert fresh is not None
-        return session_public(ctx, db, fresh)
+        return _reread(ctx, db, row.id)
 
     return await run_in_threadpool(rest)
 
@@ -346,10 +351,7 @@ def transition(
         raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
     except RobotUnavailableError as exc:
         raise _unavailable(exc) from exc
-    db.expire_all()
-    fresh = db.get(TherapySession, row.id)
-    assert fresh is not None
-    return session_public(ctx, db, fresh)
+    return _reread(ctx, db, row.id)
 
 
 @router.get(
