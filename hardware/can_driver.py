@@ -257,6 +257,11 @@ class CycleResult:
     Attributes:
         started_monotonic_s: before the first send, s.
         finished_monotonic_s: after the last receive, s.
+        sampled_monotonic_s: when the replies' state was sampled, s: right after the last frame
+            was sent (a motor answers with its state on receiving its frame, within ~0.2 ms
+            at 1 Mbit/s); ``started_monotonic_s`` when nothing was sent. The receive side is
+            not a sample time: waiting for the replies can take milliseconds longer on a busy
+            machine, and stamping the state with it gave jittered, wrong velocities.
         replies: this exchange's fresh replies, by motor ID (missing ⇒ no reply this time).
         status: freshness of every motor, by motor ID.
         faults: faults observed, in order.
@@ -267,6 +272,7 @@ class CycleResult:
 
     started_monotonic_s: float
     finished_monotonic_s: float
+    sampled_monotonic_s: float
     replies: Mapping[int, MotorReply]
     status: Mapping[int, MotorStatus]
     faults: tuple[Fault, ...]
@@ -512,6 +518,7 @@ class MotorBus:
             return CycleResult(
                 now,
                 now,
+                now,
                 {},
                 self.status(),
                 tuple(
@@ -553,6 +560,7 @@ class MotorBus:
             raise BusClosedError("MotorBus used after close()")
         started = self._clock()
         late = self._drain(faults)
+        sampled = started
         expected: set[int] = set()
         for motor_id, data in frames.items():
             msg = _Frame(arbitration_id=motor_id, data=data, is_extended_id=False)
@@ -569,6 +577,7 @@ class MotorBus:
                 )
             else:
                 expected.add(motor_id)
+                sampled = self._clock()
         replies, receipt = self._collect(expected, faults)
         finished = self._clock()
         self._update_status(frames.keys(), replies, receipt, faults, finished)
@@ -576,6 +585,7 @@ class MotorBus:
         return CycleResult(
             started_monotonic_s=started,
             finished_monotonic_s=finished,
+            sampled_monotonic_s=sampled,
             replies=MappingProxyType(replies),
             status=self.status(),
             faults=tuple(faults),
@@ -813,6 +823,7 @@ def _merge(*results: CycleResult) -> CycleResult:
     return CycleResult(
         started_monotonic_s=results[0].started_monotonic_s,
         finished_monotonic_s=last.finished_monotonic_s,
+        sampled_monotonic_s=last.sampled_monotonic_s,
         replies=last.replies,
         status=last.status,
         faults=tuple(f for r in results for f in r.faults),

@@ -24,7 +24,7 @@ import math
 import time
 import uuid
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -161,7 +161,8 @@ class ArmReading:
     """The arm's state after one exchange (joint side, calibration applied).
 
     Attributes:
-        t_monotonic_s: when the exchange finished, s.
+        t_monotonic_s: when the motors' state was sampled (``CycleResult.sampled_monotonic_s``:
+            right after the last command frame was sent), s.
         q_rad / qd_rad_per_s / tau_nm: latest known joint angle, velocity, measured torque per
             joint (the previous value when a motor did not answer this time; see ``fresh``).
         fresh: whether each motor answered in this exchange.
@@ -334,7 +335,7 @@ class CanArm:
                     )
                 )
         return ArmReading(
-            t_monotonic_s=result.finished_monotonic_s,
+            t_monotonic_s=result.sampled_monotonic_s,
             q_rad=(self._q[0], self._q[1]),
             qd_rad_per_s=(self._qd[0], self._qd[1]),
             tau_nm=(self._tau[0], self._tau[1]),
@@ -411,8 +412,10 @@ class SimulatedArm(CanArm):
 
     The control loop's driver exchanges frames with the twins over the virtual bus exactly as
     with real motors. ``SimArmConfig.twin_mode`` says who runs the twins: ``"lockstep"`` —
-    they handle each frame as it is sent and the plant advances by the elapsed wall time
-    (capped at ``_MAX_ADVANCE_S``) after each exchange, in the caller's thread; ``"thread"`` —
+    they handle each frame as it is sent, in the caller's thread, and the plant advances by the
+    elapsed wall time (capped at ``_MAX_ADVANCE_S``) before an exchange's first frame is
+    answered (the reading is stamped with that plant time) and after each exchange (so that
+    it keeps moving when a send fails); ``"thread"`` —
     ``FirmwareTwinGroup.start``'s real-time thread.
 
     Args:
@@ -458,11 +461,13 @@ class SimulatedArm(CanArm):
         if config.pinned:
             self.plant.pin_endpoint(self.plant.state.p_m)
         self._lockstep = config.twin_mode == "lockstep"
+        self._closed = False
         self._flaky = _FlakyBus(
             open_bus(BusConfig(interface="virtual", channel=channel)),
             self._answer if self._lockstep else None,
         )
         self._last_advance_s = time.monotonic()
+        self._sample_t_s: float | None = None  # the plant's time of this exchange's replies
         self._sim_errors: list[str] = []
         driver = MotorBus(
             self._flaky,  # type: ignore[arg-type]  # duck-typed python-can bus proxy
@@ -479,18 +484,31 @@ class SimulatedArm(CanArm):
         )
         if not self._lockstep:
             self.twins.start()
-        self._closed = False
 
     # ------------------------------------------------------------------ lock-step driving
 
     def _answer(self) -> None:
-        """Lock-step: the twins take the frame just sent and put their replies on the bus."""
+        """Lock-step: at an exchange's first frame the plant runs up to now under the commands
+        it had; then the twins take the frame just sent and put their replies on the bus.
+
+        A motor answers with its state when its frame arrives, so the reading is stamped with
+        the plant's time of that state (``_after``), not with the driver's clock: the physics
+        step itself takes ~1 ms (more on a busy machine) between the two. Advancing only after
+        the exchange, as this did before, made every reading the previous cycle's state with
+        this cycle's time: an uneven cycle showed as a speed dip and a spike (false speed
+        peaks in the measures under CPU load).
+        """
+        if self._sample_t_s is None and not self._closed:
+            self._advance()
+            self._sample_t_s = self._last_advance_s
         try:
             self.twins.poll(time.monotonic())
         except Exception as exc:  # a simulator error is a fault value (no reply), not a crash
             self._sim_errors.append(f"firmware twin: {exc!r}")
 
     def _advance(self) -> None:
+        """Run the plant for the wall time since the last advance (the plant's time is then
+        ``_last_advance_s``: the sub-step remainder is kept for the next one)."""
         now = time.monotonic()
         dt = min(now - self._last_advance_s, _MAX_ADVANCE_S)
         self._last_advance_s = now
@@ -503,8 +521,11 @@ class SimulatedArm(CanArm):
             self._last_advance_s -= dt - steps * _PHYSICS_DT_S  # keep the remainder
 
     def _after(self, reading: ArmReading) -> ArmReading:
+        sample_t_s, self._sample_t_s = self._sample_t_s, None
         if self._lockstep and not self._closed:
-            self._advance()
+            if sample_t_s is not None:
+                reading = replace(reading, t_monotonic_s=sample_t_s)
+            self._advance()  # the plant keeps moving when no frame went out (a failed send)
         err = self.twins.thread_error
         if err is not None:
             self._sim_errors.append(f"firmware twin thread: {err!r}")

@@ -379,7 +379,8 @@ class SimArmConfig:
         test_hooks: accept :class:`~backend.control.messages.InjectFault` (tests only).
         twin_mode: ``"lockstep"`` (default): the twins answer each frame synchronously as the
             driver sends it (inside the bus's ``send``) and the plant advances by the elapsed
-            wall time after each exchange, all in the loop's thread; ``"thread"``: the twins
+            wall time before answering an exchange's first frame and after each exchange, all
+            in the loop's thread (readings carry the plant's time); ``"thread"``: the twins
             run in their own real-time thread (replies arrive asynchronously, but they share
             the GIL with the loop: expect jitter and late replies on a small machine).
         reply_arbitration_id: the twins' reply ID (both exist in the field; ``"zero"`` lets a

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import errno
 import itertools
 import math
 import time
@@ -470,3 +471,38 @@ def test_replies_received_before_a_late_look_still_count() -> None:
             result = driver.zero_command()
             assert set(result.replies) == {1}
             assert kinds(result.faults) == {(FaultKind.MISSED_REPLIES, 2)}
+
+
+def test_the_state_is_stamped_when_the_frames_went_out_not_when_the_replies_were_read() -> None:
+    """A motor answers with its state on receiving its frame: the sample time is right after
+    the last send, however long reading the replies takes (here each receive costs 4 ms)."""
+    channel = f"sample-time-{uuid.uuid4().hex}"
+    now = [100.0]
+
+    class SlowReceiveBus(LockStepBus):
+        fail_sends = False
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            if self.fail_sends:
+                raise OSError(errno.ENOBUFS, "No buffer space available")
+            super().send(msg, timeout)
+
+        def recv(self, timeout: float | None = None) -> can.Message | None:
+            now[0] += 0.004
+            return super().recv(0.0)
+
+    twins = [FirmwareTwin(TwinConfig(motor_id=m.motor_id)) for m in MOTORS]
+    with FirmwareTwinGroup(twins, channel=channel) as group:
+        bus = SlowReceiveBus(channel=channel)
+        bus.group = group
+        with MotorBus(bus, MOTORS, settings=GENEROUS, clock=lambda: now[0]) as driver:
+            for _ in range(3):
+                t0 = now[0]
+                result = driver.zero_command()
+                assert result.all_replied and result.started_monotonic_s == t0
+                # only the stale-frame drain (one empty receive) came before the sends
+                assert result.sampled_monotonic_s == pytest.approx(t0 + 0.004)
+                assert result.finished_monotonic_s >= result.sampled_monotonic_s + 0.008
+            bus.fail_sends = True  # nothing went out: the sample time is the exchange's start
+            result = driver.zero_command()
+            assert not result.replies and result.sampled_monotonic_s == result.started_monotonic_s
