@@ -65,6 +65,7 @@ from backend.outcomes.registry import (
 from backend.outcomes.segmentation import (
     SEGMENTATION_V1,
     SEGMENTATION_V2,
+    SEGMENTATION_V3,
     Movement,
     SegmentationParams,
     movement_in_window,
@@ -82,6 +83,7 @@ __all__ = [
     "PER_MOVEMENT",
     "SEGMENTATION_V1",
     "SEGMENTATION_V2",
+    "SEGMENTATION_V3",
     "UCUM_SYSTEM",
     "Aggregate",
     "EndpointTrajectory",

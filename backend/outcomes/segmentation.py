@@ -1,8 +1,9 @@
 """Movement segmentation with named, versioned thresholds (layer: backend outcomes, pure numpy).
 
 Rule of version "1" (``SEGMENTATION_V1``), on the endpoint speed v (central differences);
-version "2" (``SEGMENTATION_V2``, the default of ``session_measures``) is the same on positions
-low-passed at 10 Hz first:
+version "2" (``SEGMENTATION_V2``) is the same on positions low-passed at 10 Hz first, in
+samples; version "3" (``SEGMENTATION_V3``, the default of ``session_measures``) low-passes on a
+uniform time grid (right for unevenly spaced samples):
 
 * a movement starts at the first sample with v >= ``onset_speed_m_per_s`` (while at rest);
 * it ends at the first later sample with v < ``offset_speed_m_per_s`` (that sample is the
@@ -35,6 +36,9 @@ class SegmentationParams:
     position_cutoff_hz: float | None = None
     """Low-pass of the positions before anything is computed (``EndpointTrajectory.lowpass``),
     applied by ``session_measures``; None: the raw positions."""
+    lowpass_on_time_grid: bool = False
+    """The low-pass filters on a uniform time grid (``lowpass(on_time_grid=True)``), not in
+    samples: right when the sample intervals are uneven (version 3)."""
 
     def __post_init__(self) -> None:
         values = (
@@ -66,7 +70,7 @@ SEGMENTATION_V1 = SegmentationParams(
 )
 
 #: Version 2: version 1's thresholds on positions low-passed at 10 Hz (the recorded encoder
-#: positions are quantised to ~0.1 mm; see ``EndpointTrajectory.lowpass``). The default.
+#: positions are quantised to ~0.1 mm; see ``EndpointTrajectory.lowpass``).
 SEGMENTATION_V2 = SegmentationParams(
     version="2",
     onset_speed_m_per_s=0.02,
@@ -74,6 +78,19 @@ SEGMENTATION_V2 = SegmentationParams(
     min_duration_s=0.15,
     min_peak_speed_m_per_s=0.05,
     position_cutoff_hz=10.0,
+)
+
+#: Version 3: version 2 with the low-pass on a uniform time grid. The control loop's readings
+#: are not evenly spaced (a late cycle, then an early one); version 2's filter in samples
+#: turned each uneven interval into a spurious speed spike (extra speed peaks). The default.
+SEGMENTATION_V3 = SegmentationParams(
+    version="3",
+    onset_speed_m_per_s=0.02,
+    offset_speed_m_per_s=0.01,
+    min_duration_s=0.15,
+    min_peak_speed_m_per_s=0.05,
+    position_cutoff_hz=10.0,
+    lowpass_on_time_grid=True,
 )
 
 

@@ -25,7 +25,7 @@ from backend.outcomes.measures import (
     trial_measures,
 )
 from backend.outcomes.registry import PER_MOVEMENT, Measure
-from backend.outcomes.segmentation import SEGMENTATION_V2, SegmentationParams, segment_movements
+from backend.outcomes.segmentation import SEGMENTATION_V3, SegmentationParams, segment_movements
 from backend.outcomes.trajectory import EndpointTrajectory
 
 
@@ -91,15 +91,18 @@ def session_measures(
     trajectory: EndpointTrajectory,
     trials: Sequence[Trial] | None = None,
     *,
-    segmentation: SegmentationParams = SEGMENTATION_V2,
+    segmentation: SegmentationParams = SEGMENTATION_V3,
     params: MeasureParams = MEASURES_V1,
 ) -> SessionMeasures:
     """Measures of a session: per trial when ``trials`` are given (``trial_measures``), else
     per segmented movement (target-related measures then None). The positions are first
-    low-passed when ``segmentation.position_cutoff_hz`` is set (version 2, the default).
+    low-passed when ``segmentation.position_cutoff_hz`` is set (versions 2 and 3; 3 is the
+    default).
     """
     if segmentation.position_cutoff_hz is not None:
-        trajectory = trajectory.lowpass(segmentation.position_cutoff_hz)
+        trajectory = trajectory.lowpass(
+            segmentation.position_cutoff_hz, on_time_grid=segmentation.lowpass_on_time_grid
+        )
     if trials is not None:
         movements = trial_measures(trajectory, trials, segmentation=segmentation, params=params)
     else:

@@ -16,6 +16,23 @@ BoolArray = NDArray[np.bool_]
 #: Relative spread of the sample intervals under which a recording counts as uniformly sampled.
 UNIFORM_SAMPLING_TOLERANCE = 1e-3
 
+#: An interval over this many median intervals is a gap (lost samples, a pause): the time-grid
+#: low-pass treats the stretches on either side as separate recordings.
+_GAP_FACTOR = 10.0
+
+
+def _gaussian(p: FloatArray, sigma_samples: float) -> FloatArray:
+    """Positions (n, 2) filtered by a Gaussian of ``sigma_samples`` (kernel ±4σ, odd
+    reflection at both ends); returned as they are when the kernel would be one sample."""
+    half = int(np.ceil(4.0 * sigma_samples))
+    if half < 1:
+        return p
+    k = np.arange(-half, half + 1, dtype=np.float64)
+    kernel = np.exp(-0.5 * (k / sigma_samples) ** 2)
+    kernel /= kernel.sum()
+    padded = np.pad(p, ((half, half), (0, 0)), mode="reflect", reflect_type="odd")
+    return np.column_stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(2)])
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class EndpointTrajectory:
@@ -72,27 +89,49 @@ class EndpointTrajectory:
         """Number of samples."""
         return int(self.t_s.shape[0])
 
-    def lowpass(self, cutoff_hz: float) -> EndpointTrajectory:
+    def lowpass(self, cutoff_hz: float, *, on_time_grid: bool = False) -> EndpointTrajectory:
         """The trajectory with its positions low-passed: a zero-phase Gaussian filter whose
         -3 dB frequency is ``cutoff_hz`` (σ = 0.1325 / cutoff_hz, kernel ±4σ, odd reflection at
-        both ends so that a recording starting or ending in motion is not bent toward zero),
-        in samples of the median interval. Force and flags are kept as they are.
+        both ends so that a recording starting or ending in motion is not bent toward zero).
+        Force and flags are kept as they are.
 
-        Why: the encoder quantises the endpoint to ~0.1 mm, and differentiating that at 500 Hz
-        gives speed noise of the order of the movement itself (dozens of false speed peaks).
+        ``on_time_grid=False`` (segmentation version 2) filters in samples of the median
+        interval. That is right only for uniform sampling: around an uneven interval (a cycle
+        that read the motors late, then one early) it averages positions of unevenly spaced
+        times, and the speed differentiated from them shows a spurious spike. ``True``
+        (version 3) filters on a uniform time grid: each stretch without a gap (no interval
+        over ``_GAP_FACTOR`` × the median) is linearly interpolated onto a grid of the median
+        interval, filtered, and interpolated back at the recorded times. A uniformly sampled
+        recording without gaps gives exactly what version 2 gives.
+
+        Why a low-pass at all: the encoder quantises the endpoint to ~0.1 mm, and
+        differentiating that at 500 Hz gives speed noise of the order of the movement itself
+        (dozens of false speed peaks).
         """
         if not (np.isfinite(cutoff_hz) and cutoff_hz > 0.0):
             raise ValueError(f"cutoff_hz must be positive, got {cutoff_hz}")
-        dt_s = float(np.median(np.diff(self.t_s)))
-        sigma = 0.1325 / (cutoff_hz * dt_s)  # in samples
-        half = int(np.ceil(4.0 * sigma))
-        if half < 1:
-            return self
-        k = np.arange(-half, half + 1, dtype=np.float64)
-        kernel = np.exp(-0.5 * (k / sigma) ** 2)
-        kernel /= kernel.sum()
-        padded = np.pad(self.p_m, ((half, half), (0, 0)), mode="reflect", reflect_type="odd")
-        p = np.column_stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(2)])
+        dt = np.diff(self.t_s)
+        median_dt_s = float(np.median(dt))
+        if not on_time_grid:
+            p = _gaussian(self.p_m, 0.1325 / (cutoff_hz * median_dt_s))
+            return EndpointTrajectory(self.t_s, p, self.force_n, self.assisted)
+        p = self.p_m.copy()
+        cuts = np.flatnonzero(dt > _GAP_FACTOR * median_dt_s) + 1
+        for i0, i1 in zip(np.r_[0, cuts], np.r_[cuts, self.n], strict=True):
+            if i1 - i0 < 2:
+                continue
+            t = self.t_s[i0:i1]
+            span_s = float(t[-1] - t[0])
+            n_grid = max(2, round(span_s / median_dt_s) + 1)
+            step_s = span_s / (n_grid - 1)
+            if np.all(np.abs(np.diff(t) - step_s) <= UNIFORM_SAMPLING_TOLERANCE * step_s):
+                p[i0:i1] = _gaussian(self.p_m[i0:i1], 0.1325 / (cutoff_hz * median_dt_s))
+                continue
+            sigma = 0.1325 / (cutoff_hz * step_s)
+            grid_s = np.linspace(t[0], t[-1], n_grid)
+            on_grid = np.column_stack([np.interp(grid_s, t, self.p_m[i0:i1, j]) for j in (0, 1)])
+            smooth = _gaussian(on_grid, sigma)
+            p[i0:i1] = np.column_stack([np.interp(t, grid_s, smooth[:, j]) for j in (0, 1)])
         return EndpointTrajectory(self.t_s, p, self.force_n, self.assisted)
 
     def speed_m_per_s(self) -> FloatArray:

@@ -205,7 +205,7 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     c.app.state.ctx.sessions.flush_outcomes()  # type: ignore[attr-defined]
     assert _count(c, SessionOutcome, session_id=uuid.UUID(sid)) == 1
     m1 = c.get(f"/api/sessions/{sid}/measures", headers=h).json()
-    assert m1["cached"] is True and m1["segmentation_version"] == "2"  # low-passed positions
+    assert m1["cached"] is True and m1["segmentation_version"] == "3"  # low-passed on a time grid
     values = {v["measure"]: v for v in m1["values"]}
     assert values["n_movements"]["value"] == 8 == len(m1["movements"])
     assert [mv["trial_index"] for mv in m1["movements"]] == list(range(8))
