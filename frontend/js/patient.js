@@ -40,7 +40,7 @@ export async function renderPatient(root, id, { canEdit }) {
       <table aria-label="prescriptions"><thead><tr><th>Version</th><th>Status</th><th>Target</th><th>Feasible</th><th>Saved</th><th></th></tr></thead>
       <tbody id="rx-rows"></tbody></table>
       <div class="row" style="margin-top:.8rem">
-        ${canEdit ? `<button id="rx-start" type="button">Start a session with the active prescription</button>` : ""}
+        ${canEdit ? `<button id="rx-start" type="button" disabled>Start a session with the active prescription</button>` : ""}
       </div>
       <p id="rx-msg" role="status"></p>
     </section>
@@ -87,6 +87,10 @@ export async function renderPatient(root, id, { canEdit }) {
     $("rx-start").addEventListener("click", async () => {
       const active = prescriptions.find((p) => p.status === "active");
       const msg = $("rx-msg");
+      if (!active) { // enabled only once the list is in; say so rather than fail on a race
+        msg.className = "error-text"; msg.textContent = "This patient has no active prescription.";
+        return;
+      }
       try {
         const s = await post(`/api/patients/${id}/sessions`, { prescription_id: active.id });
         location.hash = `#/sessions/${s.id}`;
