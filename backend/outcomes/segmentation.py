@@ -17,6 +17,7 @@ analysed with different parameters are never compared silently.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -83,15 +84,7 @@ SEGMENTATION_V2 = SegmentationParams(
 #: Version 3: version 2 with the low-pass on a uniform time grid. The control loop's readings
 #: are not evenly spaced (a late cycle, then an early one); version 2's filter in samples
 #: turned each uneven interval into a spurious speed spike (extra speed peaks). The default.
-SEGMENTATION_V3 = SegmentationParams(
-    version="3",
-    onset_speed_m_per_s=0.02,
-    offset_speed_m_per_s=0.01,
-    min_duration_s=0.15,
-    min_peak_speed_m_per_s=0.05,
-    position_cutoff_hz=10.0,
-    lowpass_on_time_grid=True,
-)
+SEGMENTATION_V3 = dataclasses.replace(SEGMENTATION_V2, version="3", lowpass_on_time_grid=True)
 
 
 @dataclass(frozen=True, slots=True)
