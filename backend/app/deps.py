@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import datetime as dt
 import enum
+import functools
 import hashlib
 import threading
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, ParamSpec, TypeVar
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.concurrency import run_in_threadpool
@@ -26,6 +27,7 @@ from sqlalchemy.orm import Session
 
 from backend.app.context import AppContext
 from backend.app.db.models import ApiToken, AuthSession, Role, User, utcnow
+from backend.app.inline import run_inline
 from backend.app.security import (
     API_TOKEN_PREFIX,
     TokenError,
@@ -66,6 +68,46 @@ async def get_read_db(ctx: CtxDep) -> AsyncIterator[Session]:
 
 
 ReadDb = Annotated[Session, Depends(get_read_db)]
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+
+
+def short_read(fn: Callable[_P, _R]) -> Callable[_P, Coroutine[Any, Any, _R]]:
+    """Make a short read-only route body run on the event loop (:func:`run_inline`: one piece
+    of work per loop iteration) when its read session, the ``db: ReadDb`` parameter, is on
+    SQLite; on PostgreSQL (network I/O) it runs in the thread pool, as a plain ``def`` route
+    would.
+
+    Why: on the 2-vCPU target the hop to the thread pool and back cost more than a short read
+    itself. GET /patients with 20 closed-loop clients (``benchmarks/service.py``): 283 -> 600
+    requests/s, service CPU per request 2.96 -> 1.55 ms.
+
+    What a body given to it must be: a few indexed queries and no other wait. A WAL reader
+    takes no lock that a writer holds, so a writer's commit never stalls the loop; the only
+    write such a body may make is the audit row of an access denial (one short commit under
+    the write lock, rare). The read session is closed before the answer is sent, so a request
+    on the loop holds no pooled connection across an ``await`` (no pool exhaustion, however
+    many clients): the body must return plain values or pydantic models, not ORM rows.
+    """
+
+    @functools.wraps(fn)
+    async def route(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        db = kwargs.get("db")
+        if not isinstance(db, Session):
+            raise TypeError(f"{fn.__qualname__}: a short_read route takes its db: ReadDb by name")
+        if db.get_bind().dialect.name != "sqlite":
+            return await run_in_threadpool(fn, *args, **kwargs)
+
+        def body() -> _R:
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                db.close()
+
+        return await run_inline(body)
+
+    return route
 
 
 class Scope(enum.StrEnum):

@@ -15,7 +15,7 @@ from sqlalchemy import select
 from backend.app import audit
 from backend.app.access import not_found
 from backend.app.db.models import ApiToken, AuthSession, User, utcnow
-from backend.app.deps import COOKIE_NAME, AnyUser, CtxDep, ReadDb, Via, expires_in
+from backend.app.deps import COOKIE_NAME, AnyUser, CtxDep, ReadDb, Via, expires_in, short_read
 from backend.app.schemas.accounts import (
     ApiTokenCreate,
     ApiTokenCreated,
@@ -122,6 +122,7 @@ def logout(p: AnyUser, ctx: CtxDep, response: Response) -> Message:
 
 
 @router.get("/me", response_model=UserPublic, responses=errors(401), summary="Who am I")
+@short_read
 def me(p: AnyUser, db: ReadDb) -> UserPublic:
     user = db.get(User, p.user_id)
     if user is None:
@@ -181,6 +182,7 @@ def create_api_token(body: ApiTokenCreate, p: AnyUser, ctx: CtxDep) -> ApiTokenC
     responses=errors(401),
     summary="My API tokens",
 )
+@short_read
 def list_api_tokens(p: AnyUser, db: ReadDb) -> list[ApiTokenPublic]:
     rows = db.scalars(select(ApiToken).where(ApiToken.user_id == p.user_id)).all()
     return [_token_public(t) for t in rows]

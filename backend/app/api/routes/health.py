@@ -18,6 +18,7 @@ class Health(BaseModel):
 
 
 @router.get("/health", response_model=Health, summary="Liveness check")
-def health() -> Health:
+async def health() -> Health:
     """Answers 200 while the service runs."""
+    # async: no I/O, and a thread-pool hop would be most of its cost
     return Health(version="0.1.0")

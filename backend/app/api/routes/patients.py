@@ -18,7 +18,7 @@ from backend.app.access import patient_for
 from backend.app.api.convert import patient_public, prescription_public, session_public
 from backend.app.context import AppContext
 from backend.app.db.models import Patient, Role, SessionEvent, TherapySession, utcnow
-from backend.app.deps import Clinical, CtxDep, Principal, ReadDb, TherapistWrite
+from backend.app.deps import Clinical, CtxDep, Principal, ReadDb, TherapistWrite, short_read
 from backend.app.schemas.clinical import (
     PatientCaps,
     PatientCreate,
@@ -87,6 +87,7 @@ def _caps_dict(p: Patient) -> dict[str, object]:
 @router.get(
     "", response_model=list[PatientPublic], responses=errors(401, 403), summary="List patients"
 )
+@short_read
 def list_patients(p: Clinical, db: ReadDb) -> list[PatientPublic]:
     """A therapist's own patients; for researchers every patient, without notes."""
     q = select(Patient).order_by(Patient.created_at)
@@ -139,6 +140,7 @@ def create_patient(body: PatientCreate, p: TherapistWrite, ctx: CtxDep) -> Patie
     responses=errors(401, 403, 404, 422),
     summary="Read a patient",
 )
+@short_read
 def read_patient(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> PatientPublic:
     return patient_public(patient_for(ctx, db, p, patient_id), p)
 

@@ -18,7 +18,7 @@ from backend.app.api.convert import prescription_public
 from backend.app.api.routes.stiffness import map_request, to_response
 from backend.app.context import AppContext
 from backend.app.db.models import Patient, Prescription, PrescriptionStatus
-from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite
+from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite, short_read
 from backend.app.schemas.clinical import PrescriptionCreate, PrescriptionPublic
 from backend.app.schemas.common import errors
 from backend.app.schemas.stiffness import MapResponse, ViolationOut
@@ -143,6 +143,7 @@ def _retire_active(s: object, patient_id: uuid.UUID) -> None:
     responses=errors(401, 403, 404, 422),
     summary="A patient's prescription versions",
 )
+@short_read
 def list_prescriptions(
     patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 ) -> list[PrescriptionPublic]:
@@ -161,6 +162,7 @@ def list_prescriptions(
     responses=errors(401, 403, 404, 422),
     summary="Read a prescription version",
 )
+@short_read
 def read_prescription(
     prescription_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 ) -> PrescriptionPublic:

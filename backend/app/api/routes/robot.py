@@ -6,7 +6,7 @@ from fastapi import APIRouter, HTTPException, status
 from fastapi.concurrency import run_in_threadpool
 
 from backend.app.db.models import Patient, Role, TherapySession
-from backend.app.deps import AnyUser, CtxDep, ReadDb
+from backend.app.deps import AnyUser, CtxDep, ReadDb, short_read
 from backend.app.robot import RobotUnavailableError
 from backend.app.schemas.clinical import RobotStatus
 from backend.app.schemas.common import errors
@@ -31,6 +31,7 @@ def _status(ctx: CtxDep, db: ReadDb, p: AnyUser) -> RobotStatus:
 
 
 @router.get("", response_model=RobotStatus, responses=errors(401), summary="Robot status")
+@short_read
 def robot_status(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
     return _status(ctx, db, p)
 

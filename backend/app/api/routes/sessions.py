@@ -38,6 +38,7 @@ from backend.app.deps import (
     Scope,
     TherapistControl,
     Via,
+    short_read,
 )
 from backend.app.recording import CODEC_ID, csv_header, iter_csv
 from backend.app.robot import RobotUnavailableError
@@ -138,6 +139,7 @@ def _limits(ctx: AppContext, patient: Patient) -> dict[str, object]:
     responses=errors(401, 403, 404, 422),
     summary="A patient's sessions",
 )
+@short_read
 def list_sessions(
     patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 ) -> list[SessionPublic]:
@@ -156,6 +158,7 @@ def list_sessions(
     responses=errors(401, 403, 404, 422),
     summary="Read a session",
 )
+@short_read
 def read_session(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> SessionPublic:
     return session_public(ctx, db, session_for(ctx, db, p, session_id))
 
@@ -360,6 +363,7 @@ def transition(
     responses=errors(401, 403, 404, 422),
     summary="The session's event log (transitions and the control process's safety events)",
 )
+@short_read
 def session_events(
     session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 ) -> list[SessionEventPublic]:

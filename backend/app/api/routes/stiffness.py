@@ -13,6 +13,7 @@ from fastapi import APIRouter, HTTPException, status
 from numpy.typing import NDArray
 
 from backend.app.deps import SettingsDep
+from backend.app.inline import run_inline
 from backend.app.schemas.stiffness import (
     EllipseOut,
     Ellipses,
@@ -107,10 +108,16 @@ def to_response(r: MappingResult) -> MapResponse:
     responses=_ERRORS,
     summary="Map an endpoint stiffness to joint stiffnesses",
 )
-def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
+async def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
     """Joint stiffnesses for the chosen method, the stiffness the endpoint really gets, the
     force along the predicted path (+ and - side), and feasibility with every violated limit."""
-    return to_response(map_request(settings, body, settings.clinic_caps()))
+    # On the event loop (run_inline: one piece of work per loop iteration): one closed-form
+    # mapping of fixed size (~1 ms of numpy on the 2-vCPU target) and no I/O. A thread would
+    # not run it alongside the loop (the GIL) and the hop to the pool and back cost more than
+    # the mapping (benchmarks/service.py). The workspace maps below are bounded by
+    # max_map_points but large: they stay in the pool.
+    caps = settings.clinic_caps()
+    return await run_inline(lambda: to_response(map_request(settings, body, caps)))
 
 
 def map_request(settings: Settings, body: MapRequest, caps: ClinicCaps) -> MappingResult:

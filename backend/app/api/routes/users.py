@@ -10,7 +10,7 @@ from sqlalchemy import select
 from backend.app import audit
 from backend.app.access import not_found
 from backend.app.db.models import AuthSession, Role, User
-from backend.app.deps import Admin, AdminRead, CtxDep, ReadDb
+from backend.app.deps import Admin, AdminRead, CtxDep, ReadDb, short_read
 from backend.app.schemas.accounts import UserCreate, UserPublic, UserUpdate
 from backend.app.schemas.common import errors
 
@@ -18,6 +18,7 @@ router = APIRouter(prefix="/users", tags=["users"])
 
 
 @router.get("", response_model=list[UserPublic], responses=errors(401, 403), summary="List users")
+@short_read
 def list_users(_p: AdminRead, db: ReadDb) -> list[UserPublic]:
     return [UserPublic.model_validate(u) for u in db.scalars(select(User).order_by(User.username))]
 
