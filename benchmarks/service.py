@@ -754,6 +754,18 @@ def _report_ws(ph: Phase) -> None:
         )
 
 
+def python_speed_ms() -> float:
+    """A fixed pure-Python workload's time (ms, the best of 5): this machine's speed at the
+    moment. The 2-vCPU target's speed drifts by a fifth from one minute to the next (a shared
+    host), with no stolen time counted; compare runs by this figure."""
+    best = math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        sum(i * i for i in range(200_000))
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="per phase (2 ... 120)")
@@ -793,8 +805,10 @@ def main() -> None:
         f"viewers + {args.clients} REST clients ({args.requests} requests per endpoint at "
         f"most); control loop {args.rate_hz:g} Hz"
     )
+    print(f"  a fixed Python workload (python_speed_ms): {python_speed_ms():.1f} ms at the start")
     with tempfile.TemporaryDirectory(prefix="rehab-bench-") as tmp:
         asyncio.run(run(args, Path(tmp)))
+    print(f"\n  the same workload: {python_speed_ms():.1f} ms at the end (lower is faster)")
 
 
 if __name__ == "__main__":
