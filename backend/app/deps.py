@@ -83,12 +83,15 @@ def short_read(fn: Callable[_P, _R]) -> Callable[_P, Coroutine[Any, Any, _R]]:
     itself. GET /patients with 20 closed-loop clients (``benchmarks/service.py``): 283 -> 600
     requests/s, service CPU per request 2.96 -> 1.55 ms.
 
-    What a body given to it must be: a few indexed queries and no other wait. A WAL reader
-    takes no lock that a writer holds, so a writer's commit never stalls the loop; the only
-    write such a body may make is the audit row of an access denial (one short commit under
-    the write lock, rare). The read session is closed before the answer is sent, so a request
-    on the loop holds no pooled connection across an ``await`` (no pool exhaustion, however
-    many clients): the body must return plain values or pydantic models, not ORM rows.
+    What a body given to it must be: a few indexed queries, no other wait, and a result that
+    does not grow with the length of a session (a session's events, or a patient's sessions
+    with their recording statistics, stay in the pool). A therapist's patient list (~25 us a
+    row) is the longest one here. A WAL reader takes no lock that a writer holds, so a
+    writer's commit never stalls the loop; the only write such a body may make is the audit
+    row of an access denial (one short commit under the write lock, rare). The read session is
+    closed before the answer is sent, so a request on the loop holds no pooled connection
+    across an ``await`` (no pool exhaustion, however many clients): the body must return plain
+    values or pydantic models, not ORM rows.
     """
 
     @functools.wraps(fn)

@@ -139,7 +139,6 @@ def _limits(ctx: AppContext, patient: Patient) -> dict[str, object]:
     responses=errors(401, 403, 404, 422),
     summary="A patient's sessions",
 )
-@short_read
 def list_sessions(
     patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 ) -> list[SessionPublic]:
@@ -363,7 +362,6 @@ def transition(
     responses=errors(401, 403, 404, 422),
     summary="The session's event log (transitions and the control process's safety events)",
 )
-@short_read
 def session_events(
     session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 ) -> list[SessionEventPublic]:
