@@ -724,6 +724,16 @@ def _report_rest(args: argparse.Namespace, bench: Bench, ph: Phase) -> None:
         f"{ph.wall_s:.1f} s window ({n / max(ph.rest_busy_s, 1e-9):.0f}/s while they ran), "
         f"{ph.rest_errors} errors; target p99 < 50 ms"
     )
+    if args.rest_rate_hz == 0 and n:
+        # Little's law: each closed-loop client has one request out at a time, so the mean
+        # latency is clients / rate, whatever the service does with it.
+        rate = n / max(ph.rest_busy_s, 1e-9)
+        ratio = _pct_ms(every, 99) / max(_pct_ms(every, 50), 1e-9)
+        print(
+            f"  closed loop: mean latency = clients / rate = {1e3 * args.clients / rate:.1f} ms; "
+            f"with this run's p99/p50 of {ratio:.2f}, p99 < 50 ms needs about "
+            f"≥ {args.clients * ratio / 0.050:.0f} requests/s"
+        )
 
 
 def _report_ws(ph: Phase) -> None:
