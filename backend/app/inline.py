@@ -18,7 +18,7 @@ is skipped.
 from __future__ import annotations
 
 import asyncio
-import weakref
+from collections import deque
 from collections.abc import Callable
 from typing import Any, ParamSpec, TypeVar
 
@@ -31,42 +31,48 @@ _Job = tuple["asyncio.Future[Any]", Callable[[], Any]]
 
 
 class _LoopWorker:
-    """The queue and worker task of one event loop."""
+    """The queue and worker task of one event loop, while there is work: the task ends when
+    the queue is empty (no task is left pending when the loop stops) and the next call starts
+    a new one."""
 
-    def __init__(self) -> None:
-        self.queue: asyncio.Queue[_Job] = asyncio.Queue()
-        self.task = asyncio.get_running_loop().create_task(self._work(), name="inline-work")
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.queue: deque[_Job] = deque()
+        self.task = loop.create_task(self._work(loop), name="inline-work")
 
-    async def _work(self) -> None:
-        while True:
-            fut, call = await self.queue.get()
-            if not fut.done():  # done: its caller was cancelled while it waited
+    async def _work(self, loop: asyncio.AbstractEventLoop) -> None:
+        try:
+            while self.queue:
+                fut, call = self.queue.popleft()
+                if fut.done():  # its caller was cancelled while it waited
+                    continue
                 try:
                     result = call()
                 except BaseException as exc:  # handed to the caller, who re-raises it
                     fut.set_exception(exc)
                 else:
                     fut.set_result(result)
-            await asyncio.sleep(0)  # let timers and other tasks run before the next call
+                await asyncio.sleep(0)  # let timers and other tasks run before the next call
+        finally:
+            # No await between the empty queue and here: a call queued from now on finds no
+            # worker and starts one.
+            if _workers.get(loop) is self:
+                del _workers[loop]
+            for fut, _call in self.queue:  # only when cancelled (the loop is stopping)
+                fut.cancel()
 
 
-_workers: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, _LoopWorker] = (
-    weakref.WeakKeyDictionary()
-)
-
-
-def _worker() -> _LoopWorker:
-    loop = asyncio.get_running_loop()
-    w = _workers.get(loop)
-    if w is None or w.task.done():
-        w = _workers[loop] = _LoopWorker()
-    return w
+_workers: dict[asyncio.AbstractEventLoop, _LoopWorker] = {}
+"""The running worker of each event loop that has work queued (removed when it ends)."""
 
 
 async def run_inline(fn: Callable[_P, _R], *args: _P.args, **kwargs: _P.kwargs) -> _R:
     """``fn(*args, **kwargs)`` on this event loop, after the calls queued before it, with the
     loop's other work between calls. ``fn`` must be short and must not wait on I/O other than
     a local SQLite read."""
-    fut: asyncio.Future[_R] = asyncio.get_running_loop().create_future()
-    _worker().queue.put_nowait((fut, lambda: fn(*args, **kwargs)))
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future[_R] = loop.create_future()
+    w = _workers.get(loop)
+    if w is None:
+        w = _workers[loop] = _LoopWorker(loop)
+    w.queue.append((fut, lambda: fn(*args, **kwargs)))
     return await fut

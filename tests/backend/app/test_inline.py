@@ -128,3 +128,14 @@ def test_many_concurrent_short_reads_share_the_pool_without_exhausting_it(
         codes = list(pool.map(get, range(160)))
     assert codes == [200] * 160
     assert client.app.state.ctx.db.engine.pool.checkedout() == 0  # type: ignore[attr-defined]
+
+
+def test_no_worker_task_is_left_when_the_queue_is_empty() -> None:
+    async def main() -> tuple[int, int]:
+        assert await run_inline(lambda: 1) == 1
+        await asyncio.sleep(0)  # the worker's last step
+        left = len(asyncio.all_tasks()) - 1  # this one
+        again = await run_inline(lambda: 2)  # a new worker starts
+        return left, again
+
+    assert asyncio.run(main()) == (0, 2)
