@@ -39,6 +39,7 @@ from backend.control.config import ControlConfig, LoopConfig, SimArmConfig
 from backend.control.controllers import ControlMode, ModeManager
 from backend.control.estimator import ArmState, estimate_state
 from backend.control.messages import (
+    ESTOP_FLAG_SOURCE,
     Command,
     EStop,
     Event,
@@ -284,9 +285,7 @@ class ControlLoop:
                 out.append(cmd)
         if flagged and not any(isinstance(c, EStop) for c in out):
             # The queued EStop (with its source) is still on its way: stop now without it.
-            out.append(
-                EStop(source="a client (its command still queued)", issued_monotonic_s=now_s)
-            )
+            out.append(EStop(source=ESTOP_FLAG_SOURCE, issued_monotonic_s=now_s))
         return out
 
     def _simulation_command(

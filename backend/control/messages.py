@@ -120,6 +120,12 @@ class EStop(_CommandBase):
     source: str = "unknown"
 
 
+ESTOP_FLAG_SOURCE = "a client (its command still queued)"
+"""The source of the e-stop the loop makes from the shared flag alone, when the queued
+``EStop`` (with its real source) has not arrived yet; the supervisor names the real source
+when it comes."""
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Recover(_CommandBase):
     """Acknowledge every latched fault (the arm stays disarmed; ARM again to move)."""

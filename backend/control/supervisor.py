@@ -58,6 +58,7 @@ from backend.control.exercise import (
     workspace_check,
 )
 from backend.control.messages import (
+    ESTOP_FLAG_SOURCE,
     Arm,
     Command,
     ConfirmCalibration,
@@ -412,7 +413,10 @@ class Supervisor:
     def _handle_commands(self, commands: Sequence[Command], state: ArmState, now_s: float) -> None:
         stops = [c for c in commands if isinstance(c, EStop)]
         if stops:
-            self._latch(FaultCode.ESTOP, f"e-stop from {stops[0].source}", now_s)
+            named = [c for c in stops if c.source != ESTOP_FLAG_SOURCE]
+            source = (named or stops)[0].source
+            self._name_flag_estop(source, now_s)
+            self._latch(FaultCode.ESTOP, f"e-stop from {source}", now_s)
             others = len(commands) - len(stops)
             if others:
                 self._emit(
@@ -437,6 +441,24 @@ class Supervisor:
                 f"{discarded} command(s) issued before the latest stop, or too old, discarded",
                 now_s,
             )
+
+    def _name_flag_estop(self, source: str, now_s: float) -> None:
+        """The shared flag stopped the arm before the queued ``EStop`` arrived (its latched
+        fault says :data:`ESTOP_FLAG_SOURCE`): now that it has, the fault and one event name
+        who pressed it. A later e-stop while latched adds no event."""
+        if source == ESTOP_FLAG_SOURCE:
+            return
+        for i, f in enumerate(self.latched):
+            if f.code is FaultCode.ESTOP and f.message == f"e-stop from {ESTOP_FLAG_SOURCE}":
+                message = f"e-stop from {source}"
+                self.latched[i] = LatchedFault(f.code, f.t_monotonic_s, message)
+                self._emit(
+                    EventKind.FAULT,
+                    f"{message} (its command came after the shared flag had stopped the arm)",
+                    now_s,
+                    fault=FaultCode.ESTOP,
+                )
+                return
 
     def _reject(self, cmd: Command, reason: str, now_s: float) -> None:
         self._emit(EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: {reason}", now_s)

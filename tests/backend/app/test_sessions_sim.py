@@ -128,15 +128,26 @@ def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
         time.sleep(0.02)
     st = robot.latest()
     assert not st.armed and any(a.code == "estop" for a in st.alarms)
-    # the control process's e-stop is in the aborted session's log (it came before the abort)
-    c.app.state.ctx.sessions.flush_writes()  # type: ignore[attr-defined]
-    events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
-    latched = [
-        e
-        for e in events
-        if e["source"] == "control" and e["kind"] == "fault" and "e-stop" in e["message"]
-    ]
-    assert latched and "res_estop" in latched[0]["message"], events
+
+    # The control process's e-stop is in the aborted session's log and names who pressed it.
+    # When the shared flag stopped the arm before the queued command arrived, the first fault
+    # says so and one more names the source as soon as the command is in.
+    def control_estops() -> list[dict[str, Any]]:
+        c.app.state.ctx.sessions.flush_writes()  # type: ignore[attr-defined]
+        events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
+        return [
+            e
+            for e in events
+            if e["source"] == "control" and e["kind"] == "fault" and "e-stop" in e["message"]
+        ]
+
+    deadline = time.monotonic() + 2
+    latched = control_estops()
+    while time.monotonic() < deadline and not any("res_estop" in e["message"] for e in latched):
+        time.sleep(0.02)
+        latched = control_estops()
+    assert latched and "res_estop" in latched[-1]["message"], latched
+    assert len(latched) <= 2, latched
     # a new session cannot arm before the e-stop is acknowledged (no automatic resume)
     sid2 = _session(c, h)
     assert _act(c, h, sid2, "calibrate").status_code == 200

@@ -117,6 +117,34 @@ def test_estop_acts_in_the_same_cycle_and_discards_queued_commands() -> None:
     assert any(e.kind is m.EventKind.COMMANDS_DISCARDED for e in r.events)
 
 
+def test_an_estop_made_from_the_flag_is_named_when_its_queued_command_arrives() -> None:
+    """The loop stops on the shared flag before the queued EStop is in (its source unknown
+    then); when the command arrives, the latched fault and one more event name the source."""
+    r = Rig()
+    r.armed()
+    d = r.step(m.EStop(source=m.ESTOP_FLAG_SOURCE))
+    assert d.action is Action.SAFE_STATE and not r.sup.armed
+    assert [f.message for f in r.sup.latched] == [f"e-stop from {m.ESTOP_FLAG_SOURCE}"]
+    r.step(m.EStop(source="service: res_estop"))
+    assert [f.message for f in r.sup.latched] == ["e-stop from service: res_estop"]
+    r.step(m.EStop(source="service: someone else"))  # latched already: no event, no rename
+    faults = [e.message for e in r.events if e.kind is m.EventKind.FAULT]
+    assert faults == [
+        f"e-stop from {m.ESTOP_FLAG_SOURCE}",
+        "e-stop from service: res_estop (its command came after the shared flag had stopped "
+        "the arm)",
+    ]
+    assert [f.message for f in r.sup.latched] == ["e-stop from service: res_estop"]
+
+
+def test_an_estop_whose_flag_and_command_come_in_one_cycle_names_its_source_once() -> None:
+    r = Rig()
+    r.armed()
+    r.step(m.EStop(source=m.ESTOP_FLAG_SOURCE), m.EStop(source="key"))
+    assert [f.message for f in r.sup.latched] == ["e-stop from key"]
+    assert [e.message for e in r.events if e.kind is m.EventKind.FAULT] == ["e-stop from key"]
+
+
 def test_heartbeat_loss_faults_while_armed() -> None:
     r = Rig(heartbeat_timeout_s=0.05)
     r.armed()
