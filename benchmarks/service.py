@@ -99,8 +99,11 @@ def _free_port() -> int:
 
 
 @contextlib.contextmanager
-def running_service(data_dir: Path, *, rate_hz: float) -> Iterator[tuple[str, int]]:
-    """``python -m backend`` on a free port: yields (base URL, pid); stopped on exit."""
+def running_service(
+    data_dir: Path, *, rate_hz: float, env: dict[str, str] | None = None
+) -> Iterator[tuple[str, int]]:
+    """``python -m backend`` on a free port: yields (base URL, pid); stopped on exit. ``env``:
+    more ``REHAB_*`` settings (they win over the defaults here)."""
     port = _free_port()
     env = {
         **os.environ,
@@ -111,6 +114,7 @@ def running_service(data_dir: Path, *, rate_hz: float) -> Iterator[tuple[str, in
         "REHAB_SIM_TOLERATE_STALLS": "true",  # measure the misses, do not abort on them
         "REHAB_ARGON2_MEMORY_KIB": "8192",
         "REHAB_ARGON2_TIME_COST": "1",
+        **(env or {}),
     }
     log = data_dir / "service.log"
     with open(log, "wb") as log_f:
@@ -256,22 +260,8 @@ class Bench:
 
     async def setup(self, c: httpx.AsyncClient) -> None:
         """A therapist, 20 patients, a prescription, and a running session."""
-        r = await c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
-        admin = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
-        user = {"username": THERAPIST, "password": PASSWORD, "role": "therapist"}
-        (await c.post("/users", json=user, headers=admin)).raise_for_status()
-        r = await c.post("/auth/token", data={"username": THERAPIST, "password": PASSWORD})
-        self.headers = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
+        self.headers, self.pid, self.sid = await seed(c)
         h = self.headers
-        for _ in range(20):
-            r = await c.post("/patients", json={"affected_side": "left"}, headers=h)
-            self.pid = r.raise_for_status().json()["id"]
-        r = await c.post(f"/patients/{self.pid}/prescriptions", json=PRESCRIPTION, headers=h)
-        rx = r.raise_for_status().json()
-        r = await c.post(
-            f"/patients/{self.pid}/sessions", json={"prescription_id": rx["id"]}, headers=h
-        )
-        self.sid = r.raise_for_status().json()["id"]
         for action in ("calibrate", "recover", "arm", "start"):
             r = await c.post(f"/sessions/{self.sid}/{action}", headers=h)
             if r.status_code != 200:
@@ -353,18 +343,11 @@ class Bench:
         used more CPU per request than the service, on the same two cores)."""
         import multiprocessing
 
-        endpoints: list[tuple[str, str, dict[str, Any] | None]] = [
-            ("GET", "/patients", None),
-            ("GET", f"/patients/{self.pid}/prescriptions", None),
-            ("POST", "/stiffness/map", MAP_REQUEST),
-            ("GET", f"/sessions/{self.sid}", None),
-        ]
-        host, port = self.url.removeprefix("http://").split(":")
-        job = RestJob(
-            host=host,
-            port=int(port),
-            requests=[_raw_request(m, "/api" + p, host, self.headers, b) for m, p, b in endpoints],
-            names=[f"{m} {p}" for m, p, _ in endpoints],
+        job = rest_job(
+            self.url,
+            self.headers,
+            self.pid,
+            self.sid,
             clients=self.clients,
             rate_hz=self.rest_rate_hz,
             max_per_endpoint=self.requests,
@@ -483,6 +466,56 @@ async def _rest_clients(job: RestJob) -> tuple[dict[str, list[float]], int, floa
 
     await asyncio.gather(*(client(k) for k in range(job.clients)))
     return out, errors[0], time.monotonic() - t0
+
+
+async def seed(c: httpx.AsyncClient) -> tuple[dict[str, str], str, str]:
+    """A therapist, 20 patients, a prescription and a session (created, not started) on the
+    service ``c`` talks to: (the therapist's headers, the last patient's id, the session id)."""
+    r = await c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
+    admin = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
+    user = {"username": THERAPIST, "password": PASSWORD, "role": "therapist"}
+    (await c.post("/users", json=user, headers=admin)).raise_for_status()
+    r = await c.post("/auth/token", data={"username": THERAPIST, "password": PASSWORD})
+    h = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
+    pid = ""
+    for _ in range(20):
+        r = await c.post("/patients", json={"affected_side": "left"}, headers=h)
+        pid = r.raise_for_status().json()["id"]
+    r = await c.post(f"/patients/{pid}/prescriptions", json=PRESCRIPTION, headers=h)
+    rx = r.raise_for_status().json()
+    r = await c.post(f"/patients/{pid}/sessions", json={"prescription_id": rx["id"]}, headers=h)
+    return h, pid, r.raise_for_status().json()["id"]
+
+
+def rest_job(
+    url: str,
+    headers: dict[str, str],
+    pid: str,
+    sid: str,
+    *,
+    clients: int,
+    rate_hz: float,
+    max_per_endpoint: int,
+    seconds: float,
+) -> RestJob:
+    """The REST clients' work on the four endpoints (the patient ``pid``, the session ``sid``)."""
+    endpoints: list[tuple[str, str, dict[str, Any] | None]] = [
+        ("GET", "/patients", None),
+        ("GET", f"/patients/{pid}/prescriptions", None),
+        ("POST", "/stiffness/map", MAP_REQUEST),
+        ("GET", f"/sessions/{sid}", None),
+    ]
+    host, port = url.removeprefix("http://").split(":")
+    return RestJob(
+        host=host,
+        port=int(port),
+        requests=[_raw_request(m, "/api" + p, host, headers, b) for m, p, b in endpoints],
+        names=[f"{m} {p}" for m, p, _ in endpoints],
+        clients=clients,
+        rate_hz=rate_hz,
+        max_per_endpoint=max_per_endpoint,
+        seconds=seconds,
+    )
 
 
 @dataclass

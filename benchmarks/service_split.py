@@ -27,7 +27,6 @@ import asyncio
 import multiprocessing
 import os
 import secrets
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,77 +38,6 @@ import httpx
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import service as svc  # the sibling benchmark: same clients, same endpoints
-
-
-def start_plain_service(data_dir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    """Service B: robot disabled (it needs a secret key then), on a free port."""
-    port = svc._free_port()
-    env = {
-        **os.environ,
-        "REHAB_PORT": str(port),
-        "REHAB_DATA_DIR": str(data_dir),
-        "REHAB_ADMIN_PASSWORD": svc.ADMIN_PASSWORD,
-        "REHAB_ROBOT": "disabled",
-        "REHAB_SECRET_KEY": secrets.token_urlsafe(48),
-        "REHAB_ARGON2_MEMORY_KIB": "8192",
-        "REHAB_ARGON2_TIME_COST": "1",
-    }
-    log = open(data_dir / "service.log", "wb")  # noqa: SIM115  (closed with the process)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "backend"], env=env, cwd=svc.ROOT, stdout=log, stderr=log
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
-                return proc, url
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError(f"service B did not start: {(data_dir / 'service.log').read_text()[-2000:]}")
-
-
-async def data_on(url: str) -> tuple[dict[str, str], str, str]:
-    """The benchmark's data on service B: (therapist's headers, patient id, session id)."""
-    async with httpx.AsyncClient(base_url=url + "/api", timeout=30) as c:
-        r = await c.post("/auth/token", data={"username": "admin", "password": svc.ADMIN_PASSWORD})
-        admin = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
-        user = {"username": svc.THERAPIST, "password": svc.PASSWORD, "role": "therapist"}
-        (await c.post("/users", json=user, headers=admin)).raise_for_status()
-        r = await c.post("/auth/token", data={"username": svc.THERAPIST, "password": svc.PASSWORD})
-        h = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
-        pid = ""
-        for _ in range(20):
-            r = await c.post("/patients", json={"affected_side": "left"}, headers=h)
-            pid = r.raise_for_status().json()["id"]
-        r = await c.post(f"/patients/{pid}/prescriptions", json=svc.PRESCRIPTION, headers=h)
-        rx = r.raise_for_status().json()
-        r = await c.post(f"/patients/{pid}/sessions", json={"prescription_id": rx["id"]}, headers=h)
-        return h, pid, r.raise_for_status().json()["id"]
-
-
-def rest_job(
-    url: str, headers: dict[str, str], pid: str, sid: str, clients: int, seconds: float
-) -> svc.RestJob:
-    host, port = url.removeprefix("http://").split(":")
-    endpoints: list[tuple[str, str, dict[str, Any] | None]] = [
-        ("GET", "/patients", None),
-        ("GET", f"/patients/{pid}/prescriptions", None),
-        ("POST", "/stiffness/map", svc.MAP_REQUEST),
-        ("GET", f"/sessions/{sid}", None),
-    ]
-    return svc.RestJob(
-        host=host,
-        port=int(port),
-        requests=[svc._raw_request(m, "/api" + p, host, headers, b) for m, p, b in endpoints],
-        names=[f"{m} {p}" for m, p, _ in endpoints],
-        clients=clients,
-        rate_hz=0.0,
-        max_per_endpoint=10**7,
-        seconds=seconds,
-    )
 
 
 def _clients_main(job: svc.RestJob, results: Any) -> None:
@@ -131,6 +59,9 @@ async def run_round(jobs: list[svc.RestJob]) -> tuple[list[float], int]:
     return latencies, sum(e for _, e in out)
 
 
+PLAIN = {"REHAB_ROBOT": "disabled", "REHAB_SECRET_KEY": secrets.token_urlsafe(48)}
+"""Service B's settings: no robot (a secret key is then required)."""
+
 Where = tuple[str, dict[str, str], str, str]
 """(URL, therapist's headers, patient id, session id) of one service."""
 
@@ -145,7 +76,12 @@ async def rounds(args: argparse.Namespace, a: Where, b: Where, pids: tuple[int, 
     ]
     print(f"\n  {'round':28s} {'req/s':>7s} {'p50 ms':>7s} {'p99 ms':>7s}   CPU A / B   speed")
     for name, plan in plans:
-        jobs = [rest_job(*where, n, args.seconds) for where, n in plan]
+        jobs = [
+            svc.rest_job(
+                *where, clients=n, rate_hz=0.0, max_per_endpoint=10**7, seconds=args.seconds
+            )
+            for where, n in plan
+        ]
         cpu0 = [svc.cpu_s(p) for p in pids]
         t0 = time.monotonic()
         lat, errors = await run_round(jobs)
@@ -173,14 +109,11 @@ async def run(args: argparse.Namespace) -> None:
             await bench.setup(c)
             stop = asyncio.Event()
             hb = asyncio.create_task(bench.heartbeats(c, stop))
-            proc_b, url_b = start_plain_service(Path(tb))
-            try:
-                b = (url_b, *await data_on(url_b))
+            with svc.running_service(Path(tb), rate_hz=500.0, env=PLAIN) as (url_b, pid_b):
+                async with httpx.AsyncClient(base_url=url_b + "/api", timeout=30) as c_b:
+                    b = (url_b, *await svc.seed(c_b))
                 a = (url_a, bench.headers, bench.pid, bench.sid)
-                await rounds(args, a, b, (pid_a, proc_b.pid))
-            finally:
-                proc_b.terminate()
-                proc_b.wait(timeout=30)
+                await rounds(args, a, b, (pid_a, pid_b))
             stop.set()
             await hb
     print(
