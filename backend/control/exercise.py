@@ -31,6 +31,7 @@ from backend.control.arm import JointCommand
 from backend.control.config import SafetyLimits
 from backend.control.controllers import ControlMode, Prescription
 from backend.control.estimator import ArmState
+from backend.control.messages import ExercisePhase
 from backend.exercises import (
     Exercise,
     ExerciseKind,
@@ -157,7 +158,8 @@ class ExerciseController:
         self._k = prescription.k_n_per_m
         self._t_s: float | None = None
         self.last: ReferenceCommand | None = None
-        self.pending_events: list[str] = []
+        self.pending_events: list[tuple[ExercisePhase, str]] = []
+        """Exercise events not yet emitted: (what, the message for people)."""
         self.trials_ended = 0
         self.trials_succeeded = 0
         self.ik_misses = 0
@@ -219,19 +221,27 @@ class ExerciseController:
                 self.trials_succeeded += int(bool(ev.success))
                 verdict = "success" if ev.success else "failure"
                 self.pending_events.append(
-                    f"trial{trial} ended: {verdict}, assisted share "
-                    f"{ev.assisted_share or 0.0:.2f} ({ev.reason})"
+                    (
+                        ExercisePhase.TRIAL_ENDED,
+                        f"trial{trial} ended: {verdict}, assisted share "
+                        f"{ev.assisted_share or 0.0:.2f} ({ev.reason})",
+                    )
                 )
             elif kind == "assistance_adapted":
                 self.pending_events.append(
-                    f"assistance adapted after trial{trial}: k_scale {ev.k_scale_from:.2f} → "
-                    f"{ev.k_scale_to:.2f} ({ev.reason})"
+                    (
+                        ExercisePhase.ASSISTANCE_ADAPTED,
+                        f"assistance adapted after trial{trial}: k_scale {ev.k_scale_from:.2f} "
+                        f"→ {ev.k_scale_to:.2f} ({ev.reason})",
+                    )
                 )
             elif kind == "finished":
-                self.pending_events.append("exercise finished")
+                self.pending_events.append((ExercisePhase.FINISHED, "exercise finished"))
             elif kind == "target_appeared" and ev.p_target_m is not None:
                 x, y = ev.p_target_m
-                self.pending_events.append(f"trial{trial}: target at ({x:.3f}, {y:.3f}) m")
+                self.pending_events.append(
+                    (ExercisePhase.TARGET, f"trial{trial}: target at ({x:.3f}, {y:.3f}) m")
+                )
 
 
 def glide_controller(

@@ -48,6 +48,7 @@ from backend.control.messages import (
     InjectFault,
     LoopStats,
     PinEndpoint,
+    Refusal,
     SetExternalForce,
     StateSnapshot,
 )
@@ -293,9 +294,7 @@ class ControlLoop:
     ) -> None:
         arm = self.arm
         if not isinstance(arm, SimulatedArm):
-            self.supervisor.emit(
-                EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: simulation only", now_s
-            )
+            self.supervisor.reject(cmd, Refusal.SIMULATION_ONLY, "simulation only", now_s)
             return
         try:
             if isinstance(cmd, SetExternalForce):
@@ -305,7 +304,7 @@ class ControlLoop:
             else:
                 self._inject(arm, cmd, now_s)
         except ValueError as exc:
-            self.supervisor.emit(EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: {exc}", now_s)
+            self.supervisor.reject(cmd, Refusal.INVALID_SIMULATION_INPUT, str(exc), now_s)
 
     def _inject(self, arm: SimulatedArm, cmd: InjectFault, now_s: float) -> None:
         if not arm.config.test_hooks:

@@ -3,8 +3,9 @@
 Small frozen dataclasses, pickled over multiprocessing queues (see :mod:`backend.control.ipc`).
 
 Commands **in** (:data:`Command`): every command carries ``session_token`` (the lease of the
-controlling therapist session, SAFETY.md rule 8) and ``issued_monotonic_s`` (``time.monotonic``
-when it was built; CLOCK_MONOTONIC is shared by all processes of one machine). The control
+controlling therapist session, SAFETY.md rule 8), ``issued_monotonic_s`` (``time.monotonic``
+when it was built; CLOCK_MONOTONIC is shared by all processes of one machine) and
+``command_id`` (unique; every event that answers the command carries it, see below). The control
 process discards a command issued before its latest entry into the safe state (commands queued
 before a stop never act after it) or older than ``SupervisorConfig.command_max_age_s``.
 :class:`EStop` is accepted from anyone, with or without a token. The simulation-only commands
@@ -14,11 +15,17 @@ arm.
 Out: :class:`StateSnapshot` (latest value, ~50 Hz), :class:`Event` (every safety-relevant
 change, in order), and black-box batches (numpy structured arrays, see
 :mod:`backend.control.blackbox`).
+
+Correlation: an event caused by a command (its acknowledgement — ARMED, MODE, PRESCRIPTION,
+an EXERCISE start, … — or its refusal, COMMAND_REJECTED) carries that command's
+``command_id``; a refusal carries a :class:`Refusal` and an EXERCISE event an
+:class:`ExercisePhase`. Messages are for people: code matches ids and enums, never the text.
 """
 
 from __future__ import annotations
 
 import enum
+import secrets
 import time
 from dataclasses import dataclass, field
 
@@ -31,11 +38,13 @@ from backend.exercises import ExerciseKind, ExerciseMode, ExerciseSpec, VirtualP
 __all__ = [
     "Arm",
     "Command",
+    "CommandId",
     "ConfirmCalibration",
     "Disarm",
     "EStop",
     "Event",
     "EventKind",
+    "ExercisePhase",
     "ExerciseStatus",
     "FaultCode",
     "Heartbeat",
@@ -45,6 +54,7 @@ __all__ = [
     "LoopStats",
     "PinEndpoint",
     "Recover",
+    "Refusal",
     "SetExternalForce",
     "SetLimits",
     "SetPrescription",
@@ -57,10 +67,20 @@ __all__ = [
 # ------------------------------------------------------------------------------ commands in
 
 
+CommandId = str
+"""A command's id: unique among the commands of every process (64 random bits, hex)."""
+
+
+def new_command_id() -> CommandId:
+    """A fresh command id."""
+    return secrets.token_hex(8)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class _CommandBase:
     session_token: str = ""
     issued_monotonic_s: float = field(default_factory=time.monotonic)
+    command_id: CommandId = field(default_factory=new_command_id)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -118,6 +138,12 @@ class EStop(_CommandBase):
     """Software e-stop: safe state within one cycle, latched until RECOVER. From anyone."""
 
     source: str = "unknown"
+
+    @property
+    def from_flag(self) -> bool:
+        """Made by the loop from the shared flag alone (its queued command, which names the
+        source, has not arrived yet)."""
+        return self.source == ESTOP_FLAG_SOURCE
 
 
 ESTOP_FLAG_SOURCE = "a client (its command still queued)"
@@ -275,6 +301,58 @@ class EventKind(enum.StrEnum):
     EXERCISE = "exercise"
 
 
+class Refusal(enum.StrEnum):
+    """Why the control process refused a command (a COMMAND_REJECTED event's ``refusal``)."""
+
+    NO_LEASE = "no_lease"
+    """The command's session does not hold the control lease."""
+    LEASE_TAKEN = "lease_taken"
+    """A heartbeat for a lease another session holds."""
+    NO_TOKEN = "no_token"
+    """A heartbeat without a session token."""
+    NOT_ARMED = "not_armed"
+    ALREADY_ARMED = "already_armed"
+    FAULTS_LATCHED = "faults_latched"
+    NO_FRESH_READING = "no_fresh_reading"
+    OUTSIDE_WALLS = "outside_walls"
+    NOT_CALIBRATED = "not_calibrated"
+    """Calibration is not confirmed for this power cycle."""
+    CALIBRATION_WHILE_ARMED = "calibration_while_armed"
+    OFF_CALIBRATION_REFERENCE = "off_calibration_reference"
+    EXERCISE_RUNNING = "exercise_running"
+    NO_EXERCISE = "no_exercise"
+    NO_STIFFNESS = "no_stiffness"
+    """An exercise needs a running stiffness prescription."""
+    SIMULATION_ONLY = "simulation_only"
+    INVALID_EXERCISE = "invalid_exercise"
+    INVALID_PRESCRIPTION = "invalid_prescription"
+    UNREACHABLE_REFERENCE = "unreachable_reference"
+    """The straight way to the prescription's reference point leaves the workspace."""
+    INVALID_LIMITS = "invalid_limits"
+    LIMITS_VIOLATE_PRESCRIPTION = "limits_violate_prescription"
+    INVALID_SIMULATION_INPUT = "invalid_simulation_input"
+    UNKNOWN_COMMAND = "unknown_command"
+
+
+class ExercisePhase(enum.StrEnum):
+    """What an EXERCISE event reports (its ``exercise``)."""
+
+    STARTED = "started"
+    TARGET = "target"
+    TRIAL_ENDED = "trial_ended"
+    ASSISTANCE_ADAPTED = "assistance_adapted"
+    FINISHED = "finished"
+    """All trials done: the reference holds at the last target."""
+    STOPPED = "stopped"
+    """Ended before it finished (the therapist, the session, the safe state), or a finished
+    one replaced."""
+
+    @property
+    def ends(self) -> bool:
+        """The exercise is over (finished or stopped)."""
+        return self in (ExercisePhase.FINISHED, ExercisePhase.STOPPED)
+
+
 @dataclass(frozen=True, slots=True)
 class Event:
     """One entry of the event log.
@@ -283,8 +361,11 @@ class Event:
         seq: running number in this process (gaps mean events were dropped).
         t_monotonic_s: when, ``time.monotonic``, s.
         kind: what kind.
-        message: human-readable detail.
+        message: human-readable detail (for people; code matches the typed fields).
         fault: the fault code for FAULT events.
+        command_id: the command this event answers (its acknowledgement or refusal), or None.
+        refusal: why, for COMMAND_REJECTED events.
+        exercise: what happened, for EXERCISE events.
     """
 
     seq: int
@@ -292,6 +373,9 @@ class Event:
     kind: EventKind
     message: str
     fault: FaultCode | None = None
+    command_id: CommandId | None = None
+    refusal: Refusal | None = None
+    exercise: ExercisePhase | None = None
 
 
 @dataclass(frozen=True, slots=True)

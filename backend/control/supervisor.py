@@ -32,6 +32,9 @@ Rules as implemented:
 8. **One controller** — a lease token: the first heartbeat on a free lease takes it; only the
    holder may arm, recover, confirm calibration, set prescriptions or limits.
 9. **Faults latch** — with an event (monotonic time, kind, message) until RECOVER.
+
+Every event emitted while a command is handled carries its ``command_id`` (the command's
+acknowledgement, or its refusal with a :class:`~backend.control.messages.Refusal`).
 """
 
 from __future__ import annotations
@@ -58,19 +61,21 @@ from backend.control.exercise import (
     workspace_check,
 )
 from backend.control.messages import (
-    ESTOP_FLAG_SOURCE,
     Arm,
     Command,
+    CommandId,
     ConfirmCalibration,
     Disarm,
     EStop,
     Event,
     EventKind,
+    ExercisePhase,
     FaultCode,
     Heartbeat,
     Hold,
     LatchedFault,
     Recover,
+    Refusal,
     SetLimits,
     SetPrescription,
     StartExercise,
@@ -172,6 +177,10 @@ class Supervisor:
         )
         self._overrun_count = 0
         self._pending_action: Action | None = None
+        self._answering: CommandId | None = None
+        """The command being handled: the events emitted meanwhile answer it."""
+        self._flag_estop_unnamed = False
+        """The latched e-stop came from the shared flag; its command (its source) is due."""
         self._simulated = simulated
         if self._sup.auto_confirm_calibration:
             if simulated:
@@ -226,8 +235,8 @@ class Supervisor:
             cmd = self._modes.command(state, now_s)
             exercise = self._modes.exercise
             if exercise is not None and exercise.pending_events:
-                for message in exercise.pending_events:
-                    self._emit(EventKind.EXERCISE, message, now_s)
+                for phase, message in exercise.pending_events:
+                    self._emit(EventKind.EXERCISE, message, now_s, exercise=phase)
                 exercise.pending_events.clear()
             last = None if exercise is None else exercise.last
             if exercise is not None and exercise.returning and last is not None and last.finished:
@@ -413,10 +422,17 @@ class Supervisor:
     def _handle_commands(self, commands: Sequence[Command], state: ArmState, now_s: float) -> None:
         stops = [c for c in commands if isinstance(c, EStop)]
         if stops:
-            named = [c for c in stops if c.source != ESTOP_FLAG_SOURCE]
-            source = (named or stops)[0].source
-            self._name_flag_estop(source, now_s)
-            self._latch(FaultCode.ESTOP, f"e-stop from {source}", now_s)
+            named = [c for c in stops if not c.from_flag]
+            stop = (named or stops)[0]
+            self._answering = stop.command_id
+            try:
+                self._name_flag_estop(stop, now_s)
+                fresh = not any(f.code is FaultCode.ESTOP for f in self.latched)
+                self._latch(FaultCode.ESTOP, f"e-stop from {stop.source}", now_s)
+                if fresh:
+                    self._flag_estop_unnamed = stop.from_flag
+            finally:
+                self._answering = None
             others = len(commands) - len(stops)
             if others:
                 self._emit(
@@ -434,7 +450,11 @@ class Supervisor:
             if now_s - issued > self._sup.command_max_age_s:
                 discarded += 1
                 continue
-            self._handle(cmd, state, now_s)
+            self._answering = cmd.command_id
+            try:
+                self._handle(cmd, state, now_s)
+            finally:
+                self._answering = None
         if discarded:
             self._emit(
                 EventKind.COMMANDS_DISCARDED,
@@ -442,15 +462,16 @@ class Supervisor:
                 now_s,
             )
 
-    def _name_flag_estop(self, source: str, now_s: float) -> None:
+    def _name_flag_estop(self, stop: EStop, now_s: float) -> None:
         """The shared flag stopped the arm before the queued ``EStop`` arrived (its latched
         fault says :data:`ESTOP_FLAG_SOURCE`): now that it has, the fault and one event name
         who pressed it. A later e-stop while latched adds no event."""
-        if source == ESTOP_FLAG_SOURCE:
+        if stop.from_flag or not self._flag_estop_unnamed:
             return
+        self._flag_estop_unnamed = False
         for i, f in enumerate(self.latched):
-            if f.code is FaultCode.ESTOP and f.message == f"e-stop from {ESTOP_FLAG_SOURCE}":
-                message = f"e-stop from {source}"
+            if f.code is FaultCode.ESTOP:
+                message = f"e-stop from {stop.source}"
                 self.latched[i] = LatchedFault(f.code, f.t_monotonic_s, message)
                 self._emit(
                     EventKind.FAULT,
@@ -460,8 +481,18 @@ class Supervisor:
                 )
                 return
 
-    def _reject(self, cmd: Command, reason: str, now_s: float) -> None:
-        self._emit(EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: {reason}", now_s)
+    def _reject(self, cmd: Command, refusal: Refusal, reason: str, now_s: float) -> None:
+        self._emit(
+            EventKind.COMMAND_REJECTED,
+            f"{type(cmd).__name__}: {reason}",
+            now_s,
+            command_id=cmd.command_id,
+            refusal=refusal,
+        )
+
+    def reject(self, cmd: Command, refusal: Refusal, reason: str, now_s: float) -> None:
+        """Refuse ``cmd`` on behalf of the loop (a simulation command it cannot apply)."""
+        self._reject(cmd, refusal, reason, now_s)
 
     def _holds_lease(self, cmd: Command) -> bool:
         return (
@@ -475,7 +506,9 @@ class Supervisor:
             self._heartbeat(cmd, now_s)
             return
         if not self._holds_lease(cmd):
-            self._reject(cmd, "the session does not hold the control lease", now_s)
+            self._reject(
+                cmd, Refusal.NO_LEASE, "the session does not hold the control lease", now_s
+            )
             return
         if isinstance(cmd, Arm):
             self._arm(cmd, state, now_s)
@@ -485,21 +518,23 @@ class Supervisor:
                 self._emit(EventKind.DISARMED, "disarmed", now_s)
         elif isinstance(cmd, Hold):
             if not self.armed:
-                self._reject(cmd, "not armed", now_s)
+                self._reject(cmd, Refusal.NOT_ARMED, "not armed", now_s)
             else:
                 self._end_exercise("the session holds", now_s)
                 self._modes.start_hold(state, now_s)
                 self._emit(EventKind.MODE, "ramping into HOLD at the current pose", now_s)
         elif isinstance(cmd, SetPrescription):
             if self._exercise_running():
-                self._reject(cmd, "an exercise is running: stop it first", now_s)
+                self._reject(
+                    cmd, Refusal.EXERCISE_RUNNING, "an exercise is running: stop it first", now_s
+                )
             else:
                 self._set_prescription(cmd, state, now_s)
         elif isinstance(cmd, StartExercise):
             self._start_exercise(cmd, now_s)
         elif isinstance(cmd, StopExercise):
             if not self._exercise_running(finished_counts=True):
-                self._reject(cmd, "no exercise is running", now_s)
+                self._reject(cmd, Refusal.NO_EXERCISE, "no exercise is running", now_s)
             else:
                 self._stop_exercise(state, now_s)
         elif isinstance(cmd, Recover):
@@ -507,16 +542,21 @@ class Supervisor:
         elif isinstance(cmd, ConfirmCalibration):
             off_reference = self._off_calibration_reference(state)
             if self.armed:
-                self._reject(cmd, "calibration can only be confirmed while disarmed", now_s)
+                self._reject(
+                    cmd,
+                    Refusal.CALIBRATION_WHILE_ARMED,
+                    "calibration can only be confirmed while disarmed",
+                    now_s,
+                )
             elif off_reference is not None:
-                self._reject(cmd, off_reference, now_s)
+                self._reject(cmd, Refusal.OFF_CALIBRATION_REFERENCE, off_reference, now_s)
             else:
                 self.calibrated = True
                 self._emit(EventKind.CALIBRATION_CONFIRMED, "calibration confirmed", now_s)
         elif isinstance(cmd, SetLimits):
             self._set_limits(cmd, now_s)
         else:
-            self._reject(cmd, "not a supervisor command", now_s)
+            self._reject(cmd, Refusal.UNKNOWN_COMMAND, "not a supervisor command", now_s)
 
     def _off_calibration_reference(self, state: ArmState) -> str | None:
         """Why the arm is not at its homing reference (None: it is, or there is no check)."""
@@ -536,32 +576,35 @@ class Supervisor:
 
     def _heartbeat(self, cmd: Heartbeat, now_s: float) -> None:
         if not cmd.session_token:
-            self._reject(cmd, "a heartbeat needs a session token", now_s)
+            self._reject(cmd, Refusal.NO_TOKEN, "a heartbeat needs a session token", now_s)
         elif self._lease is None:
             self._lease = _Lease(cmd.session_token, now_s)
             self._emit(EventKind.LEASE_ACQUIRED, "control lease acquired", now_s)
         elif self._lease.token == cmd.session_token:
             self._lease.renewed_s = now_s
         else:
-            self._reject(cmd, "another session holds the control lease", now_s)
+            self._reject(cmd, Refusal.LEASE_TAKEN, "another session holds the control lease", now_s)
 
     def _arm(self, cmd: Arm, state: ArmState, now_s: float) -> None:
-        reason = None
+        refusal: tuple[Refusal, str] | None = None
         if self.latched:
-            reason = "faults are latched: acknowledge (RECOVER) first"
+            refusal = (
+                Refusal.FAULTS_LATCHED,
+                "faults are latched: acknowledge (RECOVER) first",
+            )
         elif self.armed:
-            reason = "already armed"
+            refusal = (Refusal.ALREADY_ARMED, "already armed")
         elif not state.valid or not state.fresh:
-            reason = "no fresh reading from both motors"
+            refusal = (Refusal.NO_FRESH_READING, "no fresh reading from both motors")
         elif not all(
             lo <= q <= hi
             for lo, q, hi in zip(
                 self.limits.q_min_rad, state.q_rad, self.limits.q_max_rad, strict=True
             )
         ):
-            reason = "the arm is outside its virtual walls"
-        if reason is not None:
-            self._reject(cmd, reason, now_s)
+            refusal = (Refusal.OUTSIDE_WALLS, "the arm is outside its virtual walls")
+        if refusal is not None:
+            self._reject(cmd, *refusal, now_s)
             return
         self.armed = True
         self.motors_enabled = True
@@ -574,6 +617,7 @@ class Supervisor:
             return
         codes = ", ".join(str(f.code) for f in self.latched)
         self.latched.clear()
+        self._flag_estop_unnamed = False
         self._consecutive_overruns = 0
         self._overrun_window.clear()
         self._overrun_count = 0
@@ -585,14 +629,19 @@ class Supervisor:
     def _set_prescription(self, cmd: SetPrescription, state: ArmState, now_s: float) -> None:
         p = cmd.prescription
         if not self.armed:
-            self._reject(cmd, "not armed", now_s)
+            self._reject(cmd, Refusal.NOT_ARMED, "not armed", now_s)
             return
         if not self.calibrated:
-            self._reject(cmd, "calibration is not confirmed for this power cycle", now_s)
+            self._reject(
+                cmd,
+                Refusal.NOT_CALIBRATED,
+                "calibration is not confirmed for this power cycle",
+                now_s,
+            )
             return
         problem = prescription_problem(p, self.limits)
         if problem is not None:
-            self._reject(cmd, problem, now_s)
+            self._reject(cmd, Refusal.INVALID_PRESCRIPTION, problem, now_s)
             return
         try:
             glide = glide_controller(
@@ -601,6 +650,7 @@ class Supervisor:
         except ExerciseError as exc:
             self._reject(
                 cmd,
+                Refusal.UNREACHABLE_REFERENCE,
                 f"the reference point is far from the hand and the straight way there leaves "
                 f"the workspace ({exc}): bring the arm nearer the reference pose first",
                 now_s,
@@ -625,22 +675,23 @@ class Supervisor:
 
     def _start_exercise(self, cmd: StartExercise, now_s: float) -> None:
         p = self._modes.prescription
-        reason = None
+        no_stiffness = (Refusal.NO_STIFFNESS, "no stiffness prescription is running")
+        refusal: tuple[Refusal, str] | None = None
         if not self.armed:
-            reason = "not armed"
+            refusal = (Refusal.NOT_ARMED, "not armed")
         elif not self.calibrated:
-            reason = "calibration is not confirmed for this power cycle"
+            refusal = (Refusal.NOT_CALIBRATED, "calibration is not confirmed for this power cycle")
         elif self._exercise_running():
-            reason = "an exercise is already running: stop it first"
+            refusal = (Refusal.EXERCISE_RUNNING, "an exercise is already running: stop it first")
         elif p is None or self._modes.mode not in (
             ControlMode.STIFFNESS_KP,
             ControlMode.STIFFNESS_HYBRID,
         ):
-            reason = "no stiffness prescription is running"
+            refusal = no_stiffness
         elif cmd.virtual_patient is not None and not self._simulated:
-            reason = "a virtual patient exists only in simulation"
-        if reason is not None or p is None:
-            self._reject(cmd, reason or "no stiffness prescription is running", now_s)
+            refusal = (Refusal.SIMULATION_ONLY, "a virtual patient exists only in simulation")
+        if refusal is not None or p is None:
+            self._reject(cmd, *(refusal or no_stiffness), now_s)
             return
         spec = cmd.spec
         try:
@@ -649,7 +700,7 @@ class Supervisor:
                 exercise, spec.prescription(), limits=reference_limits(self.limits)
             )
         except (ExerciseError, ValueError) as exc:
-            self._reject(cmd, str(exc), now_s)
+            self._reject(cmd, Refusal.INVALID_EXERCISE, str(exc), now_s)
             return
         if self._modes.exercise is not None:  # a finished one, or the glide back
             self._end_exercise("replaced by a new exercise", now_s)
@@ -668,6 +719,7 @@ class Supervisor:
             f"exercise started: {spec.kind}, {spec.mode}, {len(exercise.legs)} trials, "
             f"{exercise.t_total_s:.1f} s{who}",
             now_s,
+            exercise=ExercisePhase.STARTED,
         )
 
     def _exercise_running(self, *, finished_counts: bool = False) -> bool:
@@ -712,8 +764,8 @@ class Supervisor:
         exercise = self._modes.exercise
         if exercise is None or exercise.returning:
             return
-        for message in exercise.pending_events:
-            self._emit(EventKind.EXERCISE, message, now_s)
+        for phase, message in exercise.pending_events:
+            self._emit(EventKind.EXERCISE, message, now_s, exercise=phase)
         exercise.pending_events.clear()
         runner = exercise.runner
         self._emit(
@@ -721,22 +773,30 @@ class Supervisor:
             f"exercise stopped: {reason}; {exercise.trials_ended} trial(s) ended, "
             f"{exercise.trials_succeeded} succeeded, mean k_scale {runner.mean_k_scale:.2f}",
             now_s,
+            exercise=ExercisePhase.STOPPED,
         )
 
     def _set_limits(self, cmd: SetLimits, now_s: float) -> None:
         if self._exercise_running(finished_counts=True):
-            self._reject(cmd, "an exercise is running: stop it first", now_s)
+            self._reject(
+                cmd, Refusal.EXERCISE_RUNNING, "an exercise is running: stop it first", now_s
+            )
             return
         try:
             new = self.clinic_limits.tightened(cmd.limits)
         except (LimitsError, ValueError) as exc:
-            self._reject(cmd, str(exc), now_s)
+            self._reject(cmd, Refusal.INVALID_LIMITS, str(exc), now_s)
             return
         active = self._modes.prescription
         if self.armed and active is not None:
             problem = prescription_problem(active, new)
             if problem is not None:
-                self._reject(cmd, f"the active prescription would violate them: {problem}", now_s)
+                self._reject(
+                    cmd,
+                    Refusal.LIMITS_VIOLATE_PRESCRIPTION,
+                    f"the active prescription would violate them: {problem}",
+                    now_s,
+                )
                 return
         self.limits = new
         self._emit(EventKind.LIMITS, f"patient limits applied: {new}", now_s)
@@ -744,10 +804,19 @@ class Supervisor:
     # ------------------------------------------------------------------ events
 
     def _emit(
-        self, kind: EventKind, message: str, now_s: float, *, fault: FaultCode | None = None
+        self,
+        kind: EventKind,
+        message: str,
+        now_s: float,
+        *,
+        fault: FaultCode | None = None,
+        command_id: CommandId | None = None,
+        refusal: Refusal | None = None,
+        exercise: ExercisePhase | None = None,
     ) -> None:
         self._seq += 1
-        self._emit_fn(Event(self._seq, now_s, kind, message, fault))
+        answers = self._answering if command_id is None else command_id
+        self._emit_fn(Event(self._seq, now_s, kind, message, fault, answers, refusal, exercise))
 
     def emit(self, kind: EventKind, message: str, now_s: float) -> None:
         """Emit an event on behalf of the loop (same sequence numbers)."""

@@ -258,3 +258,94 @@ def test_mode_switch_ramps_from_zero_and_gain_change_from_old_law() -> None:
     for _ in range(60):
         d = r.step(r.cmd(m.Heartbeat))
     assert d.command.kp_nm_per_rad[0] == pytest.approx(2 * kp_old[0], rel=1e-6)
+
+
+def test_every_answer_carries_its_commands_id_and_a_refusal_its_reason() -> None:
+    """Acknowledgements and refusals name the command they answer (its id) and, refused, why
+    (an enum): the service matches these, never the message."""
+    r = Rig()
+    hb = r.cmd(m.Heartbeat)
+    r.step(hb)
+    (acquired,) = [e for e in r.events if e.kind is m.EventKind.LEASE_ACQUIRED]
+    assert acquired.command_id == hb.command_id and acquired.refusal is None
+    stranger = m.Arm(session_token="other", issued_monotonic_s=r.t)
+    arm = r.cmd(m.Arm)
+    r.step(stranger, arm)
+    rejected = [e for e in r.events if e.kind is m.EventKind.COMMAND_REJECTED]
+    assert [(e.command_id, e.refusal) for e in rejected] == [
+        (stranger.command_id, m.Refusal.NO_LEASE)
+    ]
+    assert rejected[0].message == "Arm: the session does not hold the control lease"
+    (armed,) = [e for e in r.events if e.kind is m.EventKind.ARMED]
+    assert armed.command_id == arm.command_id
+    again = r.cmd(m.Arm)
+    r.step(again)
+    last = r.events[-1]
+    assert (last.kind, last.command_id, last.refusal) == (
+        m.EventKind.COMMAND_REJECTED,
+        again.command_id,
+        m.Refusal.ALREADY_ARMED,
+    )
+    hold = r.cmd(m.Hold)
+    r.step(hold)
+    assert (r.events[-1].kind, r.events[-1].command_id) == (m.EventKind.MODE, hold.command_id)
+    # an event no command caused carries none
+    r.step(timing=CycleTiming(overran=False, gap_s=10.0))
+    fault = [e for e in r.events if e.kind is m.EventKind.FAULT][-1]
+    assert fault.fault is FaultCode.LOOP_OVERRUN and fault.command_id is None
+
+
+def test_command_ids_are_unique() -> None:
+    ids = {m.Heartbeat().command_id for _ in range(1000)}
+    assert len(ids) == 1000
+
+
+def test_an_estop_answers_with_the_named_commands_id() -> None:
+    r = Rig()
+    r.armed()
+    flag = m.EStop(source=m.ESTOP_FLAG_SOURCE)
+    r.step(flag)
+    first = [e for e in r.events if e.kind is m.EventKind.FAULT]
+    assert [(e.fault, e.command_id) for e in first] == [(FaultCode.ESTOP, flag.command_id)]
+    named = m.EStop(source="service: res_estop")
+    r.step(named)
+    last = [e for e in r.events if e.kind is m.EventKind.FAULT][-1]
+    assert (last.fault, last.command_id) == (FaultCode.ESTOP, named.command_id)
+
+
+def test_exercise_events_say_what_happened_and_which_command_they_answer() -> None:
+    from tests.backend.control.test_exercise import reach
+
+    r = Rig()
+    r.armed()
+    r.step(r.cmd(m.SetPrescription, prescription=hybrid_prescription()))
+    for _ in range(2000):  # the glide to the reference point (the hand stays where it is)
+        r.step(r.cmd(m.Heartbeat))
+    assert r.modes.mode is ControlMode.STIFFNESS_HYBRID
+    start = r.cmd(m.StartExercise, spec=reach(n_targets=1, repetitions=1))
+    r.step(start)
+    for _ in range(5000):
+        r.step(r.cmd(m.Heartbeat))
+    stop = r.cmd(m.StopExercise)
+    r.step(stop)
+    ex = [e for e in r.events if e.kind is m.EventKind.EXERCISE]
+    assert [e.exercise for e in ex] == [
+        m.ExercisePhase.STARTED,
+        m.ExercisePhase.TARGET,
+        m.ExercisePhase.TRIAL_ENDED,
+        m.ExercisePhase.ASSISTANCE_ADAPTED,
+        m.ExercisePhase.TARGET,
+        m.ExercisePhase.TRIAL_ENDED,
+        m.ExercisePhase.ASSISTANCE_ADAPTED,
+        m.ExercisePhase.FINISHED,
+        m.ExercisePhase.STOPPED,
+    ]
+    assert ex[0].command_id == start.command_id and ex[-1].command_id == stop.command_id
+    assert all(e.command_id is None for e in ex[1:-1])  # the runner's own, no command's
+    assert [e.exercise.ends for e in ex if e.exercise] == [False] * 7 + [True, True]
+    again = r.cmd(m.StopExercise)  # the glide back is no exercise of the patient's
+    r.step(again)
+    answers = [e for e in r.events if e.command_id == again.command_id]
+    assert [(e.kind, e.refusal) for e in answers] == [
+        (m.EventKind.COMMAND_REJECTED, m.Refusal.NO_EXERCISE)
+    ]
