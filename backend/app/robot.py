@@ -7,6 +7,11 @@ action is an IPC command to the control process, which owns the bus and all safe
 Implementations: :class:`ControlRobot` (the control process through its ``ControlClient``,
 simulated arm or real CAN) and :class:`DisabledRobot` (no arm: every action raises
 :class:`RobotUnavailableError`).
+
+Every command returns its :data:`CommandId`; the events that answer it (its acknowledgement
+or its refusal) carry that id, and everything typed crosses the port as the control process's
+own enums (:class:`ControlMode`, :class:`EventKind`, :class:`FaultCode`, :class:`Refusal`,
+:class:`ExercisePhase`): the service matches ids and enums, never a message's text.
 """
 
 from __future__ import annotations
@@ -18,20 +23,29 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, NoReturn, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from backend.app.settings import RobotMode, Settings
+from backend.control.controllers import ControlMode
+from backend.control.messages import CommandId, EventKind, ExercisePhase, FaultCode, Refusal
 from backend.exercises import ExerciseSpec, VirtualPatientParams
 
 if TYPE_CHECKING:
-    from backend.control.messages import ExerciseStatus
+    from backend.control.messages import Command, ExerciseStatus
 
 __all__ = [
+    "STIFFNESS_MODES",
+    "CommandId",
+    "ControlMode",
     "ControlRobot",
     "DisabledRobot",
+    "EventKind",
+    "ExercisePhase",
+    "FaultCode",
+    "Refusal",
     "RobotAlarm",
     "RobotEvent",
     "RobotPort",
@@ -44,6 +58,9 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 Pair = tuple[float, float]
+
+STIFFNESS_MODES = frozenset({ControlMode.STIFFNESS_KP, ControlMode.STIFFNESS_HYBRID})
+"""The modes that render a stiffness prescription."""
 
 
 class RobotUnavailableError(RuntimeError):
@@ -75,7 +92,7 @@ class RobotLimits:
 class RobotAlarm:
     """A latched fault (shown until acknowledged)."""
 
-    code: str
+    code: FaultCode
     message: str
 
 
@@ -93,7 +110,7 @@ class RobotState:
     kp_nm_per_rad: Pair
     kd_nms_per_rad: Pair
     commanded_k_n_per_m: tuple[Pair, Pair] | None
-    mode: str
+    mode: ControlMode
     ramp_progress: float
     armed: bool
     calibrated: bool
@@ -109,17 +126,31 @@ class RobotState:
 
 @dataclass(frozen=True, slots=True)
 class RobotEvent:
-    """One event of the control process's event log."""
+    """One event of the control process's event log (``message`` is for people).
+
+    Attributes:
+        command_id: the command this event answers (see :class:`RobotPort`), or None.
+        refusal: why the command was refused (``COMMAND_REJECTED``).
+        exercise: what happened to the exercise (``EXERCISE``).
+    """
 
     seq: int
     t_monotonic_s: float
-    kind: str
+    kind: EventKind
     message: str
-    fault: str | None = None
+    fault: FaultCode | None = None
+    command_id: CommandId | None = None
+    refusal: Refusal | None = None
+    exercise: ExercisePhase | None = None
+
+    def answers(self, command_id: CommandId) -> bool:
+        """Whether this event answers the command ``command_id``."""
+        return self.command_id is not None and self.command_id == command_id
 
 
 class RobotPort(Protocol):
-    """What the service may ask of the robot. Every command carries the session's lease token.
+    """What the service may ask of the robot. Every command carries the session's lease token
+    and returns its id (the events answering it carry the id: :meth:`RobotEvent.answers`).
 
     Commands raise :class:`RobotUnavailableError` when there is no running control process.
     """
@@ -134,34 +165,34 @@ class RobotPort(Protocol):
 
     def stop(self) -> None: ...
 
-    def heartbeat(self, token: str) -> None: ...
+    def heartbeat(self, token: str) -> CommandId: ...
 
-    def confirm_calibration(self, token: str) -> None: ...
+    def confirm_calibration(self, token: str) -> CommandId: ...
 
-    def set_limits(self, token: str, limits: RobotLimits) -> None: ...
+    def set_limits(self, token: str, limits: RobotLimits) -> CommandId: ...
 
-    def arm(self, token: str) -> None: ...
+    def arm(self, token: str) -> CommandId: ...
 
-    def hold(self, token: str) -> None: ...
+    def hold(self, token: str) -> CommandId: ...
 
-    def disarm(self, token: str) -> None: ...
+    def disarm(self, token: str) -> CommandId: ...
 
-    def set_prescription(self, token: str, prescription: RobotPrescription) -> None: ...
+    def set_prescription(self, token: str, prescription: RobotPrescription) -> CommandId: ...
 
-    def estop(self, token: str, source: str) -> None: ...
+    def estop(self, token: str, source: str) -> CommandId: ...
 
-    def recover(self, token: str) -> None: ...
+    def recover(self, token: str) -> CommandId: ...
 
-    def set_external_force(self, token: str, f_on_arm_n: Pair) -> None: ...
+    def set_external_force(self, token: str, f_on_arm_n: Pair) -> CommandId: ...
 
     def start_exercise(
         self, token: str, spec: ExerciseSpec, virtual_patient: VirtualPatientParams | None
-    ) -> None:
+    ) -> CommandId:
         """Run ``spec`` on the active stiffness prescription (``virtual_patient``: simulated
         arm only). The control process answers with an EXERCISE event or a rejection."""
         ...
 
-    def stop_exercise(self, token: str) -> None:
+    def stop_exercise(self, token: str) -> CommandId:
         """End the running exercise (the arm holds where it is)."""
         ...
 
@@ -186,7 +217,7 @@ class DisabledRobot:
     def stop(self) -> None:
         return None
 
-    def _no(self, *_args: object) -> None:
+    def _no(self, *_args: object) -> NoReturn:
         raise RobotUnavailableError("the robot is disabled in this installation")
 
     heartbeat = confirm_calibration = arm = hold = disarm = recover = stop_exercise = _no
@@ -236,7 +267,7 @@ class ControlRobot:
             self._client.stop()
             _log.info("control process stopped")
 
-    def _send(self, command: Any) -> None:
+    def _send(self, command: Command) -> CommandId:
         from backend.control import ControlProcessError
 
         if not self.available:
@@ -245,22 +276,23 @@ class ControlRobot:
             self._client.send(command)
         except ControlProcessError as exc:
             raise RobotUnavailableError(str(exc)) from exc
+        return command.command_id
 
-    def heartbeat(self, token: str) -> None:
+    def heartbeat(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.Heartbeat(session_token=token))
+        return self._send(m.Heartbeat(session_token=token))
 
-    def confirm_calibration(self, token: str) -> None:
+    def confirm_calibration(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.ConfirmCalibration(session_token=token))
+        return self._send(m.ConfirmCalibration(session_token=token))
 
-    def set_limits(self, token: str, limits: RobotLimits) -> None:
+    def set_limits(self, token: str, limits: RobotLimits) -> CommandId:
         from backend.control import PatientLimits
         from backend.control import messages as m
 
-        self._send(
+        return self._send(
             m.SetLimits(
                 session_token=token,
                 limits=PatientLimits(
@@ -271,28 +303,28 @@ class ControlRobot:
             )
         )
 
-    def arm(self, token: str) -> None:
+    def arm(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.Arm(session_token=token))
+        return self._send(m.Arm(session_token=token))
 
-    def hold(self, token: str) -> None:
+    def hold(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.Hold(session_token=token))
+        return self._send(m.Hold(session_token=token))
 
-    def disarm(self, token: str) -> None:
+    def disarm(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.Disarm(session_token=token))
+        return self._send(m.Disarm(session_token=token))
 
-    def set_prescription(self, token: str, prescription: RobotPrescription) -> None:
+    def set_prescription(self, token: str, prescription: RobotPrescription) -> CommandId:
         from backend.control import Prescription
         from backend.control import messages as m
         from backend.stiffness import Method
 
         p = prescription
-        self._send(
+        return self._send(
             m.SetPrescription(
                 session_token=token,
                 prescription=Prescription(
@@ -306,38 +338,40 @@ class ControlRobot:
             )
         )
 
-    def estop(self, token: str, source: str) -> None:
+    def estop(self, token: str, source: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.EStop(session_token=token, source=source))
+        return self._send(m.EStop(session_token=token, source=source))
 
-    def recover(self, token: str) -> None:
+    def recover(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.Recover(session_token=token))
+        return self._send(m.Recover(session_token=token))
 
-    def set_external_force(self, token: str, f_on_arm_n: Pair) -> None:
+    def set_external_force(self, token: str, f_on_arm_n: Pair) -> CommandId:
         from backend.control import messages as m
 
         if not self.simulated:
             raise RobotUnavailableError(
                 "an external force can only be simulated on the simulated arm"
             )
-        self._send(m.SetExternalForce(session_token=token, f_on_arm_n=f_on_arm_n))
+        return self._send(m.SetExternalForce(session_token=token, f_on_arm_n=f_on_arm_n))
 
     def start_exercise(
         self, token: str, spec: ExerciseSpec, virtual_patient: VirtualPatientParams | None
-    ) -> None:
+    ) -> CommandId:
         from backend.control import messages as m
 
         if virtual_patient is not None and not self.simulated:
             raise RobotUnavailableError("a virtual patient can only run on the simulated arm")
-        self._send(m.StartExercise(session_token=token, spec=spec, virtual_patient=virtual_patient))
+        return self._send(
+            m.StartExercise(session_token=token, spec=spec, virtual_patient=virtual_patient)
+        )
 
-    def stop_exercise(self, token: str) -> None:
+    def stop_exercise(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        self._send(m.StopExercise(session_token=token))
+        return self._send(m.StopExercise(session_token=token))
 
     def latest(self) -> RobotState | None:
         if not self._started:
@@ -359,12 +393,12 @@ class ControlRobot:
             commanded_k_n_per_m=None
             if p is None
             else (_pair(p.k_n_per_m[0]), _pair(p.k_n_per_m[1])),
-            mode=str(s.mode),
+            mode=ControlMode(s.mode),
             ramp_progress=float(s.ramp_progress),
             armed=bool(s.armed),
             calibrated=bool(s.calibrated),
             lease_held=bool(s.lease_held),
-            alarms=tuple(RobotAlarm(str(f.code), f.message) for f in s.latched_faults),
+            alarms=tuple(RobotAlarm(f.code, f.message) for f in s.latched_faults),
             simulated=bool(s.simulated),
             loop_rate_hz=float(s.stats.rate_hz),
             loop_overruns=int(s.stats.overruns),
@@ -379,9 +413,12 @@ class ControlRobot:
             RobotEvent(
                 seq=e.seq,
                 t_monotonic_s=e.t_monotonic_s,
-                kind=str(e.kind),
+                kind=e.kind,
                 message=e.message,
-                fault=None if e.fault is None else str(e.fault),
+                fault=e.fault,
+                command_id=e.command_id,
+                refusal=e.refusal,
+                exercise=e.exercise,
             )
             for e in self._client.drain_events()
         ]
