@@ -114,7 +114,7 @@ def _move_the_arm(app: Any, stop: threading.Event) -> None:
     every frame carries new positions (an arm at rest sends no scene updates)."""
     ctx = app.state.ctx
     hand = ctx.viewer.hand
-    control = ctx.sessions._control  # the benchmark's own session: its lease holder
+    control = ctx.sessions.machine.current  # the benchmark's own session: its lease holder
     geometry = ctx.settings.geometry()
     p0 = forward_kinematics(geometry, np.array(_PRESCRIPTION["q_rad"]))
     t0 = time.monotonic()

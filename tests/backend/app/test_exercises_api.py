@@ -380,27 +380,42 @@ def test_a_refusal_of_the_control_process_is_a_409_with_its_reason(sim: TestClie
     _act(c, h, sid, "end")
 
 
-def test_a_run_is_closed_with_the_newest_status_never_an_older_snapshot() -> None:
-    """The pump and a request both read snapshots: the counts kept are the newest snapshot's
-    (the stop once answered with the pump's last look, a trial short)."""
-    from types import SimpleNamespace
-    from typing import cast
+def test_a_refusal_is_matched_by_its_command_id_and_its_reason_reaches_the_409(
+    sim: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The control process's refusal answers the StartExercise the service sent (its id), with
+    an enum reason; the caller gets that reason on the error and the person the message."""
+    from backend.app.robot import CommandId, Refusal
+    from backend.app.sessions import CommandRefusedError
 
-    from backend.app.robot import RobotState
-    from backend.app.sessions import SessionManager, _Control
+    c = sim
+    ctx = c.app.state.ctx  # type: ignore[attr-defined]
+    h = add_user(c, "ther_corr", "therapist")
+    _pid, sid = _session(c, h)
+    _running(c, h, sid)
+    sent: list[CommandId] = []
+    raised: list[Exception] = []
+    send, start = ctx.robot.start_exercise, ctx.sessions.start_exercise
 
-    c = cast(_Control, SimpleNamespace(exercise_status=None, exercise_status_t_s=10.0))
+    def sending(*args: Any) -> CommandId:
+        sent.append(send(*args))
+        return sent[-1]
 
-    def snap(t_s: float, trials: int | None) -> RobotState:
-        ex = None if trials is None else SimpleNamespace(trials_ended=trials)
-        return cast(RobotState, SimpleNamespace(t_monotonic_s=t_s, exercise=ex))
+    def starting(*args: Any, **kw: Any) -> Any:
+        try:
+            return start(*args, **kw)
+        except Exception as exc:
+            raised.append(exc)
+            raise
 
-    note = SessionManager._note_exercise_status
-    note(c, snap(9.0, 7))  # from before the exercise started
-    assert c.exercise_status is None
-    note(c, snap(11.0, 3))
-    note(c, snap(12.0, 4))
-    note(c, snap(11.5, 3))  # the pump's older look, arriving late
-    note(c, snap(13.0, None))  # the exercise is gone: its last status stays
-    assert c.exercise_status is not None and c.exercise_status.trials_ended == 4
-    assert c.exercise_status_t_s == 12.0
+    monkeypatch.setattr(ctx.robot, "start_exercise", sending)
+    monkeypatch.setattr(ctx.sessions, "start_exercise", starting)
+    r = c.post(f"/api/sessions/{sid}/exercise", json=NEAR_SINGULAR, headers=h)
+    assert r.status_code == 409, r.text
+    (exc,) = raised
+    assert isinstance(exc, CommandRefusedError)
+    assert exc.refusal is Refusal.INVALID_EXERCISE and exc.command_id == sent[0]
+    assert r.json()["detail"] == str(exc)  # the human message, as the control process said it
+    assert "outside the workspace" in str(exc)
+    monkeypatch.undo()
+    _act(c, h, sid, "end")

@@ -1,0 +1,136 @@
+"""The session state machine and the control lease, as values (layer: backend app).
+
+Pure: the transition table, the one check of a transition, the record of the session that
+holds the robot (:class:`Holding`) and its lease. No I/O, no threads: :mod:`.machine` runs the
+transitions against the database and the control process.
+
+A new transition is one row of :data:`ACTIONS` (and, when it sends the control process
+something, one branch of :meth:`.machine.SessionMachine._act`).
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass, field
+
+from backend.app.db.models import SessionState
+from backend.app.sessions.errors import SessionConflictError
+from backend.app.sessions.recorder import Recording
+from backend.app.sessions.runs import OpenRun
+
+__all__ = [
+    "ACTIONS",
+    "ACTIVE",
+    "ARMED_STATES",
+    "ENDS_EXERCISE",
+    "ControlView",
+    "Holding",
+    "SessionConflictError",
+    "check_transition",
+]
+
+S = SessionState
+ACTIVE = frozenset({S.CALIBRATED, S.ARMED, S.RUNNING, S.PAUSED})
+"""The states of a session that holds the robot."""
+ARMED_STATES = frozenset({S.ARMED, S.RUNNING, S.PAUSED})
+"""The states in which the arm must be armed (else the session aborts)."""
+ACTIONS: dict[str, tuple[frozenset[SessionState], SessionState]] = {
+    "calibrate": (frozenset({S.CREATED}), S.CALIBRATED),
+    "recover": (frozenset({S.CALIBRATED}), S.CALIBRATED),
+    "arm": (frozenset({S.CALIBRATED}), S.ARMED),
+    "start": (frozenset({S.ARMED}), S.RUNNING),
+    "pause": (frozenset({S.RUNNING}), S.PAUSED),
+    "resume": (frozenset({S.PAUSED}), S.RUNNING),
+    "end": (frozenset({S.CREATED}) | ACTIVE, S.ENDED),
+}
+"""Every transition: the states it is allowed from, and the state it leads to."""
+ENDS_EXERCISE = {"pause": "paused", "end": "ended"}
+"""Transitions that end the running exercise, and how its end reason says it."""
+
+
+def check_transition(action: str, state: SessionState) -> SessionState:
+    """The state ``action`` leads to from ``state``.
+
+    Raises:
+        SessionConflictError: not allowed from ``state`` (the message lists where it is).
+        KeyError: no such action.
+    """
+    allowed, target = ACTIONS[action]
+    if state not in allowed:
+        raise SessionConflictError(
+            f"cannot {action} a session that is {state} (allowed from: "
+            + ", ".join(sorted(str(a) for a in allowed))
+            + ")"
+        )
+    return target
+
+
+@dataclass
+class Holding:
+    """The session that holds the robot: its lease, its recording and its open exercise run.
+
+    Attributes:
+        token: the lease token every command to the control process carries.
+        holder: the client (a principal's credential id) that calibrated; only it controls.
+        holder_user: that client's user.
+        lease_expires_s: when the lease runs out without a heartbeat, ``time.monotonic``.
+        state: the session's state (as last committed).
+        therapist_id: the patient's therapist (who may see the session besides admins and
+            researchers).
+        last_heartbeat_s: when the service last sent the control process a heartbeat.
+        prescription_id: the session's current prescription version.
+    """
+
+    session_id: uuid.UUID
+    patient_id: uuid.UUID
+    token: str
+    holder: str
+    holder_user: uuid.UUID
+    lease_expires_s: float
+    state: SessionState
+    recording: Recording
+    therapist_id: uuid.UUID | None = None
+    last_heartbeat_s: float = 0.0
+    prescription_id: uuid.UUID | None = None
+    run: OpenRun = field(default_factory=OpenRun)
+
+    def holds(self, holder: str, now_s: float) -> bool:
+        """Whether ``holder`` holds the lease at ``now_s`` (monotonic s)."""
+        return self.holder == holder and now_s <= self.lease_expires_s
+
+    def renew(self, timeout_s: float, now_s: float) -> None:
+        """The lease now runs ``timeout_s`` from ``now_s``."""
+        self.lease_expires_s = now_s + timeout_s
+
+    def lease_lost(self, now_s: float) -> bool:
+        """Whether the lease ran out (no heartbeat from the holder in time)."""
+        return now_s > self.lease_expires_s
+
+    def heartbeat_due(self, period_s: float, now_s: float) -> bool:
+        """Whether the control process should get a heartbeat now (every ``period_s``)."""
+        return now_s - self.last_heartbeat_s >= period_s * 0.9
+
+    def view(self) -> ControlView:
+        return ControlView(
+            self.session_id,
+            self.state,
+            self.holder_user,
+            max(0.0, self.lease_expires_s - time.monotonic()),
+            self.prescription_id,
+            self.therapist_id,
+        )
+
+
+@dataclass(frozen=True)
+class ControlView:
+    """A read-only view of the session that holds the robot."""
+
+    session_id: uuid.UUID
+    state: SessionState
+    holder_user: uuid.UUID
+    lease_remaining_s: float
+    prescription_id: uuid.UUID | None = None
+    """The session's current prescription version (changes with ``change_prescription``)."""
+    therapist_id: uuid.UUID | None = None
+    """The patient's therapist."""

@@ -1,0 +1,75 @@
+"""The session state machine and the lease as values (no database, no control process)."""
+
+from __future__ import annotations
+
+import uuid
+
+import pytest
+
+from backend.app.db.models import SessionState as S
+from backend.app.recording import Chunker
+from backend.app.sessions import SessionConflictError
+from backend.app.sessions.recorder import Recording
+from backend.app.sessions.state import ACTIONS, ACTIVE, Holding, check_transition
+
+
+def holding(**kw: object) -> Holding:
+    args: dict[str, object] = {
+        "session_id": uuid.uuid4(),
+        "patient_id": uuid.uuid4(),
+        "token": "tok",
+        "holder": "cred-1",
+        "holder_user": uuid.uuid4(),
+        "lease_expires_s": 100.0,
+        "state": S.CALIBRATED,
+        "recording": Recording(Chunker(1.0)),
+        **kw,
+    }
+    return Holding(**args)  # type: ignore[arg-type]
+
+
+def test_every_transition_leads_where_the_table_says_and_only_from_its_states() -> None:
+    for action, (allowed, target) in ACTIONS.items():
+        for state in S:
+            if state in allowed:
+                assert check_transition(action, state) is target
+            else:
+                with pytest.raises(SessionConflictError, match=f"cannot {action} a session"):
+                    check_transition(action, state)
+
+
+def test_a_refused_transition_says_where_it_is_allowed_from() -> None:
+    with pytest.raises(SessionConflictError) as e:
+        check_transition("start", S.CALIBRATED)
+    assert str(e.value) == "cannot start a session that is calibrated (allowed from: armed)"
+    with pytest.raises(KeyError):
+        check_transition("jump", S.CREATED)
+
+
+def test_the_session_cycle_through_the_table() -> None:
+    state = S.CREATED
+    for action in ("calibrate", "recover", "arm", "start", "pause", "resume", "pause", "end"):
+        state = check_transition(action, state)
+    assert state is S.ENDED
+    assert all(s in ACTIONS["end"][0] for s in ACTIVE | {S.CREATED})
+
+
+def test_the_lease_is_held_by_its_holder_until_it_runs_out() -> None:
+    c = holding(lease_expires_s=10.0)
+    assert c.holds("cred-1", 10.0) and not c.holds("cred-2", 5.0)
+    assert not c.holds("cred-1", 10.001) and c.lease_lost(10.001) and not c.lease_lost(10.0)
+    c.renew(1.5, now_s=20.0)
+    assert c.lease_expires_s == 21.5 and c.holds("cred-1", 21.0)
+
+
+def test_a_heartbeat_is_due_once_per_period() -> None:
+    c = holding(last_heartbeat_s=0.0)
+    assert not c.heartbeat_due(0.1, now_s=0.08)
+    assert c.heartbeat_due(0.1, now_s=0.095)  # a little early rather than late
+
+
+def test_the_view_of_the_holding_session() -> None:
+    c = holding(lease_expires_s=-1.0)
+    v = c.view()
+    assert (v.session_id, v.state, v.holder_user) == (c.session_id, c.state, c.holder_user)
+    assert v.lease_remaining_s == 0.0  # never negative
