@@ -32,6 +32,7 @@ from backend.control.config import SafetyLimits
 from backend.control.controllers import ControlMode, Prescription
 from backend.control.estimator import ArmState
 from backend.control.messages import ExercisePhase
+from backend.exercises import EventKind as RunnerEvent
 from backend.exercises import (
     Exercise,
     ExerciseKind,
@@ -215,8 +216,8 @@ class ExerciseController:
             return
         for ev in rc.events:
             trial = "" if ev.trial_index is None else f" {ev.trial_index + 1}"
-            kind = ev.kind.value
-            if kind == "trial_ended":
+            kind = ev.kind
+            if kind is RunnerEvent.TRIAL_ENDED:
                 self.trials_ended += 1
                 self.trials_succeeded += int(bool(ev.success))
                 verdict = "success" if ev.success else "failure"
@@ -227,7 +228,7 @@ class ExerciseController:
                         f"{ev.assisted_share or 0.0:.2f} ({ev.reason})",
                     )
                 )
-            elif kind == "assistance_adapted":
+            elif kind is RunnerEvent.ASSISTANCE_ADAPTED:
                 self.pending_events.append(
                     (
                         ExercisePhase.ASSISTANCE_ADAPTED,
@@ -235,9 +236,9 @@ class ExerciseController:
                         f"→ {ev.k_scale_to:.2f} ({ev.reason})",
                     )
                 )
-            elif kind == "finished":
+            elif kind is RunnerEvent.FINISHED:
                 self.pending_events.append((ExercisePhase.FINISHED, "exercise finished"))
-            elif kind == "target_appeared" and ev.p_target_m is not None:
+            elif kind is RunnerEvent.TARGET_APPEARED and ev.p_target_m is not None:
                 x, y = ev.p_target_m
                 self.pending_events.append(
                     (ExercisePhase.TARGET, f"trial{trial}: target at ({x:.3f}, {y:.3f}) m")
