@@ -25,8 +25,9 @@ each:
 - :mod:`.prescription` — changing a session's prescription;
 - :mod:`.estop` — the software e-stop.
 
-A new transition is a row of :data:`ACTIONS` plus, when it commands the control process, a
-branch of :meth:`.machine.SessionMachine._act`.
+A new transition touches two places: a :class:`Transition` member with its row of
+:data:`ACTIONS` (:mod:`.state`), and, when it commands the control process, a branch of
+:meth:`.machine.SessionMachine._act`.
 """
 
 from backend.app.sessions.bridge import CommandRefusedError
@@ -34,7 +35,7 @@ from backend.app.sessions.errors import SessionConflictError
 from backend.app.sessions.manager import SessionManager
 from backend.app.sessions.prescription import robot_prescription
 from backend.app.sessions.recorder import recording_stats
-from backend.app.sessions.state import ACTIONS, ACTIVE, ARMED_STATES, ControlView
+from backend.app.sessions.state import ACTIONS, ACTIVE, ARMED_STATES, ControlView, Transition
 
 __all__ = [
     "ACTIONS",
@@ -44,6 +45,7 @@ __all__ = [
     "ControlView",
     "SessionConflictError",
     "SessionManager",
+    "Transition",
     "recording_stats",
     "robot_prescription",
 ]

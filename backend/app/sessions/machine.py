@@ -50,6 +50,7 @@ from backend.app.sessions.state import (
     ENDS_EXERCISE,
     ControlView,
     Holding,
+    Transition,
     check_transition,
 )
 from backend.app.settings import Settings
@@ -63,6 +64,7 @@ __all__ = ["SessionMachine"]
 _log = logging.getLogger(__name__)
 
 S = SessionState
+T = Transition
 
 
 class SessionMachine:
@@ -147,6 +149,7 @@ class SessionMachine:
         self, session_id: uuid.UUID, action: str, *, holder: str, user_id: uuid.UUID, actor: str
     ) -> SessionState:
         """See :meth:`backend.app.sessions.SessionManager.transition`."""
+        move = Transition(action)
         with self.lock:
             with self._db.reader() as s:
                 row = s.get(TherapySession, session_id)
@@ -155,20 +158,20 @@ class SessionMachine:
                 state = row.state
                 patient = s.get(Patient, row.patient_id)
                 rx = s.get(Prescription, row.prescription_id)
-            target = check_transition(action, state)
+            target = check_transition(move, state)
             c: Holding | None
             note = ""
-            if action == "calibrate":
+            if move is T.CALIBRATE:
                 if patient is None:
                     raise SessionConflictError("the session's patient no longer exists")
                 c = self._calibrate(session_id, patient, holder=holder, user_id=user_id)
                 c.prescription_id = None if rx is None else rx.id
-            elif action == "end" and state is S.CREATED:
+            elif move is T.END and state is S.CREATED:
                 c = None
             else:
                 c = self.holder_control(session_id, holder)
-                note = self._act_ending_exercise(c, action, rx, actor)
-            self._commit(session_id, state, target, actor, user_id, action, note)
+                note = self._act_ending_exercise(c, move, rx, actor)
+            self._commit(session_id, state, target, actor, user_id, move.value, note)
             if c is not None:
                 c.state = target
                 if target is S.ENDED:
@@ -181,7 +184,7 @@ class SessionMachine:
         return target
 
     def _act_ending_exercise(
-        self, c: Holding, action: str, rx: Prescription | None, actor: str
+        self, c: Holding, action: Transition, rx: Prescription | None, actor: str
     ) -> str:
         # taken first: the control process's own "exercise stopped" event must not close
         # the run with its reason before the session's is written
@@ -244,16 +247,16 @@ class SessionMachine:
             raise
         return c
 
-    def _act(self, c: Holding, action: str, rx: Prescription | None) -> str:
+    def _act(self, c: Holding, action: Transition, rx: Prescription | None) -> str:
         """Send the control process what ``action`` needs and wait for it; returns the note
         the session event keeps."""
         t = time.monotonic()
         r, wait = self._robot, self._bridge.await_state
-        if action == "recover":
+        if action is T.RECOVER:
             cid = r.recover(c.token)
             wait((cid,), t, lambda st: not st.alarms, "the faults were not acknowledged")
             return "faults acknowledged"
-        if action == "arm":
+        if action is T.ARM:
             st = r.latest()
             if st is not None and st.alarms:
                 raise SessionConflictError(
@@ -264,13 +267,13 @@ class SessionMachine:
             cid = r.arm(c.token)
             wait((cid,), t, lambda st: st.armed, "the control process refused to arm")
             return "armed"
-        if action in ("start", "resume"):
+        if action in (T.START, T.RESUME):
             if rx is None:
                 raise SessionConflictError("the session has no prescription")
             cid = r.set_prescription(c.token, robot_prescription(rx))
             wait((cid,), t, lambda st: st.mode in STIFFNESS_MODES, "the prescription was refused")
             return f"prescription v{rx.version} ({rx.request['method']})"
-        if action == "pause":
+        if action is T.PAUSE:
             cid = r.hold(c.token)
             wait(
                 (cid,),
@@ -279,7 +282,7 @@ class SessionMachine:
                 "the control process did not pause",
             )
             return "holding the current pose"
-        if action == "end":
+        if action is T.END:
             with Quiet():
                 r.disarm(c.token)
             return "disarmed"

@@ -4,12 +4,14 @@ Pure: the transition table, the one check of a transition, the record of the ses
 holds the robot (:class:`Holding`) and its lease. No I/O, no threads: :mod:`.machine` runs the
 transitions against the database and the control process.
 
-A new transition is one row of :data:`ACTIONS` (and, when it sends the control process
-something, one branch of :meth:`.machine.SessionMachine._act`).
+A new transition is one member of :class:`Transition` with its row of :data:`ACTIONS` (here)
+and, when it sends the control process something, one branch of
+:meth:`.machine.SessionMachine._act`.
 """
 
 from __future__ import annotations
 
+import enum
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -27,6 +29,7 @@ __all__ = [
     "ControlView",
     "Holding",
     "SessionConflictError",
+    "Transition",
     "check_transition",
 ]
 
@@ -35,28 +38,43 @@ ACTIVE = frozenset({S.CALIBRATED, S.ARMED, S.RUNNING, S.PAUSED})
 """The states of a session that holds the robot."""
 ARMED_STATES = frozenset({S.ARMED, S.RUNNING, S.PAUSED})
 """The states in which the arm must be armed (else the session aborts)."""
-ACTIONS: dict[str, tuple[frozenset[SessionState], SessionState]] = {
-    "calibrate": (frozenset({S.CREATED}), S.CALIBRATED),
-    "recover": (frozenset({S.CALIBRATED}), S.CALIBRATED),
-    "arm": (frozenset({S.CALIBRATED}), S.ARMED),
-    "start": (frozenset({S.ARMED}), S.RUNNING),
-    "pause": (frozenset({S.RUNNING}), S.PAUSED),
-    "resume": (frozenset({S.PAUSED}), S.RUNNING),
-    "end": (frozenset({S.CREATED}) | ACTIVE, S.ENDED),
+
+
+class Transition(enum.StrEnum):
+    """Every session transition (the routes' typed action)."""
+
+    CALIBRATE = "calibrate"
+    RECOVER = "recover"
+    ARM = "arm"
+    START = "start"
+    PAUSE = "pause"
+    RESUME = "resume"
+    END = "end"
+
+
+T = Transition
+ACTIONS: dict[Transition, tuple[frozenset[SessionState], SessionState]] = {
+    T.CALIBRATE: (frozenset({S.CREATED}), S.CALIBRATED),
+    T.RECOVER: (frozenset({S.CALIBRATED}), S.CALIBRATED),
+    T.ARM: (frozenset({S.CALIBRATED}), S.ARMED),
+    T.START: (frozenset({S.ARMED}), S.RUNNING),
+    T.PAUSE: (frozenset({S.RUNNING}), S.PAUSED),
+    T.RESUME: (frozenset({S.PAUSED}), S.RUNNING),
+    T.END: (frozenset({S.CREATED}) | ACTIVE, S.ENDED),
 }
 """Every transition: the states it is allowed from, and the state it leads to."""
-ENDS_EXERCISE = {"pause": "paused", "end": "ended"}
+ENDS_EXERCISE = {T.PAUSE: "paused", T.END: "ended"}
 """Transitions that end the running exercise, and how its end reason says it."""
 
 
-def check_transition(action: str, state: SessionState) -> SessionState:
+def check_transition(action: Transition | str, state: SessionState) -> SessionState:
     """The state ``action`` leads to from ``state``.
 
     Raises:
         SessionConflictError: not allowed from ``state`` (the message lists where it is).
-        KeyError: no such action.
+        ValueError: no such transition.
     """
-    allowed, target = ACTIONS[action]
+    allowed, target = ACTIONS[Transition(action)]
     if state not in allowed:
         raise SessionConflictError(
             f"cannot {action} a session that is {state} (allowed from: "

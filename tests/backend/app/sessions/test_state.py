@@ -10,7 +10,7 @@ from backend.app.db.models import SessionState as S
 from backend.app.recording import Chunker
 from backend.app.sessions import SessionConflictError
 from backend.app.sessions.recorder import Recording
-from backend.app.sessions.state import ACTIONS, ACTIVE, Holding, check_transition
+from backend.app.sessions.state import ACTIONS, ACTIVE, Holding, Transition, check_transition
 
 
 def holding(**kw: object) -> Holding:
@@ -42,8 +42,13 @@ def test_a_refused_transition_says_where_it_is_allowed_from() -> None:
     with pytest.raises(SessionConflictError) as e:
         check_transition("start", S.CALIBRATED)
     assert str(e.value) == "cannot start a session that is calibrated (allowed from: armed)"
-    with pytest.raises(KeyError):
+    with pytest.raises(ValueError):
         check_transition("jump", S.CREATED)
+
+
+def test_the_routes_typed_action_is_the_table() -> None:
+    assert set(ACTIONS) == set(Transition)
+    assert check_transition(Transition.ARM, S.CALIBRATED) is check_transition("arm", S.CALIBRATED)
 
 
 def test_the_session_cycle_through_the_table() -> None:
@@ -51,7 +56,7 @@ def test_the_session_cycle_through_the_table() -> None:
     for action in ("calibrate", "recover", "arm", "start", "pause", "resume", "pause", "end"):
         state = check_transition(action, state)
     assert state is S.ENDED
-    assert all(s in ACTIONS["end"][0] for s in ACTIVE | {S.CREATED})
+    assert all(s in ACTIONS[Transition.END][0] for s in ACTIVE | {S.CREATED})
 
 
 def test_the_lease_is_held_by_its_holder_until_it_runs_out() -> None:
