@@ -5,11 +5,8 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
-import pytest
 from numpy.typing import NDArray
 from sqlalchemy import select
 
@@ -20,15 +17,7 @@ from backend.app.robot import EventKind, RobotEvent
 from backend.app.sessions.recorder import Recorder, Recording, recording_stats
 from backend.app.sessions.writer import Writer
 from backend.control.blackbox import BLACKBOX_DTYPE
-from tests.backend.app.sessions.test_runs import seed_session
-
-
-@pytest.fixture
-def db(tmp_path: Path) -> Iterator[Database]:
-    database = Database(f"sqlite:///{tmp_path / 'recorder.sqlite3'}")
-    database.migrate()
-    yield database
-    database.dispose()
+from tests.backend.app.sessions.helpers import seed_session
 
 
 def rows(first_cycle: int, n: int, period_s: float = 0.01) -> NDArray[np.void]:

@@ -5,30 +5,20 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Iterator
-from pathlib import Path
 from types import SimpleNamespace
 from typing import cast
 
-import pytest
 from sqlalchemy import select
 
 from backend.app.db import Database
 from backend.app.db.models import (
-    AffectedSide,
     ExerciseRun,
-    Patient,
-    Prescription,
-    PrescriptionStatus,
-    Role,
     SessionEvent,
-    SessionState,
-    TherapySession,
-    User,
 )
 from backend.app.robot import EventKind, ExercisePhase, RobotEvent, RobotState
 from backend.app.sessions.runs import ExerciseRuns, OpenRun, note_status
 from backend.app.sessions.writer import Writer
+from tests.backend.app.sessions.helpers import seed_session
 
 
 def test_a_run_is_closed_with_the_newest_status_never_an_older_snapshot() -> None:
@@ -49,50 +39,6 @@ def test_a_run_is_closed_with_the_newest_status_never_an_older_snapshot() -> Non
     note(c, snap(13.0, None))  # the exercise is gone: its last status stays
     assert c.exercise_status is not None and c.exercise_status.trials_ended == 4
     assert c.exercise_status_t_s == 12.0
-
-
-@pytest.fixture
-def db(tmp_path: Path) -> Iterator[Database]:
-    database = Database(f"sqlite:///{tmp_path / 'runs.sqlite3'}")
-    database.migrate()
-    yield database
-    database.dispose()
-
-
-def seed_session(db: Database, state: SessionState = SessionState.RUNNING) -> TherapySession:
-    """A therapist, a patient, a prescription and a session in ``state``."""
-    with db.writer() as s:
-        user = User(username=f"t-{uuid.uuid4().hex[:8]}", password_hash="x", role=Role.THERAPIST)
-        s.add(user)
-        s.flush()
-        patient = Patient(
-            code=uuid.uuid4().hex[:8], therapist_id=user.id, affected_side=AffectedSide.LEFT
-        )
-        s.add(patient)
-        s.flush()
-        rx = Prescription(
-            patient_id=patient.id,
-            version=1,
-            status=PrescriptionStatus.ACTIVE,
-            request={},
-            result={},
-            feasible=True,
-            created_by=user.id,
-        )
-        s.add(rx)
-        s.flush()
-        session = TherapySession(
-            patient_id=patient.id,
-            prescription_id=rx.id,
-            therapist_id=user.id,
-            state=state,
-            versions={},
-            limits={},
-        )
-        s.add(session)
-        s.flush()
-        s.expunge(session)
-        return session
 
 
 def _open_run(db: Database) -> ExerciseRun:

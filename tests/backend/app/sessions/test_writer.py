@@ -3,25 +3,15 @@
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from collections.abc import Callable
 
-import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.app.db import Database
 from backend.app.db.models import SessionEvent
 from backend.app.sessions.writer import BATCH, Writer
-from tests.backend.app.sessions.test_runs import seed_session
-
-
-@pytest.fixture
-def db(tmp_path: Path) -> Iterator[Database]:
-    database = Database(f"sqlite:///{tmp_path / 'writer.sqlite3'}")
-    database.migrate()
-    yield database
-    database.dispose()
+from tests.backend.app.sessions.helpers import seed_session
 
 
 def _event(sid: uuid.UUID, message: str) -> SessionEvent:
