@@ -28,8 +28,9 @@ import time
 import uuid
 from collections.abc import Callable
 
-from backend.control.arm import CanArm, JointCommand, SimulatedArm
+from backend.control.arm import CanArm, JointCommand
 from backend.control.config import SimArmConfig
+from backend.control.sim_arm import SimulatedArm
 from hardware.ak70_10 import SpecialFrame, encode_command, motor_model
 from hardware.arm import DEFAULT_GEOMETRY
 from hardware.can_driver import RawFrame

@@ -18,7 +18,7 @@ from backend.control.arm import (
     ArmReading,
     CanArm,
     JointCommand,
-    SimulatedArm,
+    Simulation,
     make_arm,
 )
 from backend.control.blackbox import BLACKBOX_DTYPE
@@ -49,6 +49,7 @@ from backend.control.messages import (
     LoopStats,
     StateSnapshot,
 )
+from backend.control.sim_arm import SimulatedArm
 from backend.control.supervisor import Action, Supervisor
 
 __all__ = [
@@ -87,6 +88,7 @@ __all__ = [
     "SafetyLimits",
     "SimArmConfig",
     "SimulatedArm",
+    "Simulation",
     "StateSnapshot",
     "Supervisor",
     "SupervisorConfig",

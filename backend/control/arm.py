@@ -1,16 +1,20 @@
-"""The arm interface the control loop talks to, and its two implementations (layer: backend
-control process, on top of the hardware driver).
+"""The arm interface the control loop talks to, and the real arm (layer: backend control
+process, on top of the hardware driver).
 
 - :class:`Arm` — the protocol: :meth:`~Arm.enable`, :meth:`~Arm.cycle` (one command to both
-  joints, both replies back), :meth:`~Arm.safe_state`, :meth:`~Arm.disable`, :meth:`~Arm.close`.
-  Faults come back as values in every :class:`ArmReading`, never as exceptions.
+  joints, both replies back), :meth:`~Arm.safe_state`, :meth:`~Arm.disable`, :meth:`~Arm.close`,
+  and :attr:`~Arm.simulation`. Faults come back as values in every :class:`ArmReading`, never
+  as exceptions.
+- :class:`Simulation` — what only a simulated arm offers (``Arm.simulation``; ``None`` on the
+  real arm): the simulated world's inputs (the virtual patient's hand, the rig's pin) and the
+  test hooks (injected faults, stalls). The control loop hands it the simulation commands and
+  never asks which kind of arm it has.
 - :class:`CanArm` — the real driver (:class:`hardware.can_driver.MotorBus`) plus the
   calibration (joint angle = sign · motor angle + offset; see
   :class:`~backend.control.config.JointCalibration`).
-- :class:`SimulatedArm` — the *same* :class:`CanArm` and driver over python-can's virtual bus,
-  talking to the firmware twins (:mod:`hardware.sim.firmware_twin`) that drive the arm plant
-  (:mod:`hardware.sim.plant`). It adds simulation-only hooks: an external endpoint force (the
-  virtual patient's hand), the rig's pin, and fault injection for tests.
+- :class:`~backend.control.sim_arm.SimulatedArm` — the *same* :class:`CanArm` and driver over
+  python-can's virtual bus, talking to the firmware twins that drive the arm plant, with its
+  :class:`Simulation` (:mod:`backend.control.sim_arm`).
 
 :func:`make_arm` is the one place that chooses, from a typed config.
 """
@@ -18,16 +22,12 @@ control process, on top of the hardware driver).
 from __future__ import annotations
 
 import enum
-import errno
 import logging
 import math
 import time
-import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
-from typing import Any, Protocol
-
-import numpy as np
+from typing import TYPE_CHECKING, Protocol
 
 from backend.control.config import (
     ArmCalibration,
@@ -46,8 +46,13 @@ from hardware.can_driver import (
     MotorBus,
     MotorCommand,
     MotorConfig,
-    open_bus,
 )
+
+if TYPE_CHECKING:
+    from backend.control.controllers import ModeManager
+    from backend.control.estimator import ArmState
+    from backend.control.messages import InjectFault, PinEndpoint, SetExternalForce
+    from backend.control.sim_arm import SimulatedArm
 
 __all__ = [
     "Arm",
@@ -56,14 +61,11 @@ __all__ = [
     "ArmReading",
     "CanArm",
     "JointCommand",
-    "SimulatedArm",
+    "Simulation",
     "make_arm",
 ]
 
 _log = logging.getLogger(__name__)
-
-_PHYSICS_DT_S = 1e-4  # the twins' physics sub-step (FirmwareTwinGroup's default)
-_MAX_ADVANCE_S = 0.05  # a stalled loop lets simulated time slip rather than catch up in a burst
 
 
 # ------------------------------------------------------------------------------ values
@@ -183,6 +185,10 @@ class ArmReading:
     force_sensor_n: Pair | None
     faults: tuple[ArmFault, ...]
 
+    def with_faults(self, *faults: ArmFault) -> ArmReading:
+        """This reading with more faults observed."""
+        return replace(self, faults=(*self.faults, *faults))
+
 
 class Arm(Protocol):
     """What the control loop needs from an arm. Never raises for run-time faults."""
@@ -205,6 +211,37 @@ class Arm(Protocol):
 
     def close(self) -> None:
         """Release the bus (does not send anything)."""
+        ...
+
+    @property
+    def simulation(self) -> Simulation | None:
+        """The simulator's inputs and test hooks; ``None`` on a real arm."""
+        ...
+
+
+class Simulation(Protocol):
+    """What only a simulated arm offers the control loop (``Arm.simulation``).
+
+    Its effects on the simulated world happen inside the arm's own exchanges (``enable``,
+    ``cycle``, ``safe_state``), before the frames go out: the control loop's cycle is the same
+    code for both arms.
+    """
+
+    def apply(
+        self, command: SetExternalForce | PinEndpoint | InjectFault, *, motors_enabled: bool
+    ) -> str | None:
+        """Carry out one simulation command (``motors_enabled``: whether the supervisor has
+        the motors in motor mode). Returns what to log as a SIMULATION event (None: nothing).
+
+        Raises:
+            ValueError: the command is refused (the message says why).
+        """
+        ...
+
+    def follow_patient(self, modes: ModeManager, state: Callable[[], ArmState]) -> None:
+        """Before every exchange, put the hand force of the running exercise's virtual patient
+        (``modes.exercise``, at the loop's latest ``state()``) on the endpoint; when there is
+        none, release a force it had put there."""
         ...
 
 
@@ -246,6 +283,11 @@ class CanArm:
         """The underlying driver."""
         return self._bus
 
+    @property
+    def simulation(self) -> Simulation | None:
+        """None: a real arm has no simulation inputs."""
+        return None
+
     def enable(self) -> ArmReading:
         """Zero command → enter motor mode → zero command. A failure is an ENABLE_FAILED fault."""
         result = self._bus.enable()
@@ -257,7 +299,7 @@ class CanArm:
                 time.monotonic(),
                 "enable did not complete: not every motor answered without a fault",
             )
-            reading = _with_fault(reading, extra)
+            reading = reading.with_faults(extra)
         return reading
 
     def cycle(self, command: JointCommand) -> ArmReading:
@@ -361,268 +403,6 @@ class CanArm:
         )
 
 
-def _with_fault(reading: ArmReading, fault: ArmFault) -> ArmReading:
-    return ArmReading(
-        t_monotonic_s=reading.t_monotonic_s,
-        q_rad=reading.q_rad,
-        qd_rad_per_s=reading.qd_rad_per_s,
-        tau_nm=reading.tau_nm,
-        fresh=reading.fresh,
-        valid=reading.valid,
-        temperature_c=reading.temperature_c,
-        force_sensor_n=reading.force_sensor_n,
-        faults=(*reading.faults, fault),
-    )
-
-
-# ------------------------------------------------------------------------------ simulated arm
-
-
-class _FlakyBus:
-    """A python-can bus proxy whose ``send`` can be made to fail (transmit-failure injection).
-
-    Raises ``OSError(ENOBUFS)``, what SocketCAN raises when nothing ACKs; the driver wraps it.
-    """
-
-    def __init__(self, bus: Any, after_send: Callable[[], None] | None = None) -> None:
-        self._bus = bus
-        self.fail_sends = False
-        self._after_send = after_send
-
-    def send(self, msg: Any, timeout: float | None = None) -> None:
-        if self.fail_sends:
-            raise OSError(errno.ENOBUFS, "No buffer space available (injected)")
-        self._bus.send(msg, timeout=timeout)
-        if self._after_send is not None:
-            self._after_send()
-
-    def recv(self, timeout: float | None = None) -> Any:
-        return self._bus.recv(timeout=timeout)
-
-    @property
-    def state(self) -> Any:
-        return self._bus.state
-
-    def shutdown(self) -> None:
-        self._bus.shutdown()
-
-
-class SimulatedArm(CanArm):
-    """:class:`CanArm` over the virtual bus, talking to firmware twins that drive the arm plant.
-
-    The control loop's driver exchanges frames with the twins over the virtual bus exactly as
-    with real motors. ``SimArmConfig.twin_mode`` says who runs the twins: ``"lockstep"`` —
-    they handle each frame as it is sent, in the caller's thread, and the plant advances by the
-    elapsed wall time (capped at ``_MAX_ADVANCE_S``) before an exchange's first frame is
-    answered (the reading is stamped with that plant time) and after each exchange (so that
-    it keeps moving when a send fails); ``"thread"`` —
-    ``FirmwareTwinGroup.start``'s real-time thread.
-
-    Args:
-        config: the simulated arm's configuration.
-        geometry: the arm's geometry (the plant's).
-    """
-
-    def __init__(self, config: SimArmConfig, geometry: ArmGeometry) -> None:
-        # Imported here: the simulator is not needed (nor loaded) on the real robot.
-        from hardware.sim import ArmPlant, FtSensor, PlantParams
-        from hardware.sim.firmware_twin import (
-            FirmwareTwin,
-            FirmwareTwinGroup,
-            MotorStatePlantAdapter,
-            TwinConfig,
-        )
-
-        channel = config.channel or f"rehab-sim-{uuid.uuid4().hex[:12]}"
-        self.channel = channel
-        self.config = config
-        cal = config.calibration
-        q_motor = [cal.joints[i].motor_from_joint_rad(config.q_initial_rad[i]) for i in (0, 1)]
-        # The plant's q is the motors' output-shaft angle: identity calibration by default.
-        self.plant = ArmPlant(
-            PlantParams(geometry=geometry, viscous_nm_s_per_rad=config.viscous_nm_s_per_rad),
-            q_rad=q_motor,
-        )
-        twins = [
-            FirmwareTwin(
-                TwinConfig(
-                    motor_id=j.motor_id,
-                    seed=j.motor_id,
-                    reply_arbitration_id=config.reply_arbitration_id,
-                )
-            )
-            for j in cal.joints
-        ]
-        self.twins = FirmwareTwinGroup(
-            twins, channel=channel, plant=MotorStatePlantAdapter(self.plant)
-        )
-        self._sensor = FtSensor(seed=0) if config.with_ft_sensor else None
-        self._lock = self.twins.lock
-        if config.pinned:
-            self.plant.pin_endpoint(self.plant.state.p_m)
-        self._lockstep = config.twin_mode == "lockstep"
-        self._closed = False
-        self._flaky = _FlakyBus(
-            open_bus(BusConfig(interface="virtual", channel=channel)),
-            self._answer if self._lockstep else None,
-        )
-        self._last_advance_s = time.monotonic()
-        self._sample_t_s: float | None = None  # the plant's time of this exchange's replies
-        self._sim_errors: list[str] = []
-        driver = MotorBus(
-            self._flaky,  # type: ignore[arg-type]  # duck-typed python-can bus proxy
-            [
-                MotorConfig(motor_id=j.motor_id, model=motor_model("AK70-10"), name=j.name)
-                for j in cal.joints
-            ],
-            settings=DriverSettings(
-                reply_timeout_s=config.reply_timeout_s, miss_threshold=config.miss_threshold
-            ),
-        )
-        super().__init__(
-            driver, cal, force_sensor=self._read_sensor if self._sensor is not None else None
-        )
-        if not self._lockstep:
-            self.twins.start()
-
-    # ------------------------------------------------------------------ lock-step driving
-
-    def _answer(self) -> None:
-        """Lock-step: at an exchange's first frame the plant runs up to now under the commands
-        it had; then the twins take the frame just sent and put their replies on the bus.
-
-        A motor answers with its state when its frame arrives, so the reading is stamped with
-        the plant's time of that state (``_after``), not with the driver's clock: the physics
-        step itself takes ~1 ms (more on a busy machine) between the two. Advancing only after
-        the exchange, as this did before, made every reading the previous cycle's state with
-        this cycle's time: an uneven cycle showed as a speed dip and a spike (false speed
-        peaks in the measures under CPU load).
-        """
-        if self._sample_t_s is None and not self._closed:
-            self._advance()
-            self._sample_t_s = self._last_advance_s
-        try:
-            self.twins.poll(time.monotonic())
-        except Exception as exc:  # a simulator error is a fault value (no reply), not a crash
-            self._sim_errors.append(f"firmware twin: {exc!r}")
-
-    def _advance(self) -> None:
-        """Run the plant for the wall time since the last advance (the plant's time is then
-        ``_last_advance_s``: the sub-step remainder is kept for the next one)."""
-        now = time.monotonic()
-        dt = min(now - self._last_advance_s, _MAX_ADVANCE_S)
-        self._last_advance_s = now
-        steps = math.floor(dt / _PHYSICS_DT_S)
-        if steps > 0:
-            try:
-                self.twins.advance(steps * _PHYSICS_DT_S, now_s=now)
-            except Exception as exc:
-                self._sim_errors.append(f"plant: {exc!r}")
-            self._last_advance_s -= dt - steps * _PHYSICS_DT_S  # keep the remainder
-
-    def _after(self, reading: ArmReading) -> ArmReading:
-        sample_t_s, self._sample_t_s = self._sample_t_s, None
-        if self._lockstep and not self._closed:
-            if sample_t_s is not None:
-                reading = replace(reading, t_monotonic_s=sample_t_s)
-            self._advance()  # the plant keeps moving when no frame went out (a failed send)
-        err = self.twins.thread_error
-        if err is not None:
-            self._sim_errors.append(f"firmware twin thread: {err!r}")
-        while self._sim_errors:
-            fault = ArmFault(
-                ArmFaultKind.SIMULATOR_ERROR, None, time.monotonic(), self._sim_errors.pop(0)
-            )
-            reading = _with_fault(reading, fault)
-        return reading
-
-    def cycle(self, command: JointCommand) -> ArmReading:
-        """One exchange, then (lock-step) the plant runs for the time since the last one."""
-        return self._after(super().cycle(command))
-
-    def enable(self) -> ArmReading:
-        """As :meth:`CanArm.enable`, then (lock-step) the plant advances."""
-        return self._after(super().enable())
-
-    def safe_state(self) -> ArmReading:
-        """As :meth:`CanArm.safe_state`, then (lock-step) the plant advances. Never raises."""
-        reading = super().safe_state()
-        try:
-            return self._after(reading)
-        except Exception:
-            _log.exception("simulator step failed in safe_state")
-            return reading
-
-    # ------------------------------------------------------------------ simulation hooks
-
-    def set_external_force_n(self, f_on_arm_n: Pair) -> None:
-        """Hold a force on the endpoint (the virtual patient's hand), base frame, on the arm, N."""
-        f = np.asarray(f_on_arm_n, dtype=np.float64)
-        if f.shape != (2,) or not np.all(np.isfinite(f)):
-            raise ValueError(f"external force must be two finite numbers, got {f_on_arm_n!r}")
-        if float(np.hypot(f[0], f[1])) > self.config.max_external_force_n:
-            raise ValueError(
-                f"external force {f_on_arm_n!r} N exceeds the simulator's "
-                f"{self.config.max_external_force_n} N"
-            )
-        with self._lock:
-            self.plant.set_external_force(f)
-
-    def pin_endpoint(self, p_m: Pair | None) -> None:
-        """Hold the endpoint on the rig's stiff pin at ``p_m`` (m), or release it (``None``)."""
-        with self._lock:
-            if p_m is None:
-                self.plant.release_pin()
-            else:
-                self.plant.pin_endpoint(p_m)
-
-    def inject_motor_fault(self, joint: int, **changes: object) -> None:
-        """Change a twin's ``FaultInjection`` fields (e.g. ``silent=True``, ``error_code=2``)."""
-        self.twins.set_faults(self._cal.joints[joint].motor_id, **changes)
-
-    def reset_pose(self, q_rad: Pair) -> None:
-        """Put the plant at rest at joint angles ``q_rad`` (tests; identity calibration)."""
-        cal = self._cal.joints
-        q_motor = [cal[i].motor_from_joint_rad(q_rad[i]) for i in (0, 1)]
-        with self._lock:
-            self.plant.reset(q_motor)
-            for i, twin in enumerate(self.twins.twins.values()):
-                twin.state.q_rad, twin.state.qd_rad_per_s = q_motor[i], 0.0
-
-    def set_transmit_failure(self, failing: bool) -> None:
-        """Make every ``send`` fail (as SocketCAN with ENOBUFS) or work again."""
-        self._flaky.fail_sends = failing
-
-    def clear_injected_faults(self) -> None:
-        """Clear every injected fault."""
-        self.twins.reset_faults()
-        self._flaky.fail_sends = False
-
-    def plant_q_rad(self) -> Pair:
-        """The plant's true link-side joint angles, rad (for tests)."""
-        with self._lock:
-            q = self.plant.state.q_rad
-        return (float(q[0]), float(q[1]))
-
-    def _read_sensor(self) -> Pair | None:
-        if self._sensor is None:
-            return None
-        err = self.twins.thread_error
-        if err is not None:
-            raise RuntimeError(f"firmware twin thread died: {err!r}")
-        with self._lock:
-            f_on_arm_n = self.plant.endpoint_force_n()  # = state.f_endpoint_n, no snapshot
-        return self._sensor.measure_planar_n(f_on_arm_n)
-
-    def close(self) -> None:
-        """Stop the twins and close both bus connections."""
-        if self._closed:
-            return
-        self._closed = True
-        super().close()
-        self.twins.close()
-
-
 # ------------------------------------------------------------------------------ factory
 
 
@@ -644,11 +424,19 @@ def _can_arm(config: CanArmConfig) -> CanArm:
 
 
 def make_arm(config: ArmConfig, geometry: ArmGeometry) -> CanArm:
-    """Build the arm a config describes: :class:`CanArm` or :class:`SimulatedArm`.
+    """Build the arm a config describes: :class:`CanArm` or
+    :class:`~backend.control.sim_arm.SimulatedArm`.
 
     Raises:
         hardware.can_errors.BusOpenError: the CAN interface cannot be opened.
     """
     if isinstance(config, SimArmConfig):
-        return SimulatedArm(config, geometry)
+        return _simulated_arm(config, geometry)
     return _can_arm(config)
+
+
+def _simulated_arm(config: SimArmConfig, geometry: ArmGeometry) -> SimulatedArm:
+    # Imported here: the simulator is not needed (nor loaded) on the real robot.
+    from backend.control.sim_arm import SimulatedArm
+
+    return SimulatedArm(config, geometry)

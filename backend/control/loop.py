@@ -11,6 +11,12 @@ Each cycle: take the replies of the previous exchange → estimate the state (q,
 exchange on the bus (command out, both replies in) → black box, snapshot, statistics.
 An e-stop drained at the start of a cycle makes that cycle's exchange the safe state.
 
+The loop knows the arm only as the :class:`~backend.control.arm.Arm` protocol; the cycle is the
+same code for the real and the simulated arm. Simulation commands (an external force, the rig's
+pin, injected faults) are handed to ``arm.simulation`` as they are drained (the real arm has
+none: they are rejected); whatever the simulation does in a cycle (an injected stall, the
+virtual patient's push) happens inside the arm's exchange, before its frames go out.
+
 :func:`run_control` runs the loop until a stop event is set, in the calling thread (the test /
 in-process mode) or as the target of a spawned process (:func:`process_main`).
 """
@@ -24,7 +30,6 @@ import math
 import multiprocessing
 import os
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -33,9 +38,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from backend.control.arm import ArmReading, CanArm, JointCommand, SimulatedArm, make_arm
+from backend.control.arm import Arm, ArmReading, JointCommand, make_arm
 from backend.control.blackbox import NO_EXERCISE_ROW, BlackBoxBatcher
-from backend.control.config import ControlConfig, LoopConfig, SimArmConfig
+from backend.control.config import ControlConfig, LoopConfig
 from backend.control.controllers import ControlMode, ModeManager
 from backend.control.estimator import ArmState, estimate_state
 from backend.control.messages import (
@@ -61,7 +66,6 @@ _MODES = list(ControlMode)
 _ACTIONS = list(Action)
 _STATS_WINDOW = 1000
 _MAX_COMMANDS_PER_CYCLE = 64
-_SIM_SWITCH_INTERVAL_S = 2e-4
 
 
 class StopFlag(Protocol):
@@ -126,7 +130,8 @@ class ControlLoop:
 
     Args:
         config: the control configuration.
-        arm: the arm (owned: put in the safe state and closed by :meth:`shutdown`).
+        arm: the arm (owned: put in the safe state and closed by :meth:`shutdown`); with a
+            ``simulation``, the exercises' virtual patients push through it.
         channels: the IPC queues.
         clock: monotonic clock, s.
     """
@@ -134,7 +139,7 @@ class ControlLoop:
     def __init__(
         self,
         config: ControlConfig,
-        arm: CanArm,
+        arm: Arm,
         channels: Channels,
         *,
         clock: Callable[[], float] = time.monotonic,
@@ -145,7 +150,7 @@ class ControlLoop:
         self._clock = clock
         self._out = _Outbox(channels)
         self.modes = ModeManager(config.geometry, config.controller)
-        self.simulated = isinstance(arm, SimulatedArm)
+        self.simulated = arm.simulation is not None
         self.scheduling = "in-process (the caller's scheduling)"
         self.supervisor = Supervisor(
             config, self.modes, simulated=self.simulated, emit=self._out.event
@@ -159,8 +164,6 @@ class ControlLoop:
         self.overruns = 0
         self.skipped = 0
         self._last_start_s: float | None = None
-        self._pending_delay_s = 0.0
-        self._patient_pushing = False
         self._last_cmd = JointCommand.zero()
         self._last_decision_action = Action.COMMAND
         self._last_flags = 0
@@ -170,6 +173,8 @@ class ControlLoop:
         self._cpu_share = 0.0
         self._reading: ArmReading = arm.cycle(JointCommand.zero())  # first poll: zero gains
         self.state: ArmState = estimate_state(config.geometry, self._reading)
+        if arm.simulation is not None:
+            arm.simulation.follow_patient(self.modes, lambda: self.state)
 
     # ------------------------------------------------------------------ running
 
@@ -214,10 +219,6 @@ class ControlLoop:
             _log.exception("supervisor raised")
             self.supervisor.latch_internal(f"supervisor raised {exc!r}", start_s)
             decision = Decision(Action.SAFE_STATE, JointCommand.zero(), LimitFlag.NONE)
-        if self._pending_delay_s > 0.0:  # test hook: an artificial stall of this cycle
-            delay, self._pending_delay_s = self._pending_delay_s, 0.0
-            time.sleep(delay)
-        self._virtual_patient(state)
         self._reading = self._execute(decision)
         self._last_cmd = decision.command
         end = self._clock()
@@ -228,20 +229,6 @@ class ControlLoop:
         self.cycles += 1
         self._record(state, decision, start_s, lateness_s, end - start_s)
         self._publish(state, end)
-
-    def _virtual_patient(self, state: ArmState) -> None:
-        """Simulation: the exercise's virtual patient pushes the hand (cleared when it ends)."""
-        arm = self.arm
-        if not isinstance(arm, SimulatedArm):
-            return
-        exercise = self.modes.exercise
-        force = None if exercise is None else exercise.patient_force_n(state)
-        if force is not None:
-            arm.set_external_force_n(force)
-            self._patient_pushing = True
-        elif self._patient_pushing:
-            arm.set_external_force_n((0.0, 0.0))
-            self._patient_pushing = False
 
     def _execute(self, decision: Decision) -> ArmReading:
         self._last_decision_action = decision.action
@@ -291,49 +278,19 @@ class ControlLoop:
     def _simulation_command(
         self, cmd: SetExternalForce | PinEndpoint | InjectFault, now_s: float
     ) -> None:
-        arm = self.arm
-        if not isinstance(arm, SimulatedArm):
+        simulation = self.arm.simulation
+        if simulation is None:
             self.supervisor.emit(
                 EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: simulation only", now_s
             )
             return
         try:
-            if isinstance(cmd, SetExternalForce):
-                arm.set_external_force_n(cmd.f_on_arm_n)
-            elif isinstance(cmd, PinEndpoint):
-                arm.pin_endpoint(cmd.p_m)
-            else:
-                self._inject(arm, cmd, now_s)
+            note = simulation.apply(cmd, motors_enabled=self.supervisor.motors_enabled)
         except ValueError as exc:
             self.supervisor.emit(EventKind.COMMAND_REJECTED, f"{type(cmd).__name__}: {exc}", now_s)
-
-    def _inject(self, arm: SimulatedArm, cmd: InjectFault, now_s: float) -> None:
-        if not arm.config.test_hooks:
-            raise ValueError("test hooks are disabled (SimArmConfig.test_hooks)")
-        if cmd.clear:
-            arm.clear_injected_faults()
-        if cmd.joint is not None:
-            changes = {
-                k: v
-                for k, v in (
-                    ("silent", cmd.silent),
-                    ("drop_next", cmd.drop_next),
-                    ("error_code", cmd.error_code),
-                    ("temperature_c", cmd.temperature_c),
-                )
-                if v is not None
-            }
-            if changes:
-                arm.inject_motor_fault(cmd.joint, **changes)
-        if cmd.transmit_failure is not None:
-            arm.set_transmit_failure(cmd.transmit_failure)
-        if cmd.reset_pose_rad is not None:
-            if self.supervisor.motors_enabled:
-                raise ValueError("reset_pose_rad only while disarmed")
-            arm.reset_pose(cmd.reset_pose_rad)
-        if cmd.loop_delay_s > 0.0:
-            self._pending_delay_s = min(cmd.loop_delay_s, 5.0)
-        self.supervisor.emit(EventKind.SIMULATION, f"injected: {cmd}", now_s)
+            return
+        if note is not None:
+            self.supervisor.emit(EventKind.SIMULATION, note, now_s)
 
     # ------------------------------------------------------------------ outputs
 
@@ -498,8 +455,8 @@ def run_control(
 ) -> None:
     """Build the arm and run the loop until ``channels.stop`` is set; then safe state.
 
-    ``on_loop`` receives the loop object before it runs (in-process tests use it to reach the
-    simulated arm). Errors while building the arm are reported as an event and re-raised.
+    ``on_loop`` receives the loop object before it runs (in-process clients keep it, e.g. to
+    reach ``loop.arm``). Errors while building the arm are reported as an event and re-raised.
     ``freeze_heap`` (the spawned control process): once built, move every object alive into
     the garbage collector's permanent generation (``gc.freeze``), so a full collection during
     the loop scans only what the loop made since. The loop makes few tracked objects (16 young
@@ -507,12 +464,6 @@ def run_control(
     a full collection of the ~40 000 objects the start-up leaves takes ~20 ms on the 2-vCPU
     target, ten missed cycles at 500 Hz.
     """
-    if isinstance(config.arm, SimArmConfig) and config.arm.twin_mode == "thread":
-        # The firmware twins run in a thread of this process: hand the GIL over quickly so
-        # their replies are not held back by the default 5 ms switch interval (process-wide).
-        # In lock-step mode (the default) there is no such thread, and a short interval only
-        # hands the GIL to the queues' feeder threads in the middle of a cycle.
-        sys.setswitchinterval(_SIM_SWITCH_INTERVAL_S)
     try:
         arm = make_arm(config.arm, config.geometry)
     except Exception as exc:

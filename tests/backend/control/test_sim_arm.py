@@ -9,8 +9,9 @@ import random
 import time
 import uuid
 
-from backend.control.arm import JointCommand, SimulatedArm
+from backend.control.arm import JointCommand
 from backend.control.config import SimArmConfig
+from backend.control.sim_arm import SimulatedArm
 from hardware.arm import DEFAULT_GEOMETRY
 
 
