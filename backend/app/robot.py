@@ -11,18 +11,16 @@ simulated arm or real CAN) and :class:`DisabledRobot` (no arm: every action rais
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import logging
 import math
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.app.robot_config import control_config as _control_config
 from backend.app.settings import RobotMode, Settings
 from backend.exercises import ExerciseSpec, VirtualPatientParams
 
@@ -404,81 +402,6 @@ class ControlRobot:
 def _pair(v: Any) -> Pair:
     a, b = (float(x) for x in v)
     return (a if math.isfinite(a) else 0.0, b if math.isfinite(b) else 0.0)
-
-
-def _control_config(settings: Settings) -> Any:
-    """The control process's configuration from the settings (and the commissioning file)."""
-    from backend.control import (
-        ArmCalibration,
-        CanArmConfig,
-        ControlConfig,
-        JointCalibration,
-        LoopConfig,
-        SafetyLimits,
-        SimArmConfig,
-        SupervisorConfig,
-    )
-
-    geometry = settings.geometry()
-    supervisor = SupervisorConfig(
-        # 10 missed heartbeats, at least 1 s: a busy service (many requests on one process)
-        # must not look dead; a dead one is noticed at once (the control process watches it).
-        heartbeat_timeout_s=max(1.0, 10 * settings.control_heartbeat_period_s)
-    )
-    loop = LoopConfig(rate_hz=settings.control_rate_hz)
-    if settings.robot is RobotMode.SIM:
-        if settings.sim_tolerate_stalls:
-            supervisor = dataclasses.replace(
-                supervisor,
-                max_cycle_gap_s=1.0,
-                max_consecutive_overruns=10**9,
-                overrun_share_max=1.0,
-            )
-        # The control process checks the same actuator limits the mapper checked the
-        # prescription against (on the real arm they come from the commissioning file).
-        motor = settings.motor_limits()[0]
-        limits = SafetyLimits(
-            tau_max_nm=(motor.torque_limit_nm, motor.torque_limit_nm),
-            kp_max_nm_per_rad=(motor.kp_max_nm_per_rad, motor.kp_max_nm_per_rad),
-            kd_max_nms_per_rad=(motor.kd_max_nms_per_rad, motor.kd_max_nms_per_rad),
-            q_min_rad=geometry.q_min_rad,
-            q_max_rad=geometry.q_max_rad,
-            force_max_n=settings.clinic_force_max_n,
-        )
-        return ControlConfig(
-            arm=SimArmConfig(), geometry=geometry, limits=limits, supervisor=supervisor, loop=loop
-        )
-    assert settings.commissioning_file is not None  # the settings refuse robot=can without it
-    data = _read_commissioning(settings.commissioning_file)
-    joints = tuple(JointCalibration(**j) for j in data["calibration"])
-    limits = SafetyLimits(**{k: _tuplify(v) for k, v in data["limits"].items()})
-    arm = CanArmConfig(
-        interface=settings.can_interface,
-        channel=settings.can_channel,
-        calibration=ArmCalibration(joints=(joints[0], joints[1])),
-    )
-    # Homing: calibration is confirmed only at the reference pose (hardware/pi/README.md).
-    reference = data.get("homing_reference_rad", [0.0, 0.0])
-    supervisor = dataclasses.replace(
-        supervisor, calibration_reference_rad=(float(reference[0]), float(reference[1]))
-    )
-    return ControlConfig(
-        arm=arm, geometry=geometry, limits=limits, supervisor=supervisor, loop=loop
-    )
-
-
-def _tuplify(v: Any) -> Any:
-    return tuple(v) if isinstance(v, list) else v
-
-
-def _read_commissioning(path: Path) -> dict[str, Any]:
-    """``{"calibration": [joint1, joint2], "limits": {...SafetyLimits fields}}``."""
-    data = json.loads(path.read_text())
-    if not isinstance(data, dict) or "calibration" not in data or "limits" not in data:
-        raise ValueError(f"{path}: needs 'calibration' (two joints) and 'limits'")
-    if len(data["calibration"]) != 2:
-        raise ValueError(f"{path}: 'calibration' needs exactly two joints")
-    return data
 
 
 def make_robot(settings: Settings) -> RobotPort:

@@ -5,7 +5,8 @@ Every setting comes from an environment variable with the prefix ``REHAB_`` (for
 
 Unsafe values are refused when the object is built: outside the simulator the secret key must
 be given and at least 32 bytes long; a real CAN bus needs the commissioning (calibration and
-limits) file. In the simulator a missing key is replaced at start-up by an ephemeral random one
+limits) file, which is read and checked here (:mod:`backend.app.commissioning`: an error names
+the field). In the simulator a missing key is replaced at start-up by an ephemeral random one
 (tokens then do not survive a restart; the log says so).
 """
 
@@ -15,9 +16,10 @@ import enum
 from pathlib import Path
 from typing import Annotated, Self
 
-from pydantic import Field, SecretStr, model_validator
+from pydantic import Field, PrivateAttr, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from backend.app.commissioning import Commissioning, CommissioningError, read_commissioning
 from backend.stiffness import AK70_10, ClinicCaps, MotorLimits
 from hardware.arm import ArmGeometry
 
@@ -111,6 +113,8 @@ class Settings(BaseSettings):
     # Largest workspace map the REST API computes in one request (grid points).
     max_map_points: int = Field(default=40_000, ge=1, le=1_000_000)
 
+    _commissioning: Commissioning | None = PrivateAttr(default=None)
+
     @model_validator(mode="after")
     def _refuse_unsafe(self) -> Self:
         key = None if self.secret_key is None else self.secret_key.get_secret_value()
@@ -134,10 +138,20 @@ class Settings(BaseSettings):
             )
         if self.robot is RobotMode.CAN and not self.commissioning_file_exists():
             raise ValueError(f"REHAB_COMMISSIONING_FILE {self.commissioning_file} does not exist")
+        if self.robot is RobotMode.CAN and self.commissioning_file is not None:
+            try:
+                self._commissioning = read_commissioning(self.commissioning_file)
+            except CommissioningError as exc:
+                raise ValueError(f"REHAB_COMMISSIONING_FILE {exc}") from exc
         pw = self.admin_password
         if pw is not None and len(pw.get_secret_value()) < 12:
             raise ValueError("REHAB_ADMIN_PASSWORD must be at least 12 characters")
         return self
+
+    @property
+    def commissioning(self) -> Commissioning | None:
+        """The checked commissioning file (robot=can), else None."""
+        return self._commissioning
 
     def commissioning_file_exists(self) -> bool:
         """Whether the commissioning file is given and exists."""

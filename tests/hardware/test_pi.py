@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from backend.app.robot import _control_config
+from backend.app.robot_config import control_config
 from backend.app.settings import RobotMode, Settings
+from backend.control import CanArmConfig
 
 PI = Path(__file__).resolve().parents[2] / "hardware" / "pi"
 
@@ -39,7 +40,8 @@ def test_example_commissioning_file_builds_the_real_arm_config(tmp_path: Path) -
         secret_key="x" * 48,
         data_dir=tmp_path,
     )
-    config = _control_config(settings)
+    config = control_config(settings)
+    assert isinstance(config.arm, CanArmConfig)
     joints = config.arm.calibration.joints
     assert [j.motor_id for j in joints] == [1, 2]
     assert [j.sign for j in joints] == [1, -1]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from backend.app.robot import _control_config
+from backend.app.robot_config import control_config
 from backend.app.settings import Settings
 
 
@@ -12,7 +12,7 @@ def test_simulated_arm_limits_match_the_mappers(tmp_path: Path) -> None:
     settings = Settings(
         data_dir=tmp_path, torque_peak_nm=22.0, torque_continuous_nm=9.0, kp_max_nm_per_rad=300.0
     )
-    limits = _control_config(settings).limits
+    limits = control_config(settings).limits
     motor = settings.motor_limits()[0]
     assert limits.tau_max_nm == (motor.torque_limit_nm, motor.torque_limit_nm) == (9.0, 9.0)
     assert limits.kp_max_nm_per_rad == (300.0, 300.0)

@@ -1,0 +1,139 @@
+"""The real robot's commissioning file, validated (layer: backend app, settings edge).
+
+The file (``REHAB_COMMISSIONING_FILE``; an example: ``hardware/pi/commissioning.example.json``,
+the procedure: ``hardware/pi/README.md`` section 4) holds what commissioning measured on this
+robot, in radians and SI:
+
+- ``calibration``: exactly two joints (shoulder, elbow), each ``motor_id``, ``sign`` (+1/-1) and
+  ``offset_rad`` (``name`` optional): see :class:`~backend.control.config.JointCalibration`;
+- ``homing_reference_rad``: the homing reference pose (default: the zero pose);
+- ``limits``: the clinic's limits for the control process, every field of
+  :class:`~backend.control.config.SafetyLimits` (nothing defaults on the real arm);
+- ``_comment``: free text, ignored.
+
+:func:`read_commissioning` reads and checks it once, at start-up (the settings call it); any
+other key, a missing one or a bad value is refused with a :class:`CommissioningError` that names
+the field, what is wrong and the value found. The values then reach the control process as its
+typed configs (:mod:`backend.app.robot_config`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal, Self
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import ErrorDetails
+
+__all__ = [
+    "Commissioning",
+    "CommissioningError",
+    "JointCommissioning",
+    "LimitsCommissioning",
+    "read_commissioning",
+]
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+FinitePair = tuple[Finite, Finite]
+PositivePair = tuple[Positive, Positive]
+
+
+class CommissioningError(ValueError):
+    """The commissioning file cannot be read or does not hold what it must."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class JointCommissioning(_Strict):
+    """One joint's calibration: ``q_rad = sign * p_motor_rad + offset_rad``."""
+
+    motor_id: int = Field(ge=1, le=255)
+    sign: Literal[1, -1]
+    offset_rad: Finite
+    name: str = ""
+
+
+class LimitsCommissioning(_Strict):
+    """The clinic's limits (per joint: joint 1, joint 2), checked by the control process."""
+
+    tau_max_nm: PositivePair
+    kp_max_nm_per_rad: PositivePair
+    kd_max_nms_per_rad: PositivePair
+    q_min_rad: FinitePair
+    q_max_rad: FinitePair
+    endpoint_speed_max_m_per_s: Positive
+    force_max_n: Positive
+
+    @model_validator(mode="after")
+    def _walls_in_order(self) -> Self:
+        for j in (0, 1):
+            if not self.q_min_rad[j] < self.q_max_rad[j]:
+                raise ValueError(
+                    f"q_min_rad must be below q_max_rad for joint {j + 1}, got "
+                    f"{self.q_min_rad[j]} and {self.q_max_rad[j]}"
+                )
+        return self
+
+
+class Commissioning(_Strict):
+    """The commissioning file's content (see the module docstring)."""
+
+    comment: str = Field(default="", alias="_comment")
+    calibration: tuple[JointCommissioning, JointCommissioning]
+    homing_reference_rad: FinitePair = (0.0, 0.0)
+    limits: LimitsCommissioning
+
+    @field_validator("calibration")
+    @classmethod
+    def _two_motors(
+        cls, joints: tuple[JointCommissioning, JointCommissioning]
+    ) -> tuple[JointCommissioning, JointCommissioning]:
+        if joints[0].motor_id == joints[1].motor_id:
+            raise ValueError(
+                f"the two joints need different motor IDs, both are {joints[0].motor_id}"
+            )
+        return joints
+
+
+def read_commissioning(path: Path) -> Commissioning:
+    """Read and check the commissioning file.
+
+    Raises:
+        CommissioningError: the file cannot be read, is not JSON, or a field is missing,
+            unknown or wrong (the message names each such field and the value found).
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CommissioningError(f"{path}: cannot be read ({exc})") from exc
+    try:
+        return Commissioning.model_validate_json(text)
+    except ValidationError as exc:
+        problems = "; ".join(_describe(e) for e in exc.errors(include_url=False))
+        raise CommissioningError(f"{path}: {problems}") from exc
+
+
+def _describe(error: ErrorDetails) -> str:
+    """``limits.tau_max_nm[0]: Input should be greater than 0 (found -1.0)``."""
+    if error["type"] == "json_invalid":
+        return f"not valid JSON ({error['msg'].removeprefix('Invalid JSON: ')})"
+    where = ""
+    for part in error["loc"]:
+        where += f"[{part}]" if isinstance(part, int) else f".{part}" if where else str(part)
+    if error["type"] == "extra_forbidden":
+        return f"{where}: unknown field (a typo?)"
+    message = error["msg"].removeprefix("Value error, ")
+    value = error.get("input")
+    shown = error["type"] not in ("missing", "value_error") and not isinstance(value, dict)
+    found = f" (found {value!r})" if shown else ""
+    return f"{where or 'the file'}: {message}{found}"
