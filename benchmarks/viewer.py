@@ -27,8 +27,8 @@ import uvicorn
 
 from backend.viewer.demo import DEMO_COOKIE, DemoArm, create_demo_app
 from backend.viewer.state import ViewerState
-from backend.viewer.wire import FakeViewer, Message
 from hardware.arm import forward_kinematics
+from tests.backend.viewer.wire import FakeViewer, Message
 
 
 class TimedDemo(DemoArm):

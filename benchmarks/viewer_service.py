@@ -3,7 +3,7 @@
 
 Starts the service (uvicorn, the simulated control process spawned as in production, the 3D
 view on), runs a session (armed, running the hybrid prescription), then for 0, 1 and 10
-connected wire-level viewers (:mod:`backend.viewer.wire`, through the authenticating proxy),
+connected wire-level viewers (:mod:`tests.backend.viewer.wire`, through the authenticating proxy),
 while the view's simulated hand moves the endpoint on a slow circle,
 measures over a window: the control loop's missed-deadline share ((overruns + skipped
 deadlines) / deadlines, from the control process's own counters), its period-error p99 and
@@ -38,8 +38,8 @@ import uvicorn
 
 from backend.app.main import create_app
 from backend.app.settings import RobotMode, Settings
-from backend.viewer.wire import FakeViewer, Message
 from hardware.arm import forward_kinematics
+from tests.backend.viewer.wire import FakeViewer, Message
 
 _PASSWORD = "benchmark-password-1"
 _PRESCRIPTION: dict[str, Any] = {

@@ -26,9 +26,9 @@ from backend.app.settings import RobotMode
 from backend.app.viewer import ServiceViewer
 from backend.viewer import ViewerService
 from backend.viewer.scene import build_scene, ellipse_drawing
-from backend.viewer.wire import FakeViewer, Message
 from hardware.arm import forward_kinematics
 from tests.backend.app.conftest import ADMIN_PASSWORD, PASSWORD, PRESCRIPTION, make_settings
+from tests.backend.viewer.wire import FakeViewer, Message
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -14,8 +14,8 @@ import websockets.asyncio.client
 from websockets.typing import Subprotocol
 
 from backend.stiffness import Method
-from backend.viewer.wire import FakeViewer, Message
 from tests.backend.viewer.conftest import Running
+from tests.backend.viewer.wire import FakeViewer, Message
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -1,5 +1,5 @@
-"""A wire-level fake browser for the viewer's websocket (layer: backend viewer, test and
-benchmark tooling; never used by the service).
+"""A wire-level fake browser for the viewer's websocket (layer: tests of the backend viewer,
+also used by the viewer benchmarks; not part of the runtime package).
 
 It speaks viser's protocol directly: frames from the server are
 ``[u64 msgpack size][u64 zstd size][zstd(msgpack {"messages": [...], "timestampSec": t})]``
