@@ -138,14 +138,19 @@ class Settings(BaseSettings):
             )
         if self.robot is RobotMode.CAN and not self.commissioning_file_exists():
             raise ValueError(f"REHAB_COMMISSIONING_FILE {self.commissioning_file} does not exist")
+        pw = self.admin_password
+        if pw is not None and len(pw.get_secret_value()) < 12:
+            raise ValueError("REHAB_ADMIN_PASSWORD must be at least 12 characters")
+        return self
+
+    @model_validator(mode="after")
+    def _check_commissioning(self) -> Self:
+        """robot=can: read and check the commissioning file once (an error names the field)."""
         if self.robot is RobotMode.CAN and self.commissioning_file is not None:
             try:
                 self._commissioning = read_commissioning(self.commissioning_file)
             except CommissioningError as exc:
                 raise ValueError(f"REHAB_COMMISSIONING_FILE {exc}") from exc
-        pw = self.admin_password
-        if pw is not None and len(pw.get_secret_value()) < 12:
-            raise ValueError("REHAB_ADMIN_PASSWORD must be at least 12 characters")
         return self
 
     @property
