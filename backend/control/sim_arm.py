@@ -10,7 +10,8 @@ simulator in :mod:`hardware.sim`).
   its frames go out: an injected stall of the cycle, then the virtual patient's hand force.
 
 Built by :func:`backend.control.arm.make_arm` from a
-:class:`~backend.control.config.SimArmConfig`; nothing here is loaded on the real robot.
+:class:`~backend.control.config.SimArmConfig`; the simulator itself (:mod:`hardware.sim`) is
+imported only when a simulated arm is built.
 """
 
 from __future__ import annotations
