@@ -19,13 +19,13 @@ from sqlalchemy import func, select
 
 from backend.app.db import Database
 from backend.app.db.models import Role, SessionState, TherapySession, User
+from backend.app.principals import PrincipalCache
 from backend.app.robot import RobotPort, make_robot
 from backend.app.security import LoginLimiter, Passwords
 from backend.app.settings import RobotMode, Settings
 from backend.app.validation_runs import ValidationRuns
 
 if TYPE_CHECKING:
-    from backend.app.deps import PrincipalCache
     from backend.app.live import LiveHub
     from backend.app.sessions import SessionManager
     from backend.app.viewer import ServiceViewer
@@ -49,13 +49,7 @@ class AppContext:
     live: LiveHub
     validation: ValidationRuns
     viewer: ServiceViewer | None = None
-    principals: PrincipalCache = field(default_factory=lambda: _principal_cache())
-
-
-def _principal_cache() -> PrincipalCache:
-    from backend.app.deps import PrincipalCache
-
-    return PrincipalCache()
+    principals: PrincipalCache = field(default_factory=PrincipalCache)
 
 
 def _secret_key(settings: Settings) -> str:
