@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from backend.app.api.routes.stiffness import to_response
+from backend.app.api.convert import mapping_public
 from backend.stiffness import (
     Axis,
     ClinicCaps,
@@ -109,7 +109,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
         np.array(args.d_mm) / 1000.0,
         Method(args.method),
     )
-    body = to_response(result).model_dump(mode="json")
+    body = mapping_public(result).model_dump(mode="json")
     if args.json:
         print(json.dumps(body, indent=2))
     else:

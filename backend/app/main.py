@@ -17,6 +17,7 @@ from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 
+from backend.app.api.errors import install_domain_error_handlers
 from backend.app.api.routes import (
     audit,
     auth,
@@ -102,16 +103,16 @@ def create_app(settings: Settings, *, freeze_heap: bool = False) -> FastAPI:
     )
     app.state.settings = settings
     install_error_handlers(app)
+    install_domain_error_handlers(app)
     for r in (
         health,
         auth,
         users,
         patients,
         prescriptions,
-        # before sessions: its POST /sessions/{id}/{action} would take /sessions/{id}/exercise
+        sessions,
         exercises,
         outcomes,
-        sessions,
         robot,
         audit,
         stiffness,

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from backend.app.db.models import Role, utcnow
 
-__all__ = ["Principal", "PrincipalCache", "Scope", "Via"]
+__all__ = ["Principal", "PrincipalCache", "Scope", "Via", "may_control"]
 
 
 class Scope(enum.StrEnum):
@@ -44,6 +44,11 @@ class Principal:
     credential_id: str
     """The auth session's jti or the API token's id (the control lease is bound to it)."""
     scopes: frozenset[Scope]
+
+
+def may_control(p: Principal) -> bool:
+    """``p`` may drive the robot: a therapist whose credential has the control scope."""
+    return p.role is Role.THERAPIST and Scope.CONTROL in p.scopes
 
 
 class PrincipalCache:

@@ -17,8 +17,9 @@ The callbacks it gives the viewer:
   the last one while no viewer is connected (the view costs next to nothing unwatched).
 - ``holds_control``: the principal's credential holds the control lease (the client that
   calibrated the session; another log-in of the same therapist only views).
-- ``apply_prescription``: :func:`backend.app.api.routes.sessions.change_session_prescription`,
-  the function behind ``POST /api/sessions/{id}/prescription``.
+- ``apply_prescription``: :func:`backend.app.services.prescriptions.change_session_prescription`,
+  the function behind ``POST /api/sessions/{id}/prescription``; what it refuses is shown with
+  :func:`backend.app.api.errors.message_of` (the same words as the REST answer).
 - ``estop``: :meth:`backend.app.sessions.SessionManager.estop` for any authenticated viewer
   (as ``POST /api/robot/estop``), audited with the user.
 - ``set_hand_target`` (simulated arm only): :class:`VirtualHand`, a spring-damper pulling the
@@ -45,10 +46,13 @@ from starlette.concurrency import run_in_threadpool
 from starlette.requests import HTTPConnection
 
 from backend.app import audit
-from backend.app.db.models import Patient, Prescription, Role, SessionState, TherapySession
-from backend.app.deps import COOKIE_NAME, Principal, Scope, authenticate
+from backend.app.api.errors import DOMAIN_ERRORS, message_of
+from backend.app.db.models import Patient, Prescription, SessionState, TherapySession
+from backend.app.deps import COOKIE_NAME, authenticate
+from backend.app.principals import Principal, may_control
 from backend.app.robot import RobotState, RobotUnavailableError
 from backend.app.schemas.clinical import SessionPrescriptionCreate
+from backend.app.services.prescriptions import change_session_prescription
 from backend.app.sessions import SessionConflictError
 from backend.app.settings import Settings
 from backend.control.messages import ExerciseStatus
@@ -206,14 +210,8 @@ def _view_session_state(st: RobotState, state: SessionState | None) -> ViewSessi
     return ViewSessionState.NO_SESSION
 
 
-def _detail_text(detail: object) -> str:
-    """An HTTPException's detail as one line for the viewer's panel."""
-    if isinstance(detail, dict):
-        text = str(detail.get("message", ""))
-        violations = detail.get("violations") or []
-        msgs = [str(v.get("message", v)) for v in violations if isinstance(v, dict)]
-        return "; ".join([text, *msgs]) if msgs else text
-    return str(detail)
+_REFUSALS: tuple[type[Exception], ...] = (HTTPException, *DOMAIN_ERRORS)
+"""What committing a prescription may refuse with (each says why for a person)."""
 
 
 class VirtualHand:
@@ -449,8 +447,7 @@ class ServiceViewer:
         return (
             ctx is not None
             and isinstance(principal, Principal)
-            and principal.role is Role.THERAPIST
-            and Scope.CONTROL in principal.scopes
+            and may_control(principal)
             and ctx.sessions.holds_lease(principal.credential_id)
         )
 
@@ -530,8 +527,6 @@ class ServiceViewer:
     def apply_prescription(self, principal: object, request: PrescriptionRequest) -> ApplyResult:
         """Commit ``request`` through the same function as ``POST /sessions/{id}/prescription``
         (reference pose: the session's current prescription's)."""
-        from backend.app.api.routes.sessions import change_session_prescription
-
         ctx = self._ctx
         if ctx is None or not isinstance(principal, Principal) or not self.holds_control(principal):
             return ApplyResult(False, "you do not hold control")
@@ -554,8 +549,8 @@ class ServiceViewer:
                 method=request.method,
             )
             out = change_session_prescription(ctx, principal, ctl.session_id, body)
-        except HTTPException as exc:
-            return ApplyResult(False, _detail_text(exc.detail))
+        except _REFUSALS as exc:
+            return ApplyResult(False, message_of(exc))
         except ValidationError as exc:
             return ApplyResult(False, f"invalid prescription: {exc.errors()[0]['msg']}")
         running = ctl.state is SessionState.RUNNING

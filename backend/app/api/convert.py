@@ -1,7 +1,11 @@
-"""ORM rows → public schemas (layer: backend app edge)."""
+"""ORM rows and mapper results → public schemas (layer: backend app edge)."""
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
 from sqlalchemy.orm import Session, object_session
 
 from backend.app.context import AppContext
@@ -15,8 +19,16 @@ from backend.app.schemas.clinical import (
     SessionPublic,
 )
 from backend.app.schemas.exercises import ExerciseGeometryOut, ExerciseOut, ExerciseStatusOut
-from backend.app.schemas.stiffness import MapResponse
+from backend.app.schemas.stiffness import (
+    EllipseOut,
+    Ellipses,
+    ForceProfileOut,
+    MapResponse,
+    ViolationOut,
+    finite_or_none,
+)
 from backend.app.sessions import recording_stats
+from backend.stiffness import Ellipse, MappingResult
 
 
 def patient_public(row: Patient, p: Principal) -> PatientPublic:
@@ -98,4 +110,62 @@ def exercise_public(ctx: AppContext, db: Session, run: ExerciseRun) -> ExerciseO
             if live_id == run.id and run.ended_at is None and status is not None
             else None
         ),
+    )
+
+
+def nullable(a: NDArray[np.float64]) -> Any:
+    """Nested lists with NaN/inf replaced by None."""
+    out = a.astype(object)
+    out[~np.isfinite(a)] = None
+    return out.tolist()
+
+
+def _ellipse(e: Ellipse) -> EllipseOut:
+    return EllipseOut(
+        k_major_n_per_m=e.k_major_n_per_m, k_minor_n_per_m=e.k_minor_n_per_m, angle_rad=e.angle_rad
+    )
+
+
+def mapping_public(r: MappingResult) -> MapResponse:
+    """A mapping result as the API (and a stored prescription) gives it."""
+    p = r.profile
+    return MapResponse(
+        method=r.method,
+        p0_m=r.p0_m.tolist(),
+        k_theta_nm_per_rad=nullable(r.k_theta_nm_per_rad),
+        kd_nms_per_rad=r.kd_nms_per_rad.tolist(),
+        delta_q_rad=r.joint.delta_q_rad.tolist(),
+        joint_motion_share=nullable(r.joint.joint_motion_share),
+        kq_nm_per_rad=r.joint.kq_nm_per_rad.tolist(),
+        target_k_n_per_m=r.k_target_n_per_m.tolist(),
+        achieved_k_n_per_m=nullable(r.k_achieved_n_per_m),
+        gains_only_k_n_per_m=nullable(r.k_gains_only_n_per_m),
+        ellipse=Ellipses(
+            requested=_ellipse(r.requested_ellipse),
+            achieved=None if r.achieved_ellipse is None else _ellipse(r.achieved_ellipse),
+        ),
+        worst_error=finite_or_none(r.worst_error),
+        reachability_residual=r.reachability_residual,
+        force_profile=ForceProfileOut(
+            direction=p.direction.tolist(),
+            s_m=p.s_m.tolist(),
+            force_n=p.force_n.tolist(),
+            force_along_n=p.force_along_n.tolist(),
+            k_plus_n_per_m=p.k_plus_n_per_m,
+            k_minus_n_per_m=p.k_minus_n_per_m,
+            k_designated_n_per_m=p.k_designated_n_per_m,
+            asymmetry=p.asymmetry,
+        ),
+        feasible=r.feasible,
+        violations=[
+            ViolationOut(
+                limit=v.limit.value,
+                joint=v.joint,
+                value=v.value,
+                bound=v.bound,
+                unit=v.unit,
+                message=v.message,
+            )
+            for v in r.violations
+        ],
     )

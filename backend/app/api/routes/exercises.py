@@ -24,10 +24,8 @@ from backend.app.exercise_runs import (
     virtual_patient_from_request,
     workspace_check,
 )
-from backend.app.robot import RobotUnavailableError
 from backend.app.schemas.common import errors
 from backend.app.schemas.exercises import ExerciseCreate, ExerciseOut
-from backend.app.sessions import SessionConflictError
 from backend.exercises import ExerciseError, exercise_geometry
 
 router = APIRouter(tags=["exercises"])
@@ -78,20 +76,15 @@ def start_exercise(
         virtual_patient = virtual_patient_from_request(body.virtual_patient)
     except (ExerciseError, ValueError) as exc:
         raise _unprocessable(f"the exercise cannot run: {exc}") from exc
-    try:
-        run = ctx.sessions.start_exercise(
-            row.id,
-            holder=p.credential_id,
-            user_id=p.user_id,
-            actor=p.username,
-            spec=spec,
-            geometry=exercise_geometry(exercise),
-            virtual_patient=virtual_patient,
-        )
-    except SessionConflictError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
-    except RobotUnavailableError as exc:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
+    run = ctx.sessions.start_exercise(
+        row.id,
+        holder=p.credential_id,
+        user_id=p.user_id,
+        actor=p.username,
+        spec=spec,
+        geometry=exercise_geometry(exercise),
+        virtual_patient=virtual_patient,
+    )
     db.expire_all()
     return exercise_public(ctx, db, run)
 
@@ -110,14 +103,9 @@ def stop_exercise(
     5 cm/s and the prescription runs again (the next exercise may start at once). 409: no
     exercise is running, or another client holds the session's lease."""
     row = session_for(ctx, db, p, session_id, write=True)
-    try:
-        run = ctx.sessions.stop_exercise(
-            row.id, holder=p.credential_id, user_id=p.user_id, actor=p.username
-        )
-    except SessionConflictError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
-    except RobotUnavailableError as exc:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
+    run = ctx.sessions.stop_exercise(
+        row.id, holder=p.credential_id, user_id=p.user_id, actor=p.username
+    )
     db.expire_all()
     return exercise_public(ctx, db, run)
 

@@ -1,73 +1,35 @@
 """Prescriptions: versioned per patient, stored with the mapper's result (layer: backend app).
 
 An infeasible prescription may be saved as a draft; activating it is a 409 with the violations.
-The mapping uses the patient's caps (which only tighten the clinic's) and checks the reference
-pose against the patient's workspace.
+The mapping (:func:`backend.app.services.mapping.map_for_patient`) uses the patient's caps
+(which only tighten the clinic's) and checks the reference pose against the patient's workspace.
 """
 
 from __future__ import annotations
 
 import uuid
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, status
 from sqlalchemy import func, select
 
 from backend.app import audit
 from backend.app.access import patient_for, prescription_for
 from backend.app.api.convert import prescription_public
-from backend.app.api.routes.stiffness import map_request, to_response
-from backend.app.context import AppContext
-from backend.app.db.models import Patient, Prescription, PrescriptionStatus
+from backend.app.db.models import Prescription, PrescriptionStatus
 from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite, short_read
 from backend.app.schemas.clinical import PrescriptionCreate, PrescriptionPublic
 from backend.app.schemas.common import errors
-from backend.app.schemas.stiffness import MapResponse, ViolationOut
-from backend.stiffness import ClinicCaps
+from backend.app.schemas.stiffness import MapResponse
+from backend.app.services.errors import InfeasiblePrescriptionError
+from backend.app.services.mapping import map_for_patient
+from backend.app.services.prescriptions import retire_active
 
 router = APIRouter(tags=["prescriptions"])
 
 
-def map_for_patient(ctx: AppContext, patient: Patient, body: PrescriptionCreate) -> MapResponse:
-    """The mapper's result under the patient's caps, plus the patient's workspace check."""
-    s = ctx.settings
-    clinic = s.clinic_caps()
-    caps = ClinicCaps(
-        k_max_n_per_m=min(clinic.k_max_n_per_m, patient.k_max_n_per_m or clinic.k_max_n_per_m),
-        force_max_n=min(clinic.force_max_n, patient.force_max_n or clinic.force_max_n),
-        min_singularity_margin_rad=clinic.min_singularity_margin_rad,
-    )
-    out = to_response(map_request(s, body, caps))
-    extra: list[ViolationOut] = []
-    for i in (0, 1):
-        q = body.q_rad[i]
-        if patient.q_min_rad is not None and q < patient.q_min_rad[i]:
-            extra.append(_ws(i, q, patient.q_min_rad[i], "below"))
-        if patient.q_max_rad is not None and q > patient.q_max_rad[i]:
-            extra.append(_ws(i, q, patient.q_max_rad[i], "above"))
-    if extra:
-        out = out.model_copy(update={"feasible": False, "violations": [*out.violations, *extra]})
-    return out
-
-
-def _ws(i: int, q: float, bound: float, side: str) -> ViolationOut:
-    return ViolationOut(
-        limit="patient_workspace",
-        joint=i,
-        value=q,
-        bound=bound,
-        unit="rad",
-        message=f"reference pose joint {i + 1} at {q:.4f} rad is {side} the patient's "
-        f"workspace bound {bound:.4f} rad",
-    )
-
-
-def _infeasible(result: MapResponse) -> HTTPException:
-    return HTTPException(
-        status.HTTP_409_CONFLICT,
-        detail={
-            "message": "an infeasible prescription cannot be activated (save it as a draft)",
-            "violations": [v.model_dump() for v in result.violations],
-        },
+def _infeasible(result: MapResponse) -> InfeasiblePrescriptionError:
+    return InfeasiblePrescriptionError(
+        "an infeasible prescription cannot be activated (save it as a draft)", result.violations
     )
 
 
@@ -83,7 +45,7 @@ def create_prescription(
 ) -> PrescriptionPublic:
     with ctx.db.writer() as s:
         patient = patient_for(ctx, s, p, patient_id, write=True)
-        result = map_for_patient(ctx, patient, body)
+        result = map_for_patient(ctx.settings, patient, body)
         if body.activate and not result.feasible:
             raise _infeasible(result)
         version = (
@@ -95,7 +57,7 @@ def create_prescription(
             or 0
         ) + 1
         if body.activate:
-            _retire_active(s, patient.id)
+            retire_active(s, patient.id)
         row = Prescription(
             patient_id=patient.id,
             version=version,
@@ -122,19 +84,6 @@ def create_prescription(
             },
         )
         return prescription_public(row)
-
-
-def _retire_active(s: object, patient_id: uuid.UUID) -> None:
-    from sqlalchemy.orm import Session
-
-    assert isinstance(s, Session)
-    for old in s.scalars(
-        select(Prescription).where(
-            Prescription.patient_id == patient_id,
-            Prescription.status == PrescriptionStatus.ACTIVE,
-        )
-    ):
-        old.status = PrescriptionStatus.RETIRED
 
 
 @router.get(
@@ -185,7 +134,7 @@ def activate_prescription(
         if row.status is PrescriptionStatus.ACTIVE:
             return prescription_public(row)
         before = str(row.status)
-        _retire_active(s, row.patient_id)
+        retire_active(s, row.patient_id)
         row.status = PrescriptionStatus.ACTIVE
         audit.record(
             s,

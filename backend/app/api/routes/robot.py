@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter
 from fastapi.concurrency import run_in_threadpool
 
 from backend.app.db.models import Patient, Role, TherapySession
 from backend.app.deps import AnyUser, CtxDep, ReadDb, short_read
-from backend.app.robot import RobotUnavailableError
 from backend.app.schemas.clinical import RobotStatus
 from backend.app.schemas.common import errors
 
@@ -49,10 +48,7 @@ async def robot_estop(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
 
     The e-stop is sent on the event loop as soon as the caller is authenticated, before any
     database work or thread-pool wait; aborting the session and the answer follow."""
-    try:
-        t_sent = ctx.sessions.estop_now(actor=p.username)
-    except RobotUnavailableError as exc:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
+    t_sent = ctx.sessions.estop_now(actor=p.username)
 
     def rest() -> RobotStatus:
         ctx.sessions.estop(None, actor=p.username, user_id=p.user_id, sent_at_s=t_sent)

@@ -1,15 +1,21 @@
 """Therapy sessions: create, transitions, lease heartbeat, e-stop, prescription changes,
 recording export (layer: backend app). See :mod:`backend.app.sessions` for the state machine and
-the lease. :func:`change_session_prescription` is shared with the 3D view's Apply button.
+the lease; the prescription change is
+:func:`backend.app.services.prescriptions.change_session_prescription`, shared with the 3D
+view's Apply button.
+
+Each transition of :data:`backend.app.sessions.ACTIONS` is its own route,
+``POST /sessions/{id}/<transition>``, made from that table (a new transition there gets its
+route here without an edit). Conflicts (409) and an unavailable robot (503) are answered by
+the handlers of :mod:`backend.app.api.errors`.
 """
 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Iterator
-from typing import Annotated, Literal
+from collections.abc import Callable, Iterator
 
-from fastapi import APIRouter, HTTPException, Path, status
+from fastapi import APIRouter, HTTPException, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
@@ -17,7 +23,6 @@ from sqlalchemy import select
 from backend.app import audit
 from backend.app.access import patient_for, session_for
 from backend.app.api.convert import prescription_public, session_public
-from backend.app.api.routes.prescriptions import map_for_patient
 from backend.app.context import AppContext
 from backend.app.db.models import (
     Patient,
@@ -35,17 +40,14 @@ from backend.app.deps import (
     CtxDep,
     Principal,
     ReadDb,
-    Scope,
     TherapistControl,
     Via,
     short_read,
 )
 from backend.app.recording import CODEC_ID, csv_header, iter_csv
-from backend.app.robot import RobotUnavailableError
 from backend.app.schemas.clinical import (
     ExternalForce,
     LeasePublic,
-    PrescriptionCreate,
     PrescriptionPublic,
     RecordingMetadata,
     SessionCreate,
@@ -54,15 +56,14 @@ from backend.app.schemas.clinical import (
     SessionPublic,
 )
 from backend.app.schemas.common import errors
-from backend.app.sessions import SessionConflictError
+from backend.app.services.prescriptions import change_session_prescription
+from backend.app.sessions import ACTIONS
 
 router = APIRouter(tags=["sessions"])
 
-Action = Literal["calibrate", "recover", "arm", "start", "pause", "resume", "end"]
-
-
-def _unavailable(exc: RobotUnavailableError) -> HTTPException:
-    return HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc))
+_PASSWORD_ONLY = {"arm": "arming needs a therapist's password log-in"}
+"""Transitions an API token may not make (scripts can run an armed session, never arm it),
+and the refusal."""
 
 
 @router.post(
@@ -170,12 +171,7 @@ def read_session(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) ->
 )
 def heartbeat(session_id: uuid.UUID, p: TherapistControl, ctx: CtxDep, db: ReadDb) -> LeasePublic:
     session_for(ctx, db, p, session_id, write=True)
-    try:
-        return LeasePublic(
-            lease_remaining_s=ctx.sessions.heartbeat(session_id, holder=p.credential_id)
-        )
-    except SessionConflictError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
+    return LeasePublic(lease_remaining_s=ctx.sessions.heartbeat(session_id, holder=p.credential_id))
 
 
 def _reread(ctx: CtxDep, db: ReadDb, session_id: uuid.UUID) -> SessionPublic:
@@ -202,18 +198,13 @@ async def estop_session(
     For the session that holds the robot, the e-stop is sent on the event loop as soon as the
     caller is authenticated and seen to be allowed (from memory: no database, no thread-pool
     wait), so a busy service does not delay it; the session is aborted after that."""
-    from backend.app.db.models import Role
-
     ctl = ctx.sessions.control()
     t_sent: float | None = None
     if ctl is not None and (
         ctl.session_id == session_id
         and (p.role in (Role.ADMIN, Role.RESEARCHER) or ctl.therapist_id == p.user_id)
     ):
-        try:
-            t_sent = ctx.sessions.estop_now(actor=p.username)
-        except RobotUnavailableError as exc:
-            raise _unavailable(exc) from exc
+        t_sent = ctx.sessions.estop_now(actor=p.username)
 
     def rest() -> SessionPublic:
         if p.role is Role.ADMIN:
@@ -222,10 +213,7 @@ async def estop_session(
                 raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
         else:
             row = session_for(ctx, db, p, session_id)
-        try:
-            ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id, sent_at_s=t_sent)
-        except RobotUnavailableError as exc:
-            raise _unavailable(exc) from exc
+        ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id, sent_at_s=t_sent)
         return _reread(ctx, db, row.id)
 
     return await run_in_threadpool(rest)
@@ -244,62 +232,8 @@ def external_force(
     ctl = ctx.sessions.control()
     if ctl is None or ctl.session_id != row.id:
         raise HTTPException(status.HTTP_409_CONFLICT, detail="this session does not hold the robot")
-    try:
-        ctx.sessions.external_force(row.id, holder=p.credential_id, f_n=(body.f_n[0], body.f_n[1]))
-    except SessionConflictError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
-    except RobotUnavailableError as exc:
-        raise _unavailable(exc) from exc
+    ctx.sessions.external_force(row.id, holder=p.credential_id, f_n=(body.f_n[0], body.f_n[1]))
     return session_public(ctx, db, row)
-
-
-def change_session_prescription(
-    ctx: AppContext, p: Principal, session_id: uuid.UUID, body: SessionPrescriptionCreate
-) -> PrescriptionPublic:
-    """A new prescription version for the session's patient, mapped under the patient's caps,
-    activated (the previous active one retired, audited) and made the session's; while the
-    session runs on the robot the control process ramps to it. The REST route and the 3D view's
-    Apply both call this.
-
-    Raises:
-        HTTPException: 403 (not a therapist with the control scope), 404 (not the caller's
-            session), 409 (infeasible — with the violations —, the session ended, another client
-            holds its lease, or the control process refused it; nothing written), 422, 503.
-    """
-    if p.role is not Role.THERAPIST or Scope.CONTROL not in p.scopes:
-        raise HTTPException(
-            status.HTTP_403_FORBIDDEN, detail="only a therapist with control may do this"
-        )
-    with ctx.db.reader() as s:
-        row = session_for(ctx, s, p, session_id, write=True)
-        patient = s.get(Patient, row.patient_id)
-    if patient is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
-    create = PrescriptionCreate.model_validate({**body.model_dump(), "activate": True})
-    result = map_for_patient(ctx, patient, create)
-    if not result.feasible:
-        raise HTTPException(
-            status.HTTP_409_CONFLICT,
-            detail={
-                "message": "the prescription is infeasible under the patient's caps: "
-                "nothing was changed",
-                "violations": [v.model_dump() for v in result.violations],
-            },
-        )
-    try:
-        rx = ctx.sessions.change_prescription(
-            session_id,
-            holder=p.credential_id,
-            user_id=p.user_id,
-            actor=p.username,
-            request=body.model_dump(mode="json"),
-            result=result.model_dump(mode="json"),
-        )
-    except SessionConflictError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
-    except RobotUnavailableError as exc:
-        raise _unavailable(exc) from exc
-    return prescription_public(rx)
 
 
 @router.post(
@@ -322,38 +256,38 @@ def session_prescription(
     return change_session_prescription(ctx, p, session_id, body)
 
 
-@router.post(
-    "/sessions/{session_id}/{action}",
-    response_model=SessionPublic,
-    responses=errors(401, 403, 404, 409, 422, 503),
-    summary="Session transition: calibrate, recover, arm, start, pause, resume, end",
-)
-def transition(
-    session_id: uuid.UUID,
-    action: Annotated[Action, Path(description="the transition")],
-    p: TherapistControl,
-    ctx: CtxDep,
-    db: ReadDb,
-) -> SessionPublic:
-    """created →calibrate→ calibrated →arm→ armed →start→ running ⇄(pause/resume) paused;
-    end from any of them; ``recover`` acknowledges latched faults (calibrated only). An illegal
-    transition is a 409 that says which states allow it. Only the client that calibrated the
-    session holds its control lease. Arming needs a password log-in (scripts with API tokens
-    can run an armed session, never arm it)."""
-    row = session_for(ctx, db, p, session_id, write=True)
-    if action == "arm" and p.via is not Via.PASSWORD:
-        raise HTTPException(
-            status.HTTP_403_FORBIDDEN, detail="arming needs a therapist's password log-in"
-        )
-    try:
+def _transition_route(action: str) -> Callable[..., SessionPublic]:
+    """``POST /sessions/{id}/<action>``: run ``action`` of :data:`ACTIONS` on the session."""
+
+    def run(session_id: uuid.UUID, p: TherapistControl, ctx: CtxDep, db: ReadDb) -> SessionPublic:
+        row = session_for(ctx, db, p, session_id, write=True)
+        if action in _PASSWORD_ONLY and p.via is not Via.PASSWORD:
+            raise HTTPException(status.HTTP_403_FORBIDDEN, detail=_PASSWORD_ONLY[action])
         ctx.sessions.transition(
             row.id, action, holder=p.credential_id, user_id=p.user_id, actor=p.username
         )
-    except SessionConflictError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from exc
-    except RobotUnavailableError as exc:
-        raise _unavailable(exc) from exc
-    return _reread(ctx, db, row.id)
+        return _reread(ctx, db, row.id)
+
+    run.__name__ = f"{action}_session"
+    return run
+
+
+_TRANSITIONS_DOC = """created →calibrate→ calibrated →arm→ armed →start→ running ⇄(pause/resume)
+paused; end from any of them; ``recover`` acknowledges latched faults (calibrated only). An
+illegal transition is a 409 that says which states allow it. Only the client that calibrated
+the session holds its control lease. Arming needs a password log-in (scripts with API tokens
+can run an armed session, never arm it)."""
+
+for _action, (_allowed, _target) in ACTIONS.items():
+    router.add_api_route(
+        f"/sessions/{{session_id}}/{_action}",
+        _transition_route(_action),
+        methods=["POST"],
+        response_model=SessionPublic,
+        responses=errors(401, 403, 404, 409, 422, 503),
+        summary=f"Session transition {_action}: {', '.join(sorted(_allowed))} → {_target}",
+        description=_TRANSITIONS_DOC,
+    )
 
 
 @router.get(

@@ -19,7 +19,7 @@ from backend.app.context import AppContext
 from backend.app.db.models import Role
 from backend.app.deps import AnyUser, CtxDep, Principal, Scope, require
 from backend.app.schemas.common import errors
-from backend.app.validation_runs import RunState, ValidationConflictError
+from backend.app.validation_runs import RunState
 from backend.stiffness import Axis, Method
 
 router = APIRouter(prefix="/validation", tags=["validation"])
@@ -106,10 +106,6 @@ def _public(r: RunState) -> RunPublic:
     return RunPublic(**r.__dict__)
 
 
-def _conflict(exc: ValidationConflictError) -> HTTPException:
-    return HTTPException(status.HTTP_409_CONFLICT, detail=str(exc))
-
-
 def _refuse_during_therapy(ctx: AppContext) -> None:
     """A run would compete with the control loop for the processor: none during a session."""
     if ctx.sessions.control() is not None:
@@ -142,10 +138,7 @@ def start_run(body: RunCreate, p: AnyWriter, ctx: CtxDep) -> RunPublic:
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
     _refuse_during_therapy(ctx)
-    try:
-        r = ctx.validation.start(preset=body.preset, protocol=protocol, user=p.username)
-    except ValidationConflictError as exc:
-        raise _conflict(exc) from exc
+    r = ctx.validation.start(preset=body.preset, protocol=protocol, user=p.username)
     with ctx.db.writer() as s:
         audit.record(
             s,
@@ -184,10 +177,7 @@ def read_run(run_id: str, _p: AnyUser, ctx: CtxDep) -> RunPublic:
 )
 def cancel_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
     _run(ctx, run_id)
-    try:
-        return _public(ctx.validation.cancel(run_id))
-    except ValidationConflictError as exc:
-        raise _conflict(exc) from exc
+    return _public(ctx.validation.cancel(run_id))
 
 
 @router.post(
@@ -200,10 +190,7 @@ def cancel_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
 def resume_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
     _run(ctx, run_id)
     _refuse_during_therapy(ctx)
-    try:
-        return _public(ctx.validation.resume(run_id))
-    except ValidationConflictError as exc:
-        raise _conflict(exc) from exc
+    return _public(ctx.validation.resume(run_id))
 
 
 @router.get(
