@@ -20,11 +20,13 @@ import pytest
 import uvicorn
 
 from backend.app.context import AppContext
+from backend.app.deps import authenticate
 from backend.app.main import create_app
 from backend.app.robot import RobotState
 from backend.app.settings import RobotMode
 from backend.app.viewer import ServiceViewer
-from backend.viewer import ViewerService
+from backend.stiffness import Method
+from backend.viewer import PrescriptionRequest, ViewerService
 from backend.viewer.scene import build_scene, ellipse_drawing
 from backend.viewer.wire import FakeViewer, Message
 from hardware.arm import forward_kinematics
@@ -351,6 +353,48 @@ def test_apply_from_the_lease_holder_commits_a_version_and_the_arm_ramps(served:
     events = s.http.get(f"/api/sessions/{sid}/events", headers=h).json()
     assert any(e["kind"] == "prescription" and "v1 → v2" in e["message"] for e in events)
     assert s.http.post(f"/api/sessions/{sid}/end", headers=h).status_code == 200
+
+
+def test_apply_refused_by_the_service_shows_the_rest_answers_words(served: Served) -> None:
+    s = served
+    pid, sid, rx = _running_session(s)
+    h = s.therapist.headers
+    token = s.therapist.cookie.split("=", 1)[1]
+    with s.ctx.db.reader() as db:
+        principal = authenticate(s.ctx, db, token)
+    assert principal is not None and s.viewer.holds_control(principal)
+    request = PrescriptionRequest(
+        k1_n_per_m=9e5,
+        k2_n_per_m=9e5,
+        angle_rad=0.0,
+        method=Method(rx["request"]["method"]),
+        d_m=(rx["request"]["displacement_m"][0], rx["request"]["displacement_m"][1]),
+    )
+    out = s.viewer.apply_prescription(principal, request)
+    assert not out.ok
+    assert out.message.startswith("the prescription is infeasible under the patient's caps")
+    assert any(v["message"] in out.message for v in _infeasible_violations(s, sid)), out.message
+    versions = s.http.get(f"/api/patients/{pid}/prescriptions", headers=h).json()
+    assert len(versions) == 1
+    assert s.http.post(f"/api/sessions/{sid}/end", headers=h).status_code == 200
+    out = s.viewer.apply_prescription(principal, request)
+    assert (out.ok, out.message) == (False, "you do not hold control")
+
+
+def _infeasible_violations(s: Served, sid: str) -> list[dict[str, Any]]:
+    """The violations the REST route answers for the same infeasible request."""
+    r = s.http.post(
+        f"/api/sessions/{sid}/prescription",
+        json={
+            **{k: v for k, v in PRESCRIPTION.items() if k != "activate"},
+            "kx_n_per_m": 9e5,
+            "ky_n_per_m": 9e5,
+        },
+        headers=s.therapist.headers,
+    )
+    assert r.status_code == 409, r.text
+    out: list[dict[str, Any]] = r.json()["detail"]["violations"]
+    return out
 
 
 def test_the_hand_target_moves_the_simulated_endpoint(served: Served) -> None:
