@@ -567,18 +567,16 @@ class ServiceViewer:
             raise RuntimeError("the viewer is not running")
         ctl = ctx.sessions.control()
         aborted = ctx.sessions.estop(None, actor=principal.username, user_id=principal.user_id)
-        with ctx.db.writer() as s:
-            audit.record(
-                s,
-                actor_id=principal.user_id,
-                actor=principal.username,
-                action="robot.estop",
-                target="3d view",
-                to_value={
-                    "session": None if ctl is None else str(ctl.session_id),
-                    "session_aborted": aborted,
-                },
-            )
+        audit.record_now(
+            ctx.db,
+            principal,
+            action="robot.estop",
+            target="3d view",
+            to_value={
+                "session": None if ctl is None else str(ctl.session_id),
+                "session_aborted": aborted,
+            },
+        )
 
     def set_hand_target(self, principal: object, target_m: tuple[float, float] | None) -> None:
         """Simulated arm: pull the endpoint towards ``target_m`` (m), or release (None)."""

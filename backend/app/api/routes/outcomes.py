@@ -19,7 +19,7 @@ from backend.app import audit
 from backend.app.access import patient_for, session_for
 from backend.app.context import AppContext
 from backend.app.db.models import ExerciseRun, Patient, SessionOutcome, TherapySession
-from backend.app.deps import Clinical, CtxDep, Principal, ReadDb
+from backend.app.deps import Clinical, CtxDep, ReadDb
 from backend.app.exercise_runs import describe, spec_from_json
 from backend.app.outcome_measures import (
     ENDED,
@@ -78,18 +78,6 @@ def _summaries(
     return summaries, outcomes
 
 
-def _audit_export(ctx: AppContext, p: Principal, patient_id: uuid.UUID, what: str) -> None:
-    with ctx.db.writer() as s:
-        audit.record(
-            s,
-            actor_id=p.user_id,
-            actor=p.username,
-            action="outcomes.export",
-            patient_id=patient_id,
-            target=what,
-        )
-
-
 @router.get(
     "/sessions/{session_id}/measures",
     response_model=SessionMeasuresOut,
@@ -142,7 +130,9 @@ def patient_progress(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 def patient_progress_csv(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> Response:
     patient = patient_for(ctx, db, p, patient_id)
     summaries, _outcomes = _summaries(ctx, db, patient)
-    _audit_export(ctx, p, patient.id, "progress.csv")
+    audit.record_now(
+        ctx.db, p, action="outcomes.export", patient_id=patient.id, target="progress.csv"
+    )
     return Response(
         content=sessions_csv(summaries),
         media_type="text/csv",
@@ -173,7 +163,13 @@ def session_fhir(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) ->
     except NoMovementError as exc:
         raise _conflict(exc) from exc
     bundle = fhir_bundle(session_summary(outcome, row, patient, _exercise_names(db, row.id)))
-    _audit_export(ctx, p, patient.id, f"session {row.id} fhir")
+    audit.record_now(
+        ctx.db,
+        p,
+        action="outcomes.export",
+        patient_id=patient.id,
+        target=f"session {row.id} fhir",
+    )
     return Response(
         content=json.dumps(bundle),
         media_type="application/fhir+json",

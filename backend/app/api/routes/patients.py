@@ -18,7 +18,7 @@ from backend.app.access import patient_for
 from backend.app.api.convert import patient_public, prescription_public, session_public
 from backend.app.context import AppContext
 from backend.app.db.models import Patient, Role, SessionEvent, TherapySession, utcnow
-from backend.app.deps import Clinical, CtxDep, Principal, ReadDb, TherapistWrite, short_read
+from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite, short_read
 from backend.app.schemas.clinical import (
     PatientCaps,
     PatientCreate,
@@ -122,10 +122,9 @@ def create_patient(body: PatientCreate, p: TherapistWrite, ctx: CtxDep) -> Patie
         )
         s.add(row)
         s.flush()
-        audit.record(
+        audit.record_by(
             s,
-            actor_id=p.user_id,
-            actor=p.username,
+            p,
             action="patient.create",
             patient_id=row.id,
             target=f"patient {row.id}",
@@ -177,10 +176,9 @@ def update_patient(
             after["affected_side"] = str(row.affected_side)
         if body.notes is not None:
             after["notes"] = "changed"
-        audit.record(
+        audit.record_by(
             s,
-            actor_id=p.user_id,
-            actor=p.username,
+            p,
             action="patient.update",
             patient_id=row.id,
             target=f"patient {row.id}",
@@ -216,10 +214,9 @@ def erase_patient(patient_id: uuid.UUID, p: TherapistWrite, ctx: CtxDep) -> Resp
                 status.HTTP_409_CONFLICT, detail=f"session {active} is active: end it first"
             )
         s.delete(row)
-        audit.record(
+        audit.record_by(
             s,
-            actor_id=p.user_id,
-            actor=p.username,
+            p,
             action="patient.erase",
             patient_id=patient_id,
             target=f"patient {patient_id}",
@@ -242,22 +239,12 @@ def export_patient(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) 
             select(SessionEvent).where(SessionEvent.session_id == sess.id).order_by(SessionEvent.id)
         )
         events[str(sess.id)] = [SessionEventPublic.model_validate(e) for e in evs]
-    _audit_export(ctx, p, row.id)
+    audit.record_now(
+        ctx.db, p, action="patient.export", patient_id=row.id, target=f"patient {row.id}"
+    )
     return PatientExport(
         patient=patient_public(row, p),
         prescriptions=[prescription_public(x) for x in row.prescriptions],
         sessions=[session_public(ctx, db, x) for x in sessions],
         events=events,
     )
-
-
-def _audit_export(ctx: AppContext, p: Principal, patient_id: uuid.UUID) -> None:
-    with ctx.db.writer() as s:
-        audit.record(
-            s,
-            actor_id=p.user_id,
-            actor=p.username,
-            action="patient.export",
-            patient_id=patient_id,
-            target=f"patient {patient_id}",
-        )

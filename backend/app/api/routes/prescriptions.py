@@ -69,10 +69,9 @@ def create_prescription(
         )
         s.add(row)
         s.flush()
-        audit.record(
+        audit.record_by(
             s,
-            actor_id=p.user_id,
-            actor=p.username,
+            p,
             action="prescription.create",
             patient_id=patient.id,
             target=f"prescription {row.id}",
@@ -136,10 +135,9 @@ def activate_prescription(
         before = str(row.status)
         retire_active(s, row.patient_id)
         row.status = PrescriptionStatus.ACTIVE
-        audit.record(
+        audit.record_by(
             s,
-            actor_id=p.user_id,
-            actor=p.username,
+            p,
             action="prescription.activate",
             patient_id=row.patient_id,
             target=f"prescription {row.id}",

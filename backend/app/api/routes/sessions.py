@@ -38,7 +38,6 @@ from backend.app.deps import (
     AnyUser,
     Clinical,
     CtxDep,
-    Principal,
     ReadDb,
     TherapistControl,
     Via,
@@ -101,10 +100,9 @@ def create_session(
                 session_id=row.id, source="service", kind="created", message=f"by {p.username}"
             )
         )
-        audit.record(
+        audit.record_by(
             s,
-            actor_id=p.user_id,
-            actor=p.username,
+            p,
             action="session.create",
             patient_id=patient.id,
             target=f"session {row.id}",
@@ -346,7 +344,13 @@ def recording_metadata(
 def recording_csv(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> StreamingResponse:
     """Streamed from a generator with its own database session, one chunk at a time."""
     row = session_for(ctx, db, p, session_id)
-    _audit_export(ctx, p, row)
+    audit.record_now(
+        ctx.db,
+        p,
+        action="recording.export",
+        patient_id=row.patient_id,
+        target=f"session {row.id}",
+    )
     return StreamingResponse(
         _stream_chunks(ctx, row.id),
         media_type="text/csv",
@@ -369,15 +373,3 @@ def _stream_chunks(ctx: AppContext, session_id: uuid.UUID) -> Iterator[str]:
                     s.expunge(c)
 
     yield from iter_csv(chunks())
-
-
-def _audit_export(ctx: AppContext, p: Principal, row: TherapySession) -> None:
-    with ctx.db.writer() as s:
-        audit.record(
-            s,
-            actor_id=p.user_id,
-            actor=p.username,
-            action="recording.export",
-            patient_id=row.patient_id,
-            target=f"session {row.id}",
-        )

@@ -139,15 +139,13 @@ def start_run(body: RunCreate, p: AnyWriter, ctx: CtxDep) -> RunPublic:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
     _refuse_during_therapy(ctx)
     r = ctx.validation.start(preset=body.preset, protocol=protocol, user=p.username)
-    with ctx.db.writer() as s:
-        audit.record(
-            s,
-            actor_id=p.user_id,
-            actor=p.username,
-            action="validation.start",
-            target=f"validation run {r.id}",
-            to_value={"preset": body.preset},
-        )
+    audit.record_now(
+        ctx.db,
+        p,
+        action="validation.start",
+        target=f"validation run {r.id}",
+        to_value={"preset": body.preset},
+    )
     return _public(r)
 
 
