@@ -11,6 +11,7 @@ exception                          status  ``detail``
 ``SessionConflictError``           409     its message
 ``ValidationConflictError``        409     its message
 ``InfeasiblePrescriptionError``    409     ``{"message": ..., "violations": [...]}``
+``NoMovementError``                409     ``no outcome measures: ... (run an exercise first)``
 ``InvalidInputError``              422     its message
 ``RobotUnavailableError``          503     its message
 =================================  ======  ===========================================
@@ -23,6 +24,7 @@ from __future__ import annotations
 from fastapi import FastAPI, HTTPException, Request, status
 from fastapi.responses import JSONResponse
 
+from backend.app.outcome_measures import NoMovementError
 from backend.app.robot import RobotUnavailableError
 from backend.app.services.errors import (
     InfeasiblePrescriptionError,
@@ -39,6 +41,7 @@ DOMAIN_ERRORS: dict[type[Exception], int] = {
     SessionConflictError: status.HTTP_409_CONFLICT,
     ValidationConflictError: status.HTTP_409_CONFLICT,
     InfeasiblePrescriptionError: status.HTTP_409_CONFLICT,
+    NoMovementError: status.HTTP_409_CONFLICT,
     InvalidInputError: status.HTTP_422_UNPROCESSABLE_CONTENT,
     RobotUnavailableError: status.HTTP_503_SERVICE_UNAVAILABLE,
 }
@@ -49,6 +52,8 @@ def detail_of(exc: Exception) -> object:
     """The ``detail`` of the answer to ``exc``."""
     if isinstance(exc, InfeasiblePrescriptionError):
         return {"message": exc.message, "violations": [v.model_dump() for v in exc.violations]}
+    if isinstance(exc, NoMovementError):
+        return f"no outcome measures: {exc} (run an exercise first)"
     if isinstance(exc, HTTPException):
         return exc.detail
     return str(exc)

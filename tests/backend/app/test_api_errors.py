@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 
 from backend.app.api.errors import DOMAIN_ERRORS, install_domain_error_handlers, message_of
 from backend.app.main import create_app
+from backend.app.outcome_measures import NoMovementError
 from backend.app.robot import RobotUnavailableError
 from backend.app.schemas.stiffness import ViolationOut
 from backend.app.services.errors import (
@@ -67,6 +68,17 @@ def test_an_infeasible_prescription_is_a_409_with_its_violations() -> None:
     assert r.json() == {
         "detail": {"message": "nothing was changed", "violations": [_VIOLATION.model_dump()]}
     }
+
+
+def test_no_movement_is_a_409_that_says_what_to_do() -> None:
+    r = _app_raising(NoMovementError("the recording has no exercise movement")).get("/sync")
+    assert (r.status_code, r.json()) == (
+        409,
+        {
+            "detail": "no outcome measures: the recording has no exercise movement "
+            "(run an exercise first)"
+        },
+    )
 
 
 def test_a_subclass_is_answered_as_its_base() -> None:

@@ -23,7 +23,6 @@ from backend.app.deps import Clinical, CtxDep, ReadDb
 from backend.app.exercise_runs import describe, spec_from_json
 from backend.app.outcome_measures import (
     ENDED,
-    NoMovementError,
     measures_json,
     outcome_for,
     progress_json,
@@ -36,12 +35,6 @@ from backend.exercises import ExerciseError
 from backend.outcomes import SessionSummary, fhir_bundle, progress, sessions_csv
 
 router = APIRouter(tags=["outcomes"])
-
-
-def _conflict(exc: NoMovementError) -> HTTPException:
-    return HTTPException(
-        status.HTTP_409_CONFLICT, detail=f"no outcome measures: {exc} (run an exercise first)"
-    )
 
 
 def _exercise_names(db: Session, session_id: uuid.UUID) -> str:
@@ -91,10 +84,7 @@ def session_measures(
     stored once the session has ended (``cached``). 409 while the recording has no exercise
     movement."""
     row = session_for(ctx, db, p, session_id)
-    try:
-        outcome, cached = outcome_for(ctx.db, row)
-    except NoMovementError as exc:
-        raise _conflict(exc) from exc
+    outcome, cached = outcome_for(ctx.db, row)
     return SessionMeasuresOut.model_validate(measures_json(outcome, cached=cached))
 
 
@@ -158,10 +148,7 @@ def session_fhir(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) ->
     patient = db.get(Patient, row.patient_id)
     if patient is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
-    try:
-        outcome, _cached = outcome_for(ctx.db, row)
-    except NoMovementError as exc:
-        raise _conflict(exc) from exc
+    outcome, _cached = outcome_for(ctx.db, row)
     bundle = fhir_bundle(session_summary(outcome, row, patient, _exercise_names(db, row.id)))
     audit.record_now(
         ctx.db,
