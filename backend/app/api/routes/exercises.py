@@ -13,7 +13,7 @@ import uuid
 from fastapi import APIRouter, HTTPException, status
 from sqlalchemy import select
 
-from backend.app.access import session_for
+from backend.app.access import not_found, session_for
 from backend.app.api.convert import exercise_public
 from backend.app.db.models import ExerciseRun, Patient, Prescription, SessionState
 from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistControl
@@ -63,7 +63,7 @@ def start_exercise(
     patient = db.get(Patient, row.patient_id)
     rx = db.get(Prescription, row.prescription_id)
     if patient is None or rx is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
+        raise not_found("session")
     q0_rad = (float(rx.request["q_rad"][0]), float(rx.request["q_rad"][1]))
     centre_m = (
         (body.centre_m[0], body.centre_m[1])

@@ -11,12 +11,12 @@ from __future__ import annotations
 import json
 import uuid
 
-from fastapi import APIRouter, HTTPException, Response, status
+from fastapi import APIRouter, Response
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.app import audit
-from backend.app.access import patient_for, session_for
+from backend.app.access import not_found, patient_for, session_for
 from backend.app.context import AppContext
 from backend.app.db.models import ExerciseRun, Patient, SessionOutcome, TherapySession
 from backend.app.deps import Clinical, CtxDep, ReadDb
@@ -147,7 +147,7 @@ def session_fhir(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) ->
     row = session_for(ctx, db, p, session_id)
     patient = db.get(Patient, row.patient_id)
     if patient is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
+        raise not_found("session")
     outcome, _cached = outcome_for(ctx.db, row)
     bundle = fhir_bundle(session_summary(outcome, row, patient, _exercise_names(db, row.id)))
     audit.record_now(

@@ -15,6 +15,7 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.app import audit
+from backend.app.access import not_found
 from backend.app.context import AppContext
 from backend.app.db.models import Role
 from backend.app.deps import AnyUser, CtxDep, Principal, Scope, require
@@ -118,7 +119,7 @@ def _refuse_during_therapy(ctx: AppContext) -> None:
 def _run(ctx: AppContext, run_id: str) -> RunState:
     r = ctx.validation.get(run_id)
     if r is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="validation run not found")
+        raise not_found("validation run")
     return r
 
 
