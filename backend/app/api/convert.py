@@ -10,8 +10,8 @@ from sqlalchemy.orm import Session, object_session
 
 from backend.app.context import AppContext
 from backend.app.db.models import ExerciseRun, Patient, Prescription, Role, TherapySession, User
-from backend.app.deps import Principal
 from backend.app.exercise_runs import status_json
+from backend.app.principals import Principal
 from backend.app.schemas.clinical import (
     PatientCaps,
     PatientPublic,
