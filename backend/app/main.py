@@ -102,8 +102,8 @@ def create_app(settings: Settings, *, freeze_heap: bool = False) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
-    install_error_handlers(app)
     install_domain_error_handlers(app)
+    install_error_handlers(app)
     for r in (
         health,
         auth,

@@ -1,4 +1,5 @@
-"""The import graph of ``backend/app``: no import circle, and no route module imports another.
+"""The import graph of ``backend/app``: no import circle, no route module imports another, and
+only the app factory imports the routes.
 
 The graph is read from the source with :mod:`ast`: every ``import`` and ``from … import`` that
 runs, at module level or inside a function (a function-local import closes a circle as surely
@@ -135,6 +136,17 @@ def test_no_route_module_imports_another() -> None:
     assert found == [], "route modules importing route modules (move the shared logic below):\n" + (
         "\n".join(f"{a} → {b}" for a, b in found)
     )
+
+
+def test_only_the_app_factory_imports_route_modules() -> None:
+    """The routes are the top layer: the 3D view and the rest call the logic below them."""
+    graph = import_graph()
+    importers = sorted(
+        a
+        for a, es in graph.items()
+        if not a.startswith(ROUTES) and any(b.startswith(ROUTES + ".") for b in es)
+    )
+    assert importers == ["backend.app.main"]
 
 
 def _write(root: Path, files: dict[str, str]) -> Path:

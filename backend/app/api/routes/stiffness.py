@@ -6,24 +6,28 @@ Pure computation on no patient data: no authentication. Bad input is a 422 with 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from fastapi import APIRouter, HTTPException, status
 
 from backend.app.api.convert import mapping_public, nullable
 from backend.app.deps import SettingsDep
 from backend.app.inline import run_inline
-from backend.app.schemas.common import errors
 from backend.app.schemas.stiffness import MapRequest, MapResponse, MapsRequest, MapsResponse
 from backend.app.services.mapping import map_request
 from backend.stiffness import grid_over_limits, workspace_map
 
 router = APIRouter(prefix="/stiffness", tags=["stiffness"])
 
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    422: {"description": "Invalid input: the message says what is wrong."}
+}
+
 
 @router.post(
     "/map",
     response_model=MapResponse,
-    responses=errors(422),
+    responses=_ERRORS,
     summary="Map an endpoint stiffness to joint stiffnesses",
 )
 async def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
@@ -41,7 +45,7 @@ async def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
 @router.post(
     "/maps",
     response_model=MapsResponse,
-    responses=errors(422),
+    responses=_ERRORS,
     summary="Workspace maps of joint stiffness / Cartesian stiffness (the paper's Figs. 2-5)",
 )
 def maps(body: MapsRequest, settings: SettingsDep) -> MapsResponse:
