@@ -13,13 +13,12 @@ import logging
 import secrets
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from sqlalchemy import func, select
 
 from backend.app.db import Database
 from backend.app.db.models import Role, SessionState, TherapySession, User
-from backend.app.principals import PrincipalCache
 from backend.app.robot import RobotPort, make_robot
 from backend.app.security import LoginLimiter, Passwords
 from backend.app.settings import RobotMode, Settings
@@ -27,12 +26,23 @@ from backend.app.validation_runs import ValidationRuns
 
 if TYPE_CHECKING:
     from backend.app.live import LiveHub
+    from backend.app.principals import PrincipalCache
     from backend.app.sessions import SessionManager
-    from backend.app.viewer import ServiceViewer
 
-__all__ = ["AppContext", "lifespan_context"]
+__all__ = ["AppContext", "Viewer", "lifespan_context"]
 
 _log = logging.getLogger(__name__)
+
+
+class Viewer(Protocol):
+    """What the lifespan needs of the 3D view (:class:`backend.app.viewer.ServiceViewer`).
+
+    A protocol, not the class: the view calls the services, which import this module; the
+    context names no module above it, not even for its types."""
+
+    def start(self, ctx: AppContext) -> None: ...
+
+    async def stop(self) -> None: ...
 
 
 @dataclass
@@ -48,8 +58,14 @@ class AppContext:
     sessions: SessionManager
     live: LiveHub
     validation: ValidationRuns
-    viewer: ServiceViewer | None = None
-    principals: PrincipalCache = field(default_factory=PrincipalCache)
+    viewer: Viewer | None = None
+    principals: PrincipalCache = field(default_factory=lambda: _principal_cache())
+
+
+def _principal_cache() -> PrincipalCache:
+    from backend.app.principals import PrincipalCache
+
+    return PrincipalCache()
 
 
 def _secret_key(settings: Settings) -> str:
@@ -126,7 +142,7 @@ def mark_interrupted(db: Database) -> int:
 
 @contextlib.asynccontextmanager
 async def lifespan_context(
-    settings: Settings, *, viewer: ServiceViewer | None = None
+    settings: Settings, *, viewer: Viewer | None = None
 ) -> AsyncIterator[AppContext]:
     """Start everything, yield the context, stop everything in reverse order.
 

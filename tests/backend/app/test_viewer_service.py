@@ -67,13 +67,13 @@ class Served:
 
     @property
     def viewer(self) -> ServiceViewer:
-        assert self.ctx.viewer is not None
+        assert isinstance(self.ctx.viewer, ServiceViewer)
         return self.ctx.viewer
 
     @property
     def view(self) -> ViewerService:
-        assert self.ctx.viewer is not None and self.ctx.viewer.service is not None
-        return self.ctx.viewer.service
+        assert self.viewer.service is not None
+        return self.viewer.service
 
     def robot(self) -> RobotState:
         st = self.ctx.robot.latest()

@@ -21,7 +21,7 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
 from backend.app import audit
-from backend.app.access import not_found, patient_for, session_for
+from backend.app.access import patient_for, session_for
 from backend.app.api.convert import prescription_public, session_public
 from backend.app.context import AppContext
 from backend.app.db.models import (
@@ -79,7 +79,7 @@ def create_session(
         patient = patient_for(ctx, s, p, patient_id, write=True)
         rx = s.get(Prescription, body.prescription_id)
         if rx is None or rx.patient_id != patient.id:
-            raise not_found("prescription")
+            raise HTTPException(status.HTTP_404_NOT_FOUND, detail="prescription not found")
         if rx.status is not PrescriptionStatus.ACTIVE:
             raise HTTPException(
                 status.HTTP_409_CONFLICT,
@@ -208,7 +208,7 @@ async def estop_session(
         if p.role is Role.ADMIN:
             row = db.get(TherapySession, session_id)
             if row is None:
-                raise not_found("session")
+                raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
         else:
             row = session_for(ctx, db, p, session_id)
         ctx.sessions.estop(session_id, actor=p.username, user_id=p.user_id, sent_at_s=t_sent)
