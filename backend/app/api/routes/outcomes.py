@@ -11,19 +11,18 @@ from __future__ import annotations
 import json
 import uuid
 
-from fastapi import APIRouter, HTTPException, Response, status
+from fastapi import APIRouter, Response
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.app import audit
-from backend.app.access import patient_for, session_for
+from backend.app.access import not_found, patient_for, session_for
 from backend.app.context import AppContext
 from backend.app.db.models import ExerciseRun, Patient, SessionOutcome, TherapySession
-from backend.app.deps import Clinical, CtxDep, Principal, ReadDb
+from backend.app.deps import Clinical, CtxDep, ReadDb
 from backend.app.exercise_runs import describe, spec_from_json
 from backend.app.outcome_measures import (
     ENDED,
-    NoMovementError,
     measures_json,
     outcome_for,
     progress_json,
@@ -36,12 +35,6 @@ from backend.exercises import ExerciseError
 from backend.outcomes import SessionSummary, fhir_bundle, progress, sessions_csv
 
 router = APIRouter(tags=["outcomes"])
-
-
-def _conflict(exc: NoMovementError) -> HTTPException:
-    return HTTPException(
-        status.HTTP_409_CONFLICT, detail=f"no outcome measures: {exc} (run an exercise first)"
-    )
 
 
 def _exercise_names(db: Session, session_id: uuid.UUID) -> str:
@@ -78,18 +71,6 @@ def _summaries(
     return summaries, outcomes
 
 
-def _audit_export(ctx: AppContext, p: Principal, patient_id: uuid.UUID, what: str) -> None:
-    with ctx.db.writer() as s:
-        audit.record(
-            s,
-            actor_id=p.user_id,
-            actor=p.username,
-            action="outcomes.export",
-            patient_id=patient_id,
-            target=what,
-        )
-
-
 @router.get(
     "/sessions/{session_id}/measures",
     response_model=SessionMeasuresOut,
@@ -103,10 +84,7 @@ def session_measures(
     stored once the session has ended (``cached``). 409 while the recording has no exercise
     movement."""
     row = session_for(ctx, db, p, session_id)
-    try:
-        outcome, cached = outcome_for(ctx.db, row)
-    except NoMovementError as exc:
-        raise _conflict(exc) from exc
+    outcome, cached = outcome_for(ctx.db, row)
     return SessionMeasuresOut.model_validate(measures_json(outcome, cached=cached))
 
 
@@ -142,7 +120,9 @@ def patient_progress(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
 def patient_progress_csv(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> Response:
     patient = patient_for(ctx, db, p, patient_id)
     summaries, _outcomes = _summaries(ctx, db, patient)
-    _audit_export(ctx, p, patient.id, "progress.csv")
+    audit.record_now(
+        ctx.db, p, action="outcomes.export", patient_id=patient.id, target="progress.csv"
+    )
     return Response(
         content=sessions_csv(summaries),
         media_type="text/csv",
@@ -167,13 +147,16 @@ def session_fhir(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) ->
     row = session_for(ctx, db, p, session_id)
     patient = db.get(Patient, row.patient_id)
     if patient is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="session not found")
-    try:
-        outcome, _cached = outcome_for(ctx.db, row)
-    except NoMovementError as exc:
-        raise _conflict(exc) from exc
+        raise not_found("session")
+    outcome, _cached = outcome_for(ctx.db, row)
     bundle = fhir_bundle(session_summary(outcome, row, patient, _exercise_names(db, row.id)))
-    _audit_export(ctx, p, patient.id, f"session {row.id} fhir")
+    audit.record_now(
+        ctx.db,
+        p,
+        action="outcomes.export",
+        patient_id=patient.id,
+        target=f"session {row.id} fhir",
+    )
     return Response(
         content=json.dumps(bundle),
         media_type="application/fhir+json",

@@ -15,11 +15,12 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.app import audit
+from backend.app.access import not_found
 from backend.app.context import AppContext
 from backend.app.db.models import Role
 from backend.app.deps import AnyUser, CtxDep, Principal, Scope, require
 from backend.app.schemas.common import errors
-from backend.app.validation_runs import RunState, ValidationConflictError
+from backend.app.validation_runs import RunState
 from backend.stiffness import Axis, Method
 
 router = APIRouter(prefix="/validation", tags=["validation"])
@@ -106,10 +107,6 @@ def _public(r: RunState) -> RunPublic:
     return RunPublic(**r.__dict__)
 
 
-def _conflict(exc: ValidationConflictError) -> HTTPException:
-    return HTTPException(status.HTTP_409_CONFLICT, detail=str(exc))
-
-
 def _refuse_during_therapy(ctx: AppContext) -> None:
     """A run would compete with the control loop for the processor: none during a session."""
     if ctx.sessions.control() is not None:
@@ -122,7 +119,7 @@ def _refuse_during_therapy(ctx: AppContext) -> None:
 def _run(ctx: AppContext, run_id: str) -> RunState:
     r = ctx.validation.get(run_id)
     if r is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="validation run not found")
+        raise not_found("validation run")
     return r
 
 
@@ -142,19 +139,14 @@ def start_run(body: RunCreate, p: AnyWriter, ctx: CtxDep) -> RunPublic:
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
     _refuse_during_therapy(ctx)
-    try:
-        r = ctx.validation.start(preset=body.preset, protocol=protocol, user=p.username)
-    except ValidationConflictError as exc:
-        raise _conflict(exc) from exc
-    with ctx.db.writer() as s:
-        audit.record(
-            s,
-            actor_id=p.user_id,
-            actor=p.username,
-            action="validation.start",
-            target=f"validation run {r.id}",
-            to_value={"preset": body.preset},
-        )
+    r = ctx.validation.start(preset=body.preset, protocol=protocol, user=p.username)
+    audit.record_now(
+        ctx.db,
+        p,
+        action="validation.start",
+        target=f"validation run {r.id}",
+        to_value={"preset": body.preset},
+    )
     return _public(r)
 
 
@@ -184,10 +176,7 @@ def read_run(run_id: str, _p: AnyUser, ctx: CtxDep) -> RunPublic:
 )
 def cancel_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
     _run(ctx, run_id)
-    try:
-        return _public(ctx.validation.cancel(run_id))
-    except ValidationConflictError as exc:
-        raise _conflict(exc) from exc
+    return _public(ctx.validation.cancel(run_id))
 
 
 @router.post(
@@ -200,10 +189,7 @@ def cancel_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
 def resume_run(run_id: str, p: AnyWriter, ctx: CtxDep) -> RunPublic:
     _run(ctx, run_id)
     _refuse_during_therapy(ctx)
-    try:
-        return _public(ctx.validation.resume(run_id))
-    except ValidationConflictError as exc:
-        raise _conflict(exc) from exc
+    return _public(ctx.validation.resume(run_id))
 
 
 @router.get(
