@@ -40,7 +40,7 @@ export async function api(method, path, body, { form = false, allow401 = false }
   let res;
   try {
     res = await fetch(path, init);
-  } catch (err) {
+  } catch {
     throw new ApiError(0, "The service cannot be reached. Check the connection.", null);
   }
   if (res.status === 401 && !allow401) {

@@ -2,6 +2,7 @@
 // browser storage, and an expired session sends the user back to the login page.
 
 import { api, get, post, setUnauthorizedHandler } from "./api.js";
+import { html, setHtml } from "./html.js";
 
 let me = null;
 
@@ -35,17 +36,17 @@ export function installExpiryRedirect(onExpired) {
 }
 
 export function renderLogin(root, { onDone, expired = false }) {
-  root.innerHTML = `
+  setHtml(root, html`
   <section class="panel login" aria-labelledby="login-title">
     <h1 id="login-title">Log in</h1>
-    ${expired ? `<p class="error-text" role="alert">Your session has ended. Please log in again.</p>` : ""}
+    ${expired && html`<p class="error-text" role="alert">Your session has ended. Please log in again.</p>`}
     <form id="login-form" novalidate>
       <label for="login-user">User name<input id="login-user" name="username" autocomplete="username" required></label>
       <label for="login-pass">Password<input id="login-pass" name="password" type="password" autocomplete="current-password" required></label>
       <button type="submit" id="login-go">Log in</button>
       <p id="login-msg" class="error-text" role="alert"></p>
     </form>
-  </section>`;
+  </section>`);
   const form = root.querySelector("#login-form");
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();

@@ -16,7 +16,7 @@ function el(name, attrs = {}, parent = null) {
  * and flagged in the legend text by the caller.
  */
 export function drawEllipses(svg, ellipses, { size = 320 } = {}) {
-  svg.innerHTML = "";
+  svg.replaceChildren();
   svg.setAttribute("viewBox", `0 0 ${size} ${size}`);
   svg.setAttribute("role", "img");
   const c = size / 2;

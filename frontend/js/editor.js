@@ -4,13 +4,14 @@
 
 import { post } from "./api.js";
 import { drawEllipses, drawLinePlot } from "./draw.js";
+import { html, setHtml } from "./html.js";
 import { degToRad, fmt, mToMm, mmToM, radToDeg, readNumber } from "./units.js";
 
 const DEFAULTS = { kx: 1500, ky: 1500, kxy: 0, t1: 30, t2: 30, dx: 0, dy: 30, method: "paper",
   shape: "axes", kmaj: 2000, kmin: 800, angle: 0 };
 
-function field(id, label, unit, value, attrs = "") {
-  return `<label for="${id}">${label} <span class="unit">(${unit})</span>
+function field(id, label, unit, value, attrs = null) {
+  return html`<label for="${id}">${label} <span class="unit">(${unit})</span>
     <input id="${id}" name="${id}" type="number" inputmode="decimal" value="${value}" ${attrs}></label>`;
 }
 
@@ -32,15 +33,15 @@ export function fieldsFromPrescription(p) {
 
 export function renderEditor(root, { initial = null, onSave = null } = {}) {
   const f = fieldsFromPrescription(initial);
-  root.innerHTML = `
+  setHtml(root, html`
   <div class="grid">
     <section class="panel" aria-labelledby="ed-title">
       <h2 id="ed-title">Prescription</h2>
       <div class="row">
         <label for="ed-shape">Target given as
           <select id="ed-shape">
-            <option value="axes" ${f.shape === "axes" ? "selected" : ""}>k_x and k_y</option>
-            <option value="ellipse" ${f.shape === "ellipse" ? "selected" : ""}>an ellipse</option>
+            <option value="axes" ${f.shape === "axes" && html`selected`}>k_x and k_y</option>
+            <option value="ellipse" ${f.shape === "ellipse" && html`selected`}>an ellipse</option>
           </select></label>
         <label for="ed-method">Method
           <select id="ed-method">
@@ -50,22 +51,22 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
           </select></label>
       </div>
       <div class="row" id="ed-axes">
-        ${field("ed-kx", "k_x", "N/m", f.kx, 'min="1" step="50"')}
-        ${field("ed-ky", "k_y", "N/m", f.ky, 'min="1" step="50"')}
-        ${field("ed-kxy", "k_xy", "N/m", f.kxy, 'step="50"')}
+        ${field("ed-kx", "k_x", "N/m", f.kx, html`min="1" step="50"`)}
+        ${field("ed-ky", "k_y", "N/m", f.ky, html`min="1" step="50"`)}
+        ${field("ed-kxy", "k_xy", "N/m", f.kxy, html`step="50"`)}
       </div>
       <div class="row" id="ed-ellipse">
-        ${field("ed-kmaj", "major stiffness", "N/m", f.kmaj, 'min="1" step="50"')}
-        ${field("ed-kmin", "minor stiffness", "N/m", f.kmin, 'min="1" step="50"')}
-        ${field("ed-angle", "major axis angle", "deg from +X", f.angle, 'step="5"')}
+        ${field("ed-kmaj", "major stiffness", "N/m", f.kmaj, html`min="1" step="50"`)}
+        ${field("ed-kmin", "minor stiffness", "N/m", f.kmin, html`min="1" step="50"`)}
+        ${field("ed-angle", "major axis angle", "deg from +X", f.angle, html`step="5"`)}
       </div>
       <div class="row">
-        ${field("ed-t1", "reference θ1", "deg", f.t1, 'step="1"')}
-        ${field("ed-t2", "reference θ2", "deg", f.t2, 'step="1"')}
+        ${field("ed-t1", "reference θ1", "deg", f.t1, html`step="1"`)}
+        ${field("ed-t2", "reference θ2", "deg", f.t2, html`step="1"`)}
       </div>
       <div class="row">
-        ${field("ed-dx", "predicted move x", "mm", f.dx, 'step="1"')}
-        ${field("ed-dy", "predicted move y", "mm", f.dy, 'step="1"')}
+        ${field("ed-dx", "predicted move x", "mm", f.dx, html`step="1"`)}
+        ${field("ed-dy", "predicted move y", "mm", f.dy, html`step="1"`)}
       </div>
       <p class="muted" id="ed-help">The paper and secant methods are computed for this predicted
         endpoint move; hybrid renders the stiffness in every direction.</p>
@@ -87,7 +88,7 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     <h2 id="prof-title">Force along the predicted path (exact kinematics)</h2>
     <canvas id="ed-profile" style="height:260px" aria-label="force against displacement"></canvas>
     <p id="ed-sides" class="num"></p>
-  </section>`;
+  </section>`);
   const $ = (id) => root.querySelector(`#${id}`);
   $("ed-method").value = f.method;
   const showShape = () => {
@@ -128,25 +129,25 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
   function render(res) {
     const feas = $("ed-feas");
     feas.className = "panel " + (res.feasible ? "feasible" : "infeasible");
-    feas.innerHTML = res.feasible
-      ? `<strong class="badge ok">Feasible</strong> The motors can render this prescription.`
-      : `<strong class="badge bad">Not feasible</strong> It can be saved as a draft, not activated:
-         <ul class="violations">${res.violations.map((v) => `<li data-limit="${v.limit}">${v.message}
-         <span class="muted">(limit: ${v.limit}, value ${fmt(v.value, 3)} ${v.unit}, bound ${fmt(v.bound, 3)} ${v.unit})</span></li>`).join("")}</ul>`;
+    setHtml(feas, res.feasible
+      ? html`<strong class="badge ok">Feasible</strong> The motors can render this prescription.`
+      : html`<strong class="badge bad">Not feasible</strong> It can be saved as a draft, not activated:
+         <ul class="violations">${res.violations.map((v) => html`<li data-limit="${v.limit}">${v.message}
+         <span class="muted">(limit: ${v.limit}, value ${fmt(v.value, 3)} ${v.unit}, bound ${fmt(v.bound, 3)} ${v.unit})</span></li>`)}</ul>`);
     const req = res.ellipse.requested, ach = res.ellipse.achieved;
     drawEllipses($("ed-svg"), [
       { ...req, color: "#1f5fa8", label: "requested" },
       ach && { ...ach, color: "#d9480f", label: "achieved", dashed: true },
     ]);
     const kt = res.k_theta_nm_per_rad;
-    $("ed-numbers").innerHTML = `
+    setHtml($("ed-numbers"), html`
       <dt>joint 1 stiffness</dt><dd id="ed-kt1">${fmt(kt[0], 1, "N·m/rad")}</dd>
       <dt>joint 2 stiffness</dt><dd id="ed-kt2">${fmt(kt[1], 1, "N·m/rad")}</dd>
       <dt>damping</dt><dd>${fmt(res.kd_nms_per_rad[0], 2)} / ${fmt(res.kd_nms_per_rad[1], 2)} N·m·s/rad</dd>
       <dt>requested</dt><dd>${fmt(req.k_major_n_per_m, 0)} × ${fmt(req.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(req.angle_rad), 0)}°</dd>
-      <dt>achieved</dt><dd>${ach ? `${fmt(ach.k_major_n_per_m, 0)} × ${fmt(ach.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(ach.angle_rad), 0)}°` : "undefined"}</dd>
+      <dt>achieved</dt><dd>${ach ? html`${fmt(ach.k_major_n_per_m, 0)} × ${fmt(ach.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(ach.angle_rad), 0)}°` : "undefined"}</dd>
       <dt>worst direction error</dt><dd>${res.worst_error === null ? "—" : fmt(100 * res.worst_error, 1, "%")}</dd>
-      <dt>predicted joint move</dt><dd>${fmt(radToDeg(res.delta_q_rad[0]), 2)}° / ${fmt(radToDeg(res.delta_q_rad[1]), 2)}°</dd>`;
+      <dt>predicted joint move</dt><dd>${fmt(radToDeg(res.delta_q_rad[0]), 2)}° / ${fmt(radToDeg(res.delta_q_rad[1]), 2)}°</dd>`);
     const p = res.force_profile;
     const smm = p.s_m.map(mToMm);
     const ideal = p.s_m.map((s) => s * p.k_designated_n_per_m);
@@ -154,9 +155,9 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
       { x: smm, y: ideal, color: "#1f5fa8", label: "requested spring", dashed: true },
       { x: smm, y: p.force_along_n, color: "#d9480f", label: "this prescription", points: true },
     ], { xlabel: "displacement along the predicted direction (mm)", ylabel: "holding force (N)" });
-    $("ed-sides").innerHTML = `+ side ${fmt(p.k_plus_n_per_m, 0, "N/m")}, − side ${fmt(p.k_minus_n_per_m, 0, "N/m")}
+    setHtml($("ed-sides"), html`+ side ${fmt(p.k_plus_n_per_m, 0, "N/m")}, − side ${fmt(p.k_minus_n_per_m, 0, "N/m")}
       (designated ${fmt(p.k_designated_n_per_m, 0, "N/m")}; asymmetry ${fmt(Math.abs(p.asymmetry) < 5e-4 ? 0 : 100 * p.asymmetry, 1, "%")}).
-      <span class="muted">Blue dashed: the requested spring; orange: what the joints give.</span>`;
+      <span class="muted">Blue dashed: the requested spring; orange: what the joints give.</span>`);
   }
 
   let seq = 0;
@@ -167,7 +168,7 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     const feas = $("ed-feas");
     if (bad.length) {
       feas.className = "panel infeasible";
-      feas.innerHTML = `<span class="error-text">Enter a number for: ${bad.join(", ")}.</span>`;
+      setHtml(feas, html`<span class="error-text">Enter a number for: ${bad.join(", ")}.</span>`);
       last = null; updateActions(); return;
     }
     const mine = ++seq;
@@ -180,7 +181,7 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
       if (mine !== seq) return;
       last = null;
       feas.className = "panel infeasible";
-      feas.innerHTML = `<span class="error-text" data-testid="mapper-error">${err.message}</span>`;
+      setHtml(feas, html`<span class="error-text" data-testid="mapper-error">${err.message}</span>`);
     }
     updateActions();
   }
@@ -191,10 +192,10 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
 
   function updateActions() {
     const actions = $("ed-actions");
-    if (!onSave) { actions.innerHTML = ""; return; }
+    if (!onSave) { actions.replaceChildren(); return; }
     if (!actions.childElementCount) {
-      actions.innerHTML = `<button id="ed-draft" class="secondary" type="button">Save as draft</button>
-        <button id="ed-activate" type="button">Save and activate</button>`;
+      setHtml(actions, html`<button id="ed-draft" class="secondary" type="button">Save as draft</button>
+        <button id="ed-activate" type="button">Save and activate</button>`);
       $("ed-draft").addEventListener("click", () => save(false));
       $("ed-activate").addEventListener("click", () => save(true));
     }

@@ -5,6 +5,7 @@
 // the live state; cm, cm/s, % and degrees only in the inputs and labels of this page.
 
 import { get, post } from "./api.js";
+import { html } from "./html.js";
 import { cmToM, fmt, fmtPct, pctToShare, readNumber } from "./units.js";
 
 const SVG = "http://www.w3.org/2000/svg";
@@ -18,22 +19,22 @@ const MODE_SHORT = { passive: "passive", assist_as_needed: "assist-as-needed", a
 const PATH_TEXT = { line: "Line (out and back)", circle: "Circle", figure_eight: "Figure eight" };
 const TRAIL_S = 6;
 
-const num = (id, label, unit, value, { min, max, step }) => `
+const num = (id, label, unit, value, { min, max, step }) => html`
   <label for="${id}">${label} <span class="unit">(${unit})</span>
     <input id="${id}" type="number" inputmode="decimal" value="${value}" min="${min}" max="${max}" step="${step}"></label>`;
 
 /** The panel's markup (the session page places it). */
 export function exercisePanelHtml({ simulated }) {
-  return `
+  return html`
   <section class="panel" id="ex-panel" aria-labelledby="ex-title">
     <h2 id="ex-title">Exercise</h2>
     <div class="grid ex-grid">
       <form id="ex-form" novalidate>
         <div class="row">
           <label for="ex-kind">Exercise<select id="ex-kind">
-            ${Object.entries(KIND_TEXT).map(([v, t]) => `<option value="${v}">${t}</option>`).join("")}</select></label>
+            ${Object.entries(KIND_TEXT).map(([v, t]) => html`<option value="${v}">${t}</option>`)}</select></label>
           <label for="ex-mode">Mode<select id="ex-mode">
-            ${Object.entries(MODE_TEXT).map(([v, t]) => `<option value="${v}" ${v === "assist_as_needed" ? "selected" : ""}>${t}</option>`).join("")}</select></label>
+            ${Object.entries(MODE_TEXT).map(([v, t]) => html`<option value="${v}" ${v === "assist_as_needed" && html`selected`}>${t}</option>`)}</select></label>
         </div>
         <fieldset id="ex-reach" class="ex-set"><legend>Targets</legend><div class="row">
           ${num("ex-n", "Number of targets", "1–32", 8, { min: 1, max: 32, step: 1 })}
@@ -43,7 +44,7 @@ export function exercisePanelHtml({ simulated }) {
         </div></fieldset>
         <fieldset id="ex-trace" class="ex-set" hidden><legend>Path</legend><div class="row">
           <label for="ex-path">Shape<select id="ex-path">
-            ${Object.entries(PATH_TEXT).map(([v, t]) => `<option value="${v}" ${v === "circle" ? "selected" : ""}>${t}</option>`).join("")}</select></label>
+            ${Object.entries(PATH_TEXT).map(([v, t]) => html`<option value="${v}" ${v === "circle" && html`selected`}>${t}</option>`)}</select></label>
           ${num("ex-size", "Size", "cm, radius / half-width", 6, { min: 1, max: 30, step: 0.5 })}
           ${num("ex-speed", "Speed", "cm/s", 5, { min: 0.5, max: 50, step: 0.5 })}
           ${num("ex-laps", "Laps", "count", 1, { min: 1, max: 50, step: 1 })}
@@ -56,10 +57,10 @@ export function exercisePanelHtml({ simulated }) {
           ${num("ex-kmin", "Least help", "%", 20, { min: 0, max: 100, step: 5 })}
         </div><p class="muted small">Assist-as-needed softens the spring after each successful trial and
           stiffens it after a failed one, within these bounds; never above the prescription.</p></fieldset>
-        ${simulated ? `<fieldset class="ex-set"><legend>Simulator</legend><div class="row">
+        ${simulated && html`<fieldset class="ex-set"><legend>Simulator</legend><div class="row">
           <label class="check" for="ex-vp"><input id="ex-vp" type="checkbox" checked> Virtual patient performs it</label>
           ${num("ex-weak", "Weakness", "%, 0 = healthy", 50, { min: 0, max: 100, step: 5 })}
-        </div></fieldset>` : ""}
+        </div></fieldset>`}
         <div class="big-controls">
           <button type="button" id="ex-start">Start exercise</button>
           <button type="button" id="ex-stop" class="secondary">Stop exercise</button>

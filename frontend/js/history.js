@@ -4,7 +4,7 @@
 
 import { get } from "./api.js";
 import { drawLinePlot } from "./draw.js";
-import { esc } from "./patients.js";
+import { html, setHtml } from "./html.js";
 import { fmt, fmtPct, measureUnit } from "./units.js";
 
 function duration(s) {
@@ -16,20 +16,20 @@ function duration(s) {
 const BADGE = { ended: "ok", aborted: "bad", running: "warn", paused: "warn" };
 
 export async function renderHistory(root, patientId) {
-  root.innerHTML = `<p>Loading…</p>`;
+  setHtml(root, html`<p>Loading…</p>`);
   let patient, sessions;
   try {
     [patient, sessions] = await Promise.all([
       get(`/api/patients/${patientId}`), get(`/api/patients/${patientId}/sessions`),
     ]);
   } catch (err) {
-    root.innerHTML = `<h1>History</h1><p class="error-text">${esc(err.message)}</p>`;
+    setHtml(root, html`<h1>History</h1><p class="error-text">${err.message}</p>`);
     return;
   }
   sessions.sort((a, b) => new Date(b.created_at) - new Date(a.created_at));
   const total = sessions.reduce((acc, s) => acc + (duration(s) || 0), 0);
-  root.innerHTML = `
-  <h1>History of ${esc(patient.code)}</h1>
+  setHtml(root, html`
+  <h1>History of ${patient.code}</h1>
   <p><a href="#/patients/${patientId}">← Patient</a></p>
   <section class="panel"><dl class="kv">
     <dt>sessions</dt><dd>${sessions.length}</dd>
@@ -37,19 +37,19 @@ export async function renderHistory(root, patientId) {
     <dt>aborted</dt><dd>${sessions.filter((s) => s.state === "aborted").length}</dd></dl></section>
   <section class="panel">
     <table aria-label="sessions"><thead><tr><th>Date</th><th>State</th><th>Duration</th><th>Samples</th><th>Notes</th><th>Recording, measures, exports</th></tr></thead>
-    <tbody id="hs-rows">${sessions.length ? sessions.map((s) => `
+    <tbody id="hs-rows">${sessions.length ? sessions.map((s) => html`
       <tr data-session="${s.id}"><td>${new Date(s.created_at).toLocaleString()}</td>
-      <td><span class="badge ${BADGE[s.state] || ""}">${esc(s.state)}</span>${s.interrupted ? ` <span class="badge bad">interrupted</span>` : ""}</td>
+      <td><span class="badge ${BADGE[s.state] || ""}">${s.state}</span>${s.interrupted && html` <span class="badge bad">interrupted</span>`}</td>
       <td class="num">${duration(s) === null ? "—" : fmt(duration(s), 0, "s")}</td>
       <td class="num">${s.recording_samples}</td>
-      <td>${esc(s.abort_reason || "")}</td>
+      <td>${s.abort_reason || ""}</td>
       <td><div class="row-actions">
         <a class="button" href="/api/sessions/${s.id}/recording.csv" download data-csv="${s.id}" title="every recorded control cycle">CSV</a>
         <button class="secondary" type="button" data-plot="${s.id}">Plot</button>
         <button class="secondary" type="button" data-measures="${s.id}">Measures</button>
         <a class="button" href="/api/sessions/${s.id}/fhir" download="session-${s.id}-fhir.json" data-fhir="${s.id}" title="the session's measures as a FHIR R4 bundle">FHIR</a>
-        <a class="button" href="#/sessions/${s.id}">Open</a></div></td></tr>`).join("")
-      : `<tr><td colspan="6" class="muted">No sessions yet.</td></tr>`}</tbody></table>
+        <a class="button" href="#/sessions/${s.id}">Open</a></div></td></tr>`)
+      : html`<tr><td colspan="6" class="muted">No sessions yet.</td></tr>`}</tbody></table>
   </section>
   <section class="panel" id="hs-measures-panel" hidden aria-labelledby="hs-measures-title">
     <h2 id="hs-measures-title">Measures</h2>
@@ -61,9 +61,9 @@ export async function renderHistory(root, patientId) {
     <h2 id="pg-title">Progress over sessions</h2>
     <p class="muted">Each measure per session (upper chart) with the assistance it had (lower chart:
       mean stiffness scale and share of time assisted). A gain that came with more help is flagged.</p>
-    <p class="row"><a class="button" id="pg-csv" href="/api/patients/${patientId}/progress.csv" download="progress-${esc(patient.code)}.csv">Download progress (CSV)</a></p>
+    <p class="row"><a class="button" id="pg-csv" href="/api/patients/${patientId}/progress.csv" download="progress-${patient.code}.csv">Download progress (CSV)</a></p>
     <div id="pg-body"><p class="muted">Loading…</p></div>
-  </section>`;
+  </section>`);
   root.querySelectorAll("[data-plot]").forEach((b) => b.addEventListener("click", () => plot(root, b.dataset.plot)));
   root.querySelectorAll("[data-measures]").forEach((b) => b.addEventListener("click", () => {
     const s = sessions.find((x) => x.id === b.dataset.measures);
@@ -79,28 +79,28 @@ async function showMeasures(root, sessionId, when) {
   const $ = (x) => root.querySelector(`#${x}`);
   $("hs-measures-panel").hidden = false;
   $("hs-measures-title").textContent = `Measures of the session of ${when}`;
-  $("hs-measures").innerHTML = `<p class="muted">Computing the measures…</p>`;
+  setHtml($("hs-measures"), html`<p class="muted">Computing the measures…</p>`);
   const box = $("hs-measures");
   let m;
   try {
     m = await get(`/api/sessions/${sessionId}/measures`);
   } catch (err) {
     if (asked !== measuresAsked) return;
-    box.innerHTML = `<p class="error-text" data-measures-error>${esc(err.message)}</p>`;
+    setHtml(box, html`<p class="error-text" data-measures-error>${err.message}</p>`);
     return;
   }
   if (asked !== measuresAsked) return;
-  box.innerHTML = `
+  setHtml(box, html`
     <dl class="kv"><dt>assistance</dt><dd id="hs-m-help">mean stiffness scale ${fmtPct(m.mean_k_scale)} of the prescription;
       assisted ${fmtPct(m.assisted_share)} of the exercise time</dd>
       <dt>movements</dt><dd>${m.movements.length}</dd>
-      <dt>versions</dt><dd class="muted">segmentation ${esc(m.segmentation_version)}, measures ${esc(m.measures_version)}</dd></dl>
+      <dt>versions</dt><dd class="muted">segmentation ${m.segmentation_version}, measures ${m.measures_version}</dd></dl>
     <table aria-label="measures of the session" data-session="${sessionId}"><thead><tr><th>Measure</th><th>Value</th><th>Unit</th></tr></thead>
     <tbody id="hs-m-rows">${m.values.map((v) => {
       const u = measureUnit(v.unit, v.measure);
-      return `<tr data-measure="${esc(v.measure)}"><td>${esc(v.label)}</td>
-        <td class="num">${fmt(v.value === null ? null : v.value * u.factor, u.digits)}</td><td>${esc(u.unit || "none")}</td></tr>`;
-    }).join("")}</tbody></table>`;
+      return html`<tr data-measure="${v.measure}"><td>${v.label}</td>
+        <td class="num">${fmt(v.value === null ? null : v.value * u.factor, u.digits)}</td><td>${u.unit || "none"}</td></tr>`;
+    })}</tbody></table>`);
 }
 
 const fmtSlope = (slope, ucum, measure) => {
@@ -118,22 +118,22 @@ async function showProgress(root, patientId) {
   try {
     pg = await get(`/api/patients/${patientId}/progress`);
   } catch (err) {
-    body.innerHTML = `<p class="error-text">${esc(err.message)}</p>`;
+    setHtml(body, html`<p class="error-text">${err.message}</p>`);
     return;
   }
   const sessions = [...pg.sessions].sort((a, b) => new Date(a.started_at) - new Date(b.started_at));
   const trends = pg.trends.filter((t) => t.n > 0);
   if (!sessions.length || !trends.length) {
-    body.innerHTML = `<p class="muted">No measured session yet: run an exercise in a session to see progress here.</p>`;
+    setHtml(body, html`<p class="muted">No measured session yet: run an exercise in a session to see progress here.</p>`);
     return;
   }
   const xs = sessions.map((_, i) => i + 1);
-  body.innerHTML = `<p id="pg-n">${sessions.length} measured session${sessions.length === 1 ? "" : "s"}; ${trends.length} measures.</p>
-    <div class="trends">${trends.map((t, i) => `
-    <article class="trend" data-trend="${esc(t.measure)}" aria-labelledby="pg-t${i}">
-      <h3 id="pg-t${i}">${esc(t.label)}${measureUnit(t.unit, t.measure).unit ? ` <span class="muted">(${esc(measureUnit(t.unit, t.measure).unit)})</span>` : ""}</h3>
-      <canvas id="pg-c${i}" aria-label="${esc(t.label)} per session"></canvas>
-      <canvas id="pg-h${i}" class="help" aria-label="assistance per session for ${esc(t.label)}"></canvas>
+  setHtml(body, html`<p id="pg-n">${sessions.length} measured session${sessions.length === 1 ? "" : "s"}; ${trends.length} measures.</p>
+    <div class="trends">${trends.map((t, i) => html`
+    <article class="trend" data-trend="${t.measure}" aria-labelledby="pg-t${i}">
+      <h3 id="pg-t${i}">${t.label}${measureUnit(t.unit, t.measure).unit && html` <span class="muted">(${measureUnit(t.unit, t.measure).unit})</span>`}</h3>
+      <canvas id="pg-c${i}" aria-label="${t.label} per session"></canvas>
+      <canvas id="pg-h${i}" class="help" aria-label="assistance per session for ${t.label}"></canvas>
       <div class="legend" aria-hidden="true"><span><span class="swatch" style="background:#1f5fa8"></span>measure</span>
         <span><span class="swatch" style="background:#d9480f"></span>stiffness scale</span>
         <span><span class="swatch" style="background:#1d7a3a"></span>time assisted</span></div>
@@ -141,8 +141,8 @@ async function showProgress(root, patientId) {
         over ${t.n} session${t.n === 1 ? "" : "s"}${t.improving === true ? " · improving" : t.improving === false ? " · not improving" : ""}</p>
       <p class="muted" data-help>Assistance over the same sessions: stiffness scale ${fmtPctSlope(t.mean_k_scale_slope_per_session)},
         time assisted ${fmtPctSlope(t.assisted_share_slope_per_session)}</p>
-      ${t.gain_with_more_help ? `<p class="warning" data-warning>Caution: this gain came with more help (the assistance rose over the same sessions).</p>` : ""}
-    </article>`).join("")}</div>`;
+      ${t.gain_with_more_help && html`<p class="warning" data-warning>Caution: this gain came with more help (the assistance rose over the same sessions).</p>`}
+    </article>`)}</div>`);
   trends.forEach((t, i) => {
     const u = measureUnit(t.unit, t.measure);
     const ys = sessions.map((s) => (s.values[t.measure] === undefined || s.values[t.measure] === null ? NaN : s.values[t.measure] * u.factor));

@@ -3,9 +3,10 @@
 import { currentUser, installExpiryRedirect, loadMe, logout, renderLogin } from "./auth.js";
 import { renderEditor } from "./editor.js";
 import { renderHistory } from "./history.js";
+import { html, setHtml } from "./html.js";
 import { renderMaps } from "./maps.js";
 import { renderPatient } from "./patient.js";
-import { esc, renderPatients } from "./patients.js";
+import { renderPatients } from "./patients.js";
 import { leaveSession, renderSession } from "./session.js";
 import { leaveValidation, renderValidation } from "./validation.js";
 
@@ -26,7 +27,7 @@ const routes = [
   { path: /^#\/maps$/, title: "Maps", render: () => renderMaps(view) },
   { path: /^#\/validation$/, title: "Validation", render: () => renderValidation(view) },
   { path: /^#\/calculator$/, title: "Calculator", render: () => {
-      view.innerHTML = `<h1>Stiffness calculator</h1><p class="muted">Try a prescription without a patient: nothing is saved.</p><div id="calc"></div>`;
+      setHtml(view, html`<h1>Stiffness calculator</h1><p class="muted">Try a prescription without a patient: nothing is saved.</p><div id="calc"></div>`);
       renderEditor(view.querySelector("#calc"));
     } },
 ];
@@ -34,8 +35,8 @@ const routes = [
 function drawChrome(hash) {
   const me = currentUser();
   const links = me ? [["#/patients", "Patients"], ["#/calculator", "Calculator"], ["#/maps", "Maps"], ["#/validation", "Validation"]] : [];
-  nav.innerHTML = links.map(([h, t]) => `<a href="${h}" ${hash.startsWith(h) ? 'aria-current="page"' : ""}>${t}</a>`).join("");
-  who.innerHTML = me ? `<span>${esc(me.username)} · ${esc(me.role)}</span><button type="button" class="secondary" id="logout">Log out</button>` : "";
+  setHtml(nav, html`${links.map(([h, t]) => html`<a href="${h}" ${hash.startsWith(h) && html`aria-current="page"`}>${t}</a>`)}`);
+  setHtml(who, html`${me && html`<span>${me.username} · ${me.role}</span><button type="button" class="secondary" id="logout">Log out</button>`}`);
   if (me) document.getElementById("logout").addEventListener("click", logout);
 }
 

@@ -2,10 +2,11 @@
 
 import { post } from "./api.js";
 import { drawHeatMap } from "./draw.js";
+import { html, setHtml } from "./html.js";
 import { degToRad, radToDeg, readNumber } from "./units.js";
 
 export function renderMaps(root) {
-  root.innerHTML = `
+  setHtml(root, html`
   <h1>Workspace maps</h1>
   <section class="panel">
     <p class="muted">Joint stiffness divided by the Cartesian stiffness (N·m/rad per N/m) over the
@@ -24,16 +25,16 @@ export function renderMaps(root) {
     </form>
     <p id="mp-msg" role="status"></p>
   </section>
-  <div class="grid two" id="mp-figs"></div>`;
+  <div class="grid two" id="mp-figs"></div>`);
   const $ = (id) => root.querySelector(`#${id}`);
   const figs = [
     { axis: "x", joint: 1, fig: 2 }, { axis: "x", joint: 2, fig: 3 },
     { axis: "y", joint: 1, fig: 4 }, { axis: "y", joint: 2, fig: 5 },
   ];
-  $("mp-figs").innerHTML = figs.map((f) => `
+  setHtml($("mp-figs"), html`${figs.map((f) => html`
     <section class="panel"><h2>Fig. ${f.fig}: k_θ${f.joint} / k_${f.axis}, move along ${f.axis.toUpperCase()}</h2>
     <canvas id="mp-fig${f.fig}" style="height:340px" role="img"></canvas>
-    <p class="muted num" id="mp-range${f.fig}"></p></section>`).join("");
+    <p class="muted num" id="mp-range${f.fig}"></p></section>`)}`);
 
   async function draw(ev) {
     if (ev) ev.preventDefault();

@@ -2,7 +2,8 @@
 
 import { get, post } from "./api.js";
 import { renderEditor } from "./editor.js";
-import { capsText, esc, patientForm, readPatientForm, savePatient } from "./patients.js";
+import { html, setHtml } from "./html.js";
+import { capsText, patientForm, readPatientForm, savePatient } from "./patients.js";
 import { fmt, radToDeg } from "./units.js";
 
 function describeRx(rx) {
@@ -16,36 +17,36 @@ function describeRx(rx) {
 const STATUS_BADGE = { active: "ok", draft: "warn", retired: "" };
 
 export async function renderPatient(root, id, { canEdit }) {
-  root.innerHTML = `<p>Loading…</p>`;
+  setHtml(root, html`<p>Loading…</p>`);
   let patient;
   try {
     patient = await get(`/api/patients/${id}`);
   } catch (err) {
-    root.innerHTML = `<h1>Patient</h1><p class="error-text">${esc(err.message)}</p>`;
+    setHtml(root, html`<h1>Patient</h1><p class="error-text">${err.message}</p>`);
     return;
   }
-  root.innerHTML = `
-  <h1>Patient ${esc(patient.code)}</h1>
+  setHtml(root, html`
+  <h1>Patient ${patient.code}</h1>
   <p><a href="#/patients">← All patients</a> · <a href="#/patients/${id}/history" id="pt-history">Session history and progress</a></p>
   <div class="grid">
     <section class="panel" aria-labelledby="pi-title">
       <h2 id="pi-title">Details and caps</h2>
-      <dl class="kv"><dt>code</dt><dd>${esc(patient.code)}</dd><dt>affected side</dt><dd>${esc(patient.affected_side)}</dd>
-        <dt>caps</dt><dd id="pi-caps">${capsText(patient.caps)}</dd><dt>notes</dt><dd>${esc(patient.notes ?? "(withheld)")}</dd></dl>
-      ${canEdit ? `<details><summary>Edit details and caps</summary>${patientForm("ed", patient)}
-        <button id="pi-save" type="button">Save changes</button><p id="pi-msg" role="status"></p></details>` : ""}
+      <dl class="kv"><dt>code</dt><dd>${patient.code}</dd><dt>affected side</dt><dd>${patient.affected_side}</dd>
+        <dt>caps</dt><dd id="pi-caps">${capsText(patient.caps)}</dd><dt>notes</dt><dd>${patient.notes ?? "(withheld)"}</dd></dl>
+      ${canEdit && html`<details><summary>Edit details and caps</summary>${patientForm("ed", patient)}
+        <button id="pi-save" type="button">Save changes</button><p id="pi-msg" role="status"></p></details>`}
     </section>
     <section class="panel" aria-labelledby="rx-title">
       <h2 id="rx-title">Prescriptions</h2>
       <table aria-label="prescriptions"><thead><tr><th>Version</th><th>Status</th><th>Target</th><th>Feasible</th><th>Saved</th><th></th></tr></thead>
       <tbody id="rx-rows"></tbody></table>
       <div class="row" style="margin-top:.8rem">
-        ${canEdit ? `<button id="rx-start" type="button" disabled>Start a session with the active prescription</button>` : ""}
+        ${canEdit && html`<button id="rx-start" type="button" disabled>Start a session with the active prescription</button>`}
       </div>
       <p id="rx-msg" role="status"></p>
     </section>
   </div>
-  ${canEdit ? `<h2>New prescription version</h2><div id="rx-editor"></div>` : ""}`;
+  ${canEdit && html`<h2>New prescription version</h2><div id="rx-editor"></div>`}`);
   const $ = (x) => root.querySelector(`#${x}`);
   const rows = $("rx-rows");
   const gone = () => !rows.isConnected; // the page changed while a request was out
@@ -61,12 +62,12 @@ export async function renderPatient(root, id, { canEdit }) {
     if (gone()) return;
     prescriptions = list;
     prescriptions.sort((a, b) => b.version - a.version);
-    $("rx-rows").innerHTML = prescriptions.length ? prescriptions.map((rx) => `
+    setHtml($("rx-rows"), html`${prescriptions.length ? prescriptions.map((rx) => html`
       <tr data-rx="${rx.id}"><td>v${rx.version}</td><td><span class="badge ${STATUS_BADGE[rx.status] ?? ""}">${rx.status}</span></td>
-      <td>${esc(describeRx(rx))}</td><td>${rx.feasible ? "yes" : `<span class="error-text">no</span>`}</td>
-      <td>${new Date(rx.created_at).toLocaleString()}${rx.created_by ? ` by ${esc(rx.created_by)}` : ""}</td>
-      <td>${canEdit && rx.status === "draft" && rx.feasible ? `<button class="secondary" data-activate="${rx.id}" type="button">Activate</button>` : ""}</td></tr>`).join("")
-      : `<tr><td colspan="6" class="muted">No prescription yet.</td></tr>`;
+      <td>${describeRx(rx)}</td><td>${rx.feasible ? "yes" : html`<span class="error-text">no</span>`}</td>
+      <td>${new Date(rx.created_at).toLocaleString()}${rx.created_by && html` by ${rx.created_by}`}</td>
+      <td>${canEdit && rx.status === "draft" && rx.feasible && html`<button class="secondary" data-activate="${rx.id}" type="button">Activate</button>`}</td></tr>`)
+      : html`<tr><td colspan="6" class="muted">No prescription yet.</td></tr>`}`);
     root.querySelectorAll("[data-activate]").forEach((b) => b.addEventListener("click", async () => {
       try { await post(`/api/prescriptions/${b.dataset.activate}/activate`); await loadRx(); }
       catch (err) { showError(err); }

@@ -1,13 +1,10 @@
 // Patients: list with search, create and edit (pseudonymous code, side, notes, caps).
 
 import { get, patch, post } from "./api.js";
+import { html, setHtml } from "./html.js";
 import { fmt } from "./units.js";
 
 const SIDES = ["left", "right", "both", "none"];
-
-function esc(s) {
-  return String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
-}
 
 function capsText(caps) {
   const parts = [];
@@ -18,10 +15,10 @@ function capsText(caps) {
 
 export function patientForm(prefix, p = null) {
   const caps = p?.caps || {};
-  return `
+  return html`
     <div class="row">
       <label for="${prefix}-side">Affected side<select id="${prefix}-side">
-        ${SIDES.map((s) => `<option value="${s}" ${p?.affected_side === s ? "selected" : ""}>${s}</option>`).join("")}
+        ${SIDES.map((s) => html`<option value="${s}" ${p?.affected_side === s ? "selected" : ""}>${s}</option>`)}
       </select></label>
       <label for="${prefix}-kmax">Max stiffness <span class="unit">(N/m, empty = clinic limit)</span>
         <input id="${prefix}-kmax" type="number" min="1" value="${caps.k_max_n_per_m ?? ""}"></label>
@@ -30,7 +27,7 @@ export function patientForm(prefix, p = null) {
     </div>
     <div class="row">
       <label for="${prefix}-notes">Notes (no names or other identifying details)
-        <textarea id="${prefix}-notes">${esc(p?.notes ?? "")}</textarea></label>
+        <textarea id="${prefix}-notes">${p?.notes ?? ""}</textarea></label>
     </div>`;
 }
 
@@ -47,12 +44,12 @@ export function readPatientForm(root, prefix) {
 }
 
 export async function renderPatients(root, { canEdit }) {
-  root.innerHTML = `
+  setHtml(root, html`
   <h1>Patients</h1>
   <section class="panel">
     <div class="row">
       <label for="pt-search">Search by code or notes<input id="pt-search" type="search" placeholder="e.g. P-7F3A"></label>
-      ${canEdit ? `<button id="pt-new" type="button">New patient</button>` : ""}
+      ${canEdit && html`<button id="pt-new" type="button">New patient</button>`}
     </div>
     <div id="pt-create" hidden class="panel">
       <h2>New patient</h2>
@@ -66,18 +63,18 @@ export async function renderPatients(root, { canEdit }) {
   <section class="panel">
     <table aria-label="patients"><thead><tr><th>Code</th><th>Side</th><th>Caps</th><th>Notes</th><th>Created</th></tr></thead>
     <tbody id="pt-rows"><tr><td colspan="5">Loading…</td></tr></tbody></table>
-  </section>`;
+  </section>`);
   const $ = (id) => root.querySelector(`#${id}`);
   let patients = [];
   const draw = () => {
     const q = $("pt-search").value.trim().toLowerCase();
     const rows = patients.filter((p) => !q || p.code.toLowerCase().includes(q) || (p.notes || "").toLowerCase().includes(q));
-    $("pt-rows").innerHTML = rows.length ? rows.map((p) => `
+    setHtml($("pt-rows"), html`${rows.length ? rows.map((p) => html`
       <tr class="clickable" tabindex="0" data-id="${p.id}">
-        <td><a href="#/patients/${p.id}">${esc(p.code)}</a></td><td>${esc(p.affected_side)}</td>
-        <td>${capsText(p.caps)}</td><td>${esc((p.notes || "").slice(0, 60))}</td>
-        <td>${new Date(p.created_at).toLocaleDateString()}</td></tr>`).join("")
-      : `<tr><td colspan="5" class="muted">No patients${q ? " match this search" : " yet"}.</td></tr>`;
+        <td><a href="#/patients/${p.id}">${p.code}</a></td><td>${p.affected_side}</td>
+        <td>${capsText(p.caps)}</td><td>${(p.notes || "").slice(0, 60)}</td>
+        <td>${new Date(p.created_at).toLocaleDateString()}</td></tr>`)
+      : html`<tr><td colspan="5" class="muted">No patients${q ? " match this search" : " yet"}.</td></tr>`}`);
     $("pt-rows").querySelectorAll("tr[data-id]").forEach((tr) => {
       const go = () => { location.hash = `#/patients/${tr.dataset.id}`; };
       tr.addEventListener("click", go);
@@ -101,9 +98,9 @@ export async function renderPatients(root, { canEdit }) {
     patients = await get("/api/patients");
     draw();
   } catch (err) {
-    $("pt-rows").innerHTML = `<tr><td colspan="5" class="error-text">${esc(err.message)}</td></tr>`;
+    setHtml($("pt-rows"), html`<tr><td colspan="5" class="error-text">${err.message}</td></tr>`);
   }
 }
 
 export async function savePatient(id, body) { return patch(`/api/patients/${id}`, body); }
-export { esc, capsText };
+export { capsText };

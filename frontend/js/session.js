@@ -5,7 +5,7 @@
 import { get, post } from "./api.js";
 import { drawLinePlot } from "./draw.js";
 import { exercisePanelHtml, mountExercise } from "./exercise.js";
-import { esc } from "./patients.js";
+import { html, setHtml } from "./html.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
 
 const ACTIONS = {
@@ -40,26 +40,26 @@ export function leaveSession() {
 
 export async function renderSession(root, id, { canControl }) {
   leaveSession();
-  root.innerHTML = `<p>Loading…</p>`;
+  setHtml(root, html`<p>Loading…</p>`);
   let session, rx, robot;
   try {
     session = await get(`/api/sessions/${id}`);
     rx = await get(`/api/prescriptions/${session.prescription_id}`);
     robot = await get("/api/robot");
   } catch (err) {
-    root.innerHTML = `<h1>Session</h1><p class="error-text">${esc(err.message)}</p>`;
+    setHtml(root, html`<h1>Session</h1><p class="error-text">${err.message}</p>`);
     return;
   }
   const p0 = rx.result.p0_m;
   const dir = rx.result.force_profile.direction;
-  root.innerHTML = `
-  <h1>Session <span class="muted" style="font-size:1rem">${esc(id.slice(0, 8))}</span></h1>
+  setHtml(root, html`
+  <h1>Session <span class="muted" style="font-size:1rem">${id.slice(0, 8)}</span></h1>
   <p><a href="#/patients/${session.patient_id}">← Patient</a> · <a href="#/patients/${session.patient_id}/history">History</a></p>
   <div id="ss-alarms" aria-live="assertive"></div>
   <div class="grid">
     <section class="panel" aria-labelledby="ss-ctl">
       <h2 id="ss-ctl">Control</h2>
-      <p>Session: <span class="state" id="ss-state">${esc(session.state)}</span></p>
+      <p>Session: <span class="state" id="ss-state">${session.state}</span></p>
       <p id="ss-mode" class="state" role="status" aria-live="polite">—</p>
       <p id="ss-lease" class="muted" role="status"></p>
       <div class="big-controls" id="ss-actions"></div>
@@ -71,14 +71,14 @@ export async function renderSession(root, id, { canControl }) {
     <section class="panel" aria-labelledby="ss-live-title">
       <h2 id="ss-live-title">Live</h2>
       <dl class="kv" id="ss-live"><dt>connection</dt><dd>connecting…</dd></dl>
-      ${robot.simulated ? `
+      ${robot.simulated && html`
       <h2 style="margin-top:1rem">Simulated patient hand</h2>
       <p class="muted">Pushes the endpoint along the prescription's direction (${fmt(dir[0], 2)}, ${fmt(dir[1], 2)}).</p>
       <div class="row">
         <label for="ss-push">Force <span class="unit">(N, − pulls back)</span><input id="ss-push" type="number" value="10" min="-50" max="50" step="1"></label>
         <button id="ss-push-go" type="button" class="secondary">Push</button>
         <button id="ss-push-off" type="button" class="secondary">Release</button>
-      </div>` : ""}
+      </div>`}
     </section>
   </div>
   ${exercisePanelHtml({ simulated: robot.simulated })}
@@ -92,7 +92,7 @@ export async function renderSession(root, id, { canControl }) {
     <iframe class="viewer" id="ss-viewer" title="3D view of the arm, its stiffness ellipses and the exercise"></iframe></section>
   <section class="panel" aria-labelledby="ss-ev-title"><h2 id="ss-ev-title">Events</h2>
     <p class="muted">Session steps, safety events and every assistance adaptation, newest first.</p>
-    <ol id="ss-events" class="events" aria-live="polite"><li class="muted">Loading…</li></ol></section>`;
+    <ol id="ss-events" class="events" aria-live="polite"><li class="muted">Loading…</li></ol></section>`);
   const $ = (x) => root.querySelector(`#${x}`);
   const state = { session, last: null, hist: [], connected: false };
   active = { ws: null, heartbeat: null, poll: null, raf: 0, onKey: null };
@@ -112,10 +112,10 @@ export async function renderSession(root, id, { canControl }) {
     try { evs = await get(`/api/sessions/${id}/events`); } catch { return; }
     if (active !== mine || evs.length === eventsShown) return;
     eventsShown = evs.length;
-    $("ss-events").innerHTML = evs.length ? evs.slice(-30).reverse().map((e) => `
-      <li data-kind="${esc(e.kind)}"><time>${new Date(e.at).toLocaleTimeString()}</time>
-        <span class="badge ${/fault|estop|alarm|abort/.test(e.kind) ? "bad" : /assist|exercise|adapt/.test(e.kind) ? "warn" : ""}">${esc(e.kind)}</span>
-        ${esc(e.message)}</li>`).join("") : `<li class="muted">No events yet.</li>`;
+    setHtml($("ss-events"), html`${evs.length ? evs.slice(-30).reverse().map((e) => html`
+      <li data-kind="${e.kind}"><time>${new Date(e.at).toLocaleTimeString()}</time>
+        <span class="badge ${/fault|estop|alarm|abort/.test(e.kind) ? "bad" : /assist|exercise|adapt/.test(e.kind) ? "warn" : ""}">${e.kind}</span>
+        ${e.message}</li>`) : html`<li class="muted">No events yet.</li>`}`);
   }
 
   function drawActions() {
@@ -123,9 +123,9 @@ export async function renderSession(root, id, { canControl }) {
     const s = state.session;
     $("ss-state").textContent = s.state;
     const allowed = canControl ? ACTIONS[s.state] || [] : [];
-    $("ss-actions").innerHTML = allowed.map((a) =>
-      `<button type="button" data-action="${a}" class="${a === "end" ? "secondary" : ""}">${LABELS[a]}</button>`).join("")
-      || `<span class="muted">${s.state === "ended" || s.state === "aborted" ? `This session is ${s.state}${s.abort_reason ? `: ${esc(s.abort_reason)}` : ""}.` : "View only."}</span>`;
+    setHtml($("ss-actions"), allowed.length
+      ? html`${allowed.map((a) => html`<button type="button" data-action="${a}" class="${a === "end" ? "secondary" : ""}">${LABELS[a]}</button>`)}`
+      : html`<span class="muted">${s.state === "ended" || s.state === "aborted" ? html`This session is ${s.state}${s.abort_reason && html`: ${s.abort_reason}`}.` : "View only."}</span>`);
     $("ss-actions").querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
     $("ss-lease").textContent = s.holds_robot
       ? "This page holds control of the robot (kept alive by its heartbeat)."
@@ -207,17 +207,17 @@ export async function renderSession(root, id, { canControl }) {
     if (r) {
       $("ss-mode").textContent = MODE_TEXT[r.mode] || r.mode;
       $("ss-mode").dataset.mode = r.mode;
-      $("ss-live").innerHTML = `
+      setHtml($("ss-live"), html`
         <dt>connection</dt><dd>${state.connected ? "live" : "reconnecting…"}</dd>
         <dt>motors</dt><dd id="ss-armed">${r.armed ? "armed" : "not armed"}; ${r.calibrated ? "calibrated" : "not calibrated"}</dd>
         <dt>joint angles</dt><dd id="ss-q">${fmt(radToDeg(r.q_rad[0]), 2)}° / ${fmt(radToDeg(r.q_rad[1]), 2)}°</dd>
         <dt>endpoint</dt><dd id="ss-p">x ${fmt(mToMm(r.p_m[0]), 1)} mm, y ${fmt(mToMm(r.p_m[1]), 1)} mm</dd>
         <dt>force</dt><dd id="ss-f">${fmt(r.force_n[0], 2)} N, ${fmt(r.force_n[1], 2)} N</dd>
         <dt>joint stiffness</dt><dd id="ss-kp">${fmt(r.kp_nm_per_rad[0], 1)} / ${fmt(r.kp_nm_per_rad[1], 1)} N·m/rad</dd>
-        <dt>loop</dt><dd>${fmt(r.loop_rate_hz, 0)} Hz</dd>`;
+        <dt>loop</dt><dd>${fmt(r.loop_rate_hz, 0)} Hz</dd>`);
       const alarms = r.alarms || [];
-      $("ss-alarms").innerHTML = alarms.map((a) => `<div class="alarm" role="alert"><span><strong>${esc(a.code)}</strong>: ${esc(a.message)}</span>
-        ${canControl && state.session.state === "calibrated" ? `<button type="button" data-ack>Acknowledge</button>` : `<span>${state.session.state === "aborted" || state.session.state === "ended" ? "Latched: check the patient, then start a new session, calibrate it and acknowledge the alarm there." : "Acknowledge once the session is calibrated."}</span>`}</div>`).join("");
+      setHtml($("ss-alarms"), html`${alarms.map((a) => html`<div class="alarm" role="alert"><span><strong>${a.code}</strong>: ${a.message}</span>
+        ${canControl && state.session.state === "calibrated" ? html`<button type="button" data-ack>Acknowledge</button>` : html`<span>${state.session.state === "aborted" || state.session.state === "ended" ? "Latched: check the patient, then start a new session, calibrate it and acknowledge the alarm there." : "Acknowledge once the session is calibrated."}</span>`}</div>`)}`);
       $("ss-alarms").querySelectorAll("[data-ack]").forEach((b) => b.addEventListener("click", () => act("recover")));
     }
     const h = state.hist;

@@ -2,7 +2,7 @@
 // watch the progress with the time left, cancel safely, resume, open the report.
 
 import { get, post } from "./api.js";
-import { esc } from "./patients.js";
+import { html, setHtml } from "./html.js";
 import { degToRad, fmt } from "./units.js";
 
 let timer = null;
@@ -14,7 +14,7 @@ function parseList(text) {
 
 export async function renderValidation(root) {
   leaveValidation();
-  root.innerHTML = `
+  setHtml(root, html`
   <h1>Stiffness validation</h1>
   <section class="panel" aria-labelledby="vl-new">
     <h2 id="vl-new">New run on the simulated rig</h2>
@@ -39,30 +39,30 @@ export async function renderValidation(root) {
   </section>
   <section class="panel"><h2>Runs</h2>
     <table aria-label="validation runs"><thead><tr><th>Started</th><th>Rig, method</th><th>Status</th><th>Progress</th><th></th></tr></thead>
-    <tbody id="vl-rows"></tbody></table></section>`;
+    <tbody id="vl-rows"></tbody></table></section>`);
   const $ = (x) => root.querySelector(`#${x}`);
 
   async function refresh() {
     let runs;
     try { runs = await get("/api/validation/runs"); } catch (err) {
-      $("vl-rows").innerHTML = `<tr><td colspan="5" class="error-text">${esc(err.message)}</td></tr>`; return;
+      setHtml($("vl-rows"), html`<tr><td colspan="5" class="error-text">${err.message}</td></tr>`); return;
     }
-    $("vl-rows").innerHTML = runs.length ? runs.map((r) => {
+    setHtml($("vl-rows"), html`${runs.length ? runs.map((r) => {
       const p = r.progress || {};
       const share = p.stops_total ? p.stops_done / p.stops_total : (r.status === "complete" ? 1 : 0);
       const running = r.status === "running" || r.status === "cancelling";
-      return `<tr data-run="${r.id}">
-        <td>${new Date(r.created_at).toLocaleString()}<br><span class="muted">${esc(r.created_by)}</span></td>
-        <td>${esc(r.preset)}, ${esc(r.protocol.method)}; ${r.protocol.stiffnesses_n_per_m.length} stiffnesses</td>
-        <td><span class="badge ${r.status === "complete" ? "ok" : r.status === "failed" ? "bad" : "warn"}" data-status>${esc(r.status)}</span>
-          ${r.error ? `<div class="error-text">${esc(r.error)}</div>` : ""}</td>
+      return html`<tr data-run="${r.id}">
+        <td>${new Date(r.created_at).toLocaleString()}<br><span class="muted">${r.created_by}</span></td>
+        <td>${r.preset}, ${r.protocol.method}; ${r.protocol.stiffnesses_n_per_m.length} stiffnesses</td>
+        <td><span class="badge ${r.status === "complete" ? "ok" : r.status === "failed" ? "bad" : "warn"}" data-status>${r.status}</span>
+          ${r.error && html`<div class="error-text">${r.error}</div>`}</td>
         <td><progress max="1" value="${share}" aria-label="progress"></progress> ${fmt(100 * share, 0, "%")}
-          ${running && p.test_position ? `<div class="muted">test ${p.test_position} of ${p.tests_to_run}${p.eta_s != null ? `, about ${fmt(p.eta_s / 60, 1)} min left` : ""}</div>` : ""}</td>
-        <td>${running ? `<button class="danger" type="button" data-cancel="${r.id}">Cancel</button>` : ""}
-          ${["cancelled", "incomplete", "interrupted", "failed"].includes(r.status) ? `<button class="secondary" type="button" data-resume="${r.id}">Resume</button>` : ""}
-          ${!running ? `<a href="/api/validation/runs/${r.id}/report" target="_blank" rel="noopener" data-report>Report</a>
-            · <a href="/api/validation/runs/${r.id}/report" download="validation-${r.id}.html" data-report-download>Download</a>` : ""}</td></tr>`;
-    }).join("") : `<tr><td colspan="5" class="muted">No runs yet.</td></tr>`;
+          ${running && p.test_position ? html`<div class="muted">test ${p.test_position} of ${p.tests_to_run}${p.eta_s != null ? `, about ${fmt(p.eta_s / 60, 1)} min left` : ""}</div>` : ""}</td>
+        <td>${running && html`<button class="danger" type="button" data-cancel="${r.id}">Cancel</button>`}
+          ${["cancelled", "incomplete", "interrupted", "failed"].includes(r.status) && html`<button class="secondary" type="button" data-resume="${r.id}">Resume</button>`}
+          ${!running && html`<a href="/api/validation/runs/${r.id}/report" target="_blank" rel="noopener" data-report>Report</a>
+            · <a href="/api/validation/runs/${r.id}/report" download="validation-${r.id}.html" data-report-download>Download</a>`}</td></tr>`;
+    }) : html`<tr><td colspan="5" class="muted">No runs yet.</td></tr>`}`);
     root.querySelectorAll("[data-cancel]").forEach((b) => b.addEventListener("click", () => act(`/api/validation/runs/${b.dataset.cancel}/cancel`)));
     root.querySelectorAll("[data-resume]").forEach((b) => b.addEventListener("click", () => act(`/api/validation/runs/${b.dataset.resume}/resume`)));
   }
