@@ -3,9 +3,10 @@
 A stepper (17HS3401) behind a TB6600 micro-step driver, pulsed by an Arduino that speaks the
 line protocol of ``SERIAL_PROTOCOL.md`` (the sketch: ``arduino/linear_actuator/``). This module
 is the host side. It talks to any :class:`LineStream` — a ``serial.Serial`` from pyserial on the
-real rig (:func:`open_serial_actuator`; **pyserial is needed on the rig PC and is not a
-dependency of this project**), or :class:`hardware.rig.serial_emulator.ArduinoActuatorEmulator`,
-a peer that speaks the same protocol, in tests and dry runs.
+real rig (:func:`open_serial_actuator`; **pyserial is needed on the rig PC**: it is the
+optional ``rig`` extra, ``pip install -c constraints.txt -e ".[rig]"``), or
+:class:`hardware.rig.serial_emulator.ArduinoActuatorEmulator`, a peer that speaks the same
+protocol, in tests and dry runs.
 
 Every command gets exactly one reply line; a reply of another shape, or none within the
 stream's timeout, is a :class:`~hardware.rig.interfaces.RigProtocolError`.
@@ -224,14 +225,15 @@ def open_serial_actuator(
     """Open the Arduino's serial port with pyserial and connect (real rig only).
 
     Raises:
-        HardwareDriverMissingError: pyserial is not installed (``pip install pyserial``).
+        HardwareDriverMissingError: pyserial (the ``rig`` extra) is not installed.
         RigProtocolError: the peer does not speak the protocol.
     """
     try:
         serial: Any = importlib.import_module("serial")  # pyserial, untyped
     except ImportError as exc:
         raise HardwareDriverMissingError(
-            "the serial linear actuator needs pyserial on the rig PC: pip install pyserial"
+            "the serial linear actuator needs pyserial on the rig PC: "
+            'pip install -c constraints.txt -e ".[rig]"  (the rig extra)'
         ) from exc
     # Opening the port resets an Arduino Uno; its sketch prints READY when it is listening.
     stream = serial.Serial(port, baudrate=baudrate, timeout=timeout_s)

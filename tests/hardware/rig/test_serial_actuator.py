@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 
 from hardware.rig import (
@@ -132,11 +134,11 @@ def test_close_stops_and_releases_the_driver() -> None:
     assert not peer.enabled
 
 
-def test_open_serial_actuator_without_pyserial_says_what_is_missing() -> None:
-    try:
-        import serial  # type: ignore[import-untyped]  # noqa: F401
-    except ImportError:
-        with pytest.raises(HardwareDriverMissingError, match="pyserial"):
-            open_serial_actuator("/dev/ttyACM0")
-    else:
-        pytest.skip("pyserial is installed here")
+def test_open_serial_actuator_without_pyserial_says_what_is_missing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # pyserial is an optional extra: whether or not it is installed here, without it the
+    # error names it (None in sys.modules makes its import fail).
+    monkeypatch.setitem(sys.modules, "serial", None)
+    with pytest.raises(HardwareDriverMissingError, match="pyserial"):
+        open_serial_actuator("/dev/ttyACM0")
