@@ -5,11 +5,18 @@ Public surface::
     from hardware.rig import LinearActuator, ForceTorqueSensor, RigWrench
     from hardware.rig import SerialLinearActuator, open_serial_actuator   # TB6600 + Arduino
     from hardware.rig import SimulatedRig, SimRigConfig                   # the simulated rig
+    from hardware.rig.ati_netft import NetFtSensor, read_netft_scaling    # ATI Net F/T (RDT)
+    from hardware.rig.ati_daq import AtiDaqSensor                         # ATI F/T on an NI DAQ
+    from hardware.rig.ati_calibration import load_ati_calibration        # its .cal file
 
 The serial protocol is in ``SERIAL_PROTOCOL.md``; the Arduino sketch in
-``arduino/linear_actuator/``. The real F/T sensor (:mod:`hardware.rig.ati_gamma`) is a
-hardware-only stub. :mod:`hardware.rig.sim` imports the simulator (not needed on the robot):
-it is loaded lazily.
+``arduino/linear_actuator/``. The F/T sensor paths: ATI's Net F/T box over RDT/UDP
+(:mod:`hardware.rig.ati_netft`, bytes in :mod:`hardware.rig.netft_rdt`, an emulated box in
+:mod:`hardware.rig.netft_emulator`), or the transducer's gauges on an NI DAQ card through
+``nidaqmx`` (:mod:`hardware.rig.ati_daq`) with its calibration file
+(:mod:`hardware.rig.ati_calibration`); the paper's Gamma is :mod:`hardware.rig.ati_gamma`.
+``pyserial`` and ``nidaqmx`` are the optional ``rig`` extra (README.md here).
+:mod:`hardware.rig.sim` imports the simulator (not needed on the robot): it is loaded lazily.
 """
 
 from __future__ import annotations

@@ -1,28 +1,29 @@
-"""ATI Gamma six-axis F/T sensor through its DAQ: HARDWARE ONLY, a documented stub
-(layer: hardware, rig driver).
+"""The paper's ATI Gamma (FT06147) read through an NI DAQ card (layer: hardware, rig driver).
 
-The paper's rig reads an ATI Gamma (FT06147) through a data-acquisition card. A real reading
-needs three things this project does not ship:
+The paper's rig reads an ATI Gamma through a data-acquisition card: six differential gauge
+voltages (±10 V), turned into force and torque with the transducer's calibration file
+``FT06147.cal``. This is :class:`hardware.rig.ati_daq.AtiDaqSensor` with that wiring and file;
+see :mod:`hardware.rig.ati_calibration` for the math and :mod:`hardware.rig.ati_daq` for the
+card. A Gamma behind ATI's Net F/T box is read with :class:`hardware.rig.ati_netft.NetFtSensor`
+instead. The simulated rig uses :class:`hardware.rig.sim.SimForceTorqueSensor`.
 
-1. the DAQ driver: for an NI card, the NI-DAQmx runtime and the ``nidaqmx`` Python package
-   (``pip install nidaqmx``), reading the six strain-gauge voltages (differential, ±10 V) at
-   ≥ 1 kHz; for ATI's own Net F/T box instead, its UDP (RDT) interface;
-2. the sensor's calibration file (``FT06147.cal``, from ATI, for this serial number): the 6×6
-   matrix that turns the six voltages (minus the unloaded bias) into (Fx, Fy, Fz, Tx, Ty, Tz);
-3. a tare: the bias voltages averaged with the sensor unloaded.
-
-Until then :class:`AtiGammaDaq` raises :class:`~hardware.rig.interfaces.HardwareDriverMissingError`
-naming what is missing. Its tests are marked ``hardware`` and skipped unless ``REHAB_HARDWARE=1``.
-The simulated rig uses :class:`hardware.rig.sim.SimForceTorqueSensor` instead.
+Needs the ``rig`` extra (``nidaqmx``) and NI's NI-DAQmx driver; without them the constructor
+raises :class:`~hardware.rig.interfaces.HardwareDriverMissingError` saying what to install,
+before it looks for the calibration file. Its reading test is marked ``hardware``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hardware.rig.interfaces import ForceTorqueSensor, HardwareDriverMissingError, RigWrench
+from hardware.rig.ati_calibration import load_ati_calibration
+from hardware.rig.ati_daq import AtiDaqConfig, AtiDaqSensor, open_nidaqmx_task
 
 __all__ = ["AtiGammaConfig", "AtiGammaDaq"]
+
+# The card's input range for a Gamma's gauges (OutputRange 20, bipolar), V. The calibration's
+# own limit is checked on every reading.
+GAUGE_RANGE_V = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,27 +43,28 @@ class AtiGammaConfig:
     mount_yaw_rad: float = 0.0
 
 
-class AtiGammaDaq(ForceTorqueSensor):
-    """The real sensor (hardware only; not implemented: see the module docstring).
+class AtiGammaDaq(AtiDaqSensor):
+    """The paper's F/T sensor on its DAQ card (call :meth:`tare` unloaded before measuring).
 
     Raises:
-        HardwareDriverMissingError: always, naming the driver and files needed.
+        HardwareDriverMissingError: ``nidaqmx`` or NI's driver is missing (named in the message).
+        FileNotFoundError: no calibration file at ``config.calibration_file``.
+        CalibrationFileError: the file cannot be used (the message says why).
+        RigError: the card refused the channels.
     """
 
     def __init__(self, config: AtiGammaConfig | None = None) -> None:
-        self.config = config or AtiGammaConfig()
-        raise HardwareDriverMissingError(
-            "the ATI Gamma F/T sensor is read through its DAQ, which needs the NI-DAQmx runtime "
-            "and the 'nidaqmx' Python package (or ATI's Net F/T UDP interface) plus the "
-            f"sensor's calibration file {self.config.calibration_file!r}; neither is part of "
-            "this project (hardware/rig/ati_gamma.py says what to implement)"
+        self.gamma_config = config or AtiGammaConfig()
+        daq = AtiDaqConfig(
+            channels=self.gamma_config.device,
+            sample_rate_hz=self.gamma_config.sample_rate_hz,
+            mount_yaw_rad=self.gamma_config.mount_yaw_rad,
         )
-
-    @property
-    def mount_yaw_rad(self) -> float:
-        """The configured mounting yaw, rad."""
-        return self.config.mount_yaw_rad
-
-    def read(self) -> RigWrench:  # pragma: no cover - the constructor already refused
-        """Not implemented (hardware only)."""
-        raise HardwareDriverMissingError("AtiGammaDaq.read is not implemented")
+        # The driver first: without it nothing else can be checked on this PC.
+        task = open_nidaqmx_task(daq, max_voltage_v=GAUGE_RANGE_V)
+        try:
+            calibration = load_ati_calibration(self.gamma_config.calibration_file)
+        except BaseException:
+            task.close()
+            raise
+        super().__init__(calibration, config=daq, task=task)

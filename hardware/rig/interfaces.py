@@ -13,7 +13,9 @@ screw. Two instruments, two small interfaces:
   applies **to the sensor**; see :mod:`hardware.sim.ft_sensor` for the sign).
 
 Implementations: :mod:`hardware.rig.serial_actuator` (TB6600 + Arduino over a serial line),
-:mod:`hardware.rig.ati_gamma` (hardware-only stub), :mod:`hardware.rig.sim` (the simulated rig).
+:mod:`hardware.rig.ati_netft` (ATI Net F/T over UDP), :mod:`hardware.rig.ati_daq` and
+:mod:`hardware.rig.ati_gamma` (an ATI transducer on an NI DAQ card), :mod:`hardware.rig.sim`
+(the simulated rig).
 """
 
 from __future__ import annotations
