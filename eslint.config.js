@@ -28,6 +28,10 @@ const MARKUP_SINKS = [
     selector: "TemplateLiteral:not(TaggedTemplateExpression > .quasi) > TemplateElement[value.raw=/<[a-zA-Z\\/!]/]",
     message: "Markup belongs in an html`…` template (html.js), not in a plain template string.",
   },
+  {
+    selector: "Literal[value=/<[a-zA-Z\\/!]/]",
+    message: "Markup belongs in an html`…` template (html.js), not in a string.",
+  },
 ];
 
 export default [
