@@ -10,14 +10,17 @@ load set with :meth:`NetFtEmulator.set_load`; :meth:`NetFtEmulator.skip` advance
 without sending (lost datagrams); :meth:`NetFtEmulator.send_record` and
 :meth:`NetFtEmulator.send_raw` send anything at all (out of order, duplicated, malformed). The
 box's answer to a start request, one record at once, is what a real box's stream begins with;
-``ignore_starts`` drops start requests as a lossy network would.
+``ignore_starts`` drops start requests as a lossy network would. For dry runs,
+:meth:`NetFtEmulator.stream` emits records at a steady period, as a real box streams.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import socket
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
@@ -71,6 +74,7 @@ class NetFtEmulator:
         self._bias_counts = (0, 0, 0, 0, 0, 0)
         self._status = 0
         self._stop = threading.Event()
+        self._streamer: tuple[threading.Event, threading.Thread] | None = None
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((LOOPBACK, rdt_port))
         self._sock.settimeout(0.05)  # how often the thread looks at the stop flag
@@ -183,6 +187,37 @@ class NetFtEmulator:
             raise RuntimeError("no client has started a stream")
         self._sock.sendto(data, client)
 
+    def stream(self, period_s: float) -> None:
+        """Emit a record every ``period_s`` while a client streams (as the box does), until
+        :meth:`stop_streaming` or :meth:`close`: for dry runs. Deadline-scheduled."""
+        if not period_s > 0:
+            raise ValueError(f"period_s must be positive, not {period_s}")
+        self.stop_streaming()
+        stop = threading.Event()
+
+        def run() -> None:
+            next_due = time.monotonic()
+            while not stop.is_set():
+                if self.streaming:
+                    with contextlib.suppress(RuntimeError):  # the client stopped meanwhile
+                        self.emit(1)
+                next_due += period_s
+                now = time.monotonic()
+                if next_due < now:  # fell behind: skip forward, do not burst
+                    next_due = now
+                stop.wait(next_due - now)
+
+        self._streamer = (stop, threading.Thread(target=run, name="netft-stream", daemon=True))
+        self._streamer[1].start()
+
+    def stop_streaming(self) -> None:
+        """End :meth:`stream` (the client's stream stays started)."""
+        if self._streamer is not None:
+            stop, thread = self._streamer
+            stop.set()
+            thread.join(timeout=5)
+            self._streamer = None
+
     # -- the box's side of the protocol -----------------------------------------------------
 
     def _serve(self) -> None:
@@ -240,6 +275,7 @@ class NetFtEmulator:
 
     def close(self) -> None:
         """Stop serving and release the sockets."""
+        self.stop_streaming()
         self._stop.set()
         self._thread.join(timeout=5)
         self._sock.close()

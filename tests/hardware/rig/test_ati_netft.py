@@ -175,3 +175,15 @@ def test_an_unreachable_configuration_page_is_named() -> None:
         port = s.getsockname()[1]
     with pytest.raises(RigProtocolError, match="configuration could not be read"):
         read_netft_scaling("127.0.0.1", http_port=port, timeout_s=2.0)
+
+
+def test_a_streaming_box_is_read_at_the_readers_pace(box: NetFtEmulator) -> None:
+    box.set_load(force_n=(0.0, 1 * LBF_N, 0.0))
+    sensor = connect(box)
+    box.stream(0.002)
+    for _ in range(5):
+        assert sensor.read().force_n[1] == pytest.approx(LBF_N, rel=1e-12)
+    box.stop_streaming()
+    assert sensor.stats.accepted >= 5
+    assert (sensor.stats.out_of_order, sensor.stats.malformed) == (0, 0)
+    sensor.close()
