@@ -54,10 +54,33 @@ export function html(strings, ...values) {
   return new HtmlFragment(out);
 }
 
-/** Replace `node`'s children with `fragment` (an html`…` result; a string is refused). */
-export function setHtml(node, fragment) {
+function markupOrThrow(fragment) {
   if (!isFragment(fragment)) {
     throw new TypeError("setHtml takes an html`…` fragment; use textContent for plain text");
   }
-  node.innerHTML = HtmlFragment.markupOf(fragment);
+  return HtmlFragment.markupOf(fragment);
+}
+
+// What setHtmlIfChanged last wrote into each node (a node replaced by its parent is forgotten).
+const written = new WeakMap();
+
+/** Replace `node`'s children with `fragment` (an html`…` result; a string is refused). */
+export function setHtml(node, fragment) {
+  const markup = markupOrThrow(fragment);
+  written.delete(node);
+  node.innerHTML = markup;
+}
+
+/**
+ * setHtml, unless `fragment` is what setHtmlIfChanged last wrote into `node`: a region redrawn
+ * on every poll or frame keeps its elements (a button is not replaced under the pointer, an
+ * alert is not announced again). Returns whether it wrote, i.e. whether the caller must wire
+ * the new elements.
+ */
+export function setHtmlIfChanged(node, fragment) {
+  const markup = markupOrThrow(fragment);
+  if (written.get(node) === markup) return false;
+  node.innerHTML = markup;
+  written.set(node, markup);
+  return true;
 }

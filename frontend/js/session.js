@@ -5,7 +5,7 @@
 import { get, post } from "./api.js";
 import { drawLinePlot } from "./draw.js";
 import { exercisePanelHtml, mountExercise } from "./exercise.js";
-import { html, setHtml } from "./html.js";
+import { html, setHtml, setHtmlIfChanged } from "./html.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
 
 const ACTIONS = {
@@ -123,10 +123,10 @@ export async function renderSession(root, id, { canControl }) {
     const s = state.session;
     $("ss-state").textContent = s.state;
     const allowed = canControl ? ACTIONS[s.state] || [] : [];
-    setHtml($("ss-actions"), allowed.length
+    const redrawn = setHtmlIfChanged($("ss-actions"), allowed.length
       ? html`${allowed.map((a) => html`<button type="button" data-action="${a}" class="${a === "end" ? "secondary" : ""}">${LABELS[a]}</button>`)}`
       : html`<span class="muted">${s.state === "ended" || s.state === "aborted" ? html`This session is ${s.state}${s.abort_reason && html`: ${s.abort_reason}`}.` : "View only."}</span>`);
-    $("ss-actions").querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
+    if (redrawn) $("ss-actions").querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
     $("ss-lease").textContent = s.holds_robot
       ? "This page holds control of the robot (kept alive by its heartbeat)."
       : (s.state === "ended" || s.state === "aborted" ? "" : "This page does not hold the robot: it only views.");
@@ -216,9 +216,9 @@ export async function renderSession(root, id, { canControl }) {
         <dt>joint stiffness</dt><dd id="ss-kp">${fmt(r.kp_nm_per_rad[0], 1)} / ${fmt(r.kp_nm_per_rad[1], 1)} N·m/rad</dd>
         <dt>loop</dt><dd>${fmt(r.loop_rate_hz, 0)} Hz</dd>`);
       const alarms = r.alarms || [];
-      setHtml($("ss-alarms"), html`${alarms.map((a) => html`<div class="alarm" role="alert"><span><strong>${a.code}</strong>: ${a.message}</span>
+      const alarmsRedrawn = setHtmlIfChanged($("ss-alarms"), html`${alarms.map((a) => html`<div class="alarm" role="alert"><span><strong>${a.code}</strong>: ${a.message}</span>
         ${canControl && state.session.state === "calibrated" ? html`<button type="button" data-ack>Acknowledge</button>` : html`<span>${state.session.state === "aborted" || state.session.state === "ended" ? "Latched: check the patient, then start a new session, calibrate it and acknowledge the alarm there." : "Acknowledge once the session is calibrated."}</span>`}</div>`)}`);
-      $("ss-alarms").querySelectorAll("[data-ack]").forEach((b) => b.addEventListener("click", () => act("recover")));
+      if (alarmsRedrawn) $("ss-alarms").querySelectorAll("[data-ack]").forEach((b) => b.addEventListener("click", () => act("recover")));
     }
     const h = state.hist;
     if (h.length > 1) {

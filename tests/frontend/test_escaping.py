@@ -60,13 +60,20 @@ def test_html_helper_escapes_by_default(page: Page, live_service: LiveService) -
     _login(page, live_service)
     got = page.evaluate(
         """async () => {
-            const { html, setHtml, escapeHtml } = await import("/app/js/html.js");
+            const { html, setHtml, setHtmlIfChanged, escapeHtml } = await import("/app/js/html.js");
             const refused = (value) => {
                 try { setHtml(document.createElement("div"), value); return false; }
                 catch (err) { return err instanceof TypeError; }
             };
             const real = html`<b>x</b>`;
+            const box = document.createElement("div");
+            const first = setHtmlIfChanged(box, html`<i>${"a"}</i>`);
+            const button = box.firstChild;
+            const again = setHtmlIfChanged(box, html`<i>${"a"}</i>`);
+            const kept = box.firstChild === button;
+            const changed = setHtmlIfChanged(box, html`<i>${"b"}</i>`);
             return {
+                ifChanged: [first, again, kept, changed, box.innerHTML],
                 text: String(html`<p title="${'"x'}">${"<b>&'"}</p>`),
                 nested: String(html`<ul>${["a<", html`<li>b</li>`, null]}</ul>`),
                 nothing: String(html`${null}${undefined}${false}${0}`),
@@ -78,6 +85,7 @@ def test_html_helper_escapes_by_default(page: Page, live_service: LiveService) -
         }"""
     )
     assert got == {
+        "ifChanged": [True, False, True, True, "<i>b</i>"],
         "text": '<p title="&quot;x">&lt;b&gt;&amp;&#39;</p>',
         "nested": "<ul>a&lt;<li>b</li></ul>",
         "nothing": "0",
