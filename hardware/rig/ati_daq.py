@@ -187,7 +187,11 @@ class AtiDaqSensor(ForceTorqueSensor):
         self.config = config or AtiDaqConfig()
         self._clock = clock
         self._bias_v: FloatArray | None = None
-        self._task = task or open_nidaqmx_task(self.config, max_voltage_v=calibration.max_voltage_v)
+        self._task = (
+            task
+            if task is not None
+            else open_nidaqmx_task(self.config, max_voltage_v=calibration.max_voltage_v)
+        )
 
     @property
     def mount_yaw_rad(self) -> float:

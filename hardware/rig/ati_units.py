@@ -4,7 +4,7 @@ ATI's calibration files (``ForceUnits``, ``TorqueUnits``, ``DistUnits``, ``Angle
 Net F/T's configuration (``scfgfu``, ``scfgtu``) name units by strings. The spellings accepted
 are those of ATI's own DAQ F/T C library (``ftconfig.c``: ``ForceConv``, ``TorqueConv``,
 ``DistConv``, ``AngleConv``) plus the hyphenated labels the Net F/T shows. Each factor turns
-one of the named unit into SI (N, N·m, m, rad): ``value_si = value * factor``.
+a value in the named unit into SI (N, N·m, m, rad): ``value_si = value * factor``.
 """
 
 from __future__ import annotations
