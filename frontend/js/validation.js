@@ -2,7 +2,7 @@
 // watch the progress with the time left, cancel safely, resume, open the report.
 
 import { get, post } from "./api.js";
-import { html, setHtml } from "./html.js";
+import { html, setHtml, setHtmlIfChanged } from "./html.js";
 import { degToRad, fmt } from "./units.js";
 
 let timer = null;
@@ -45,9 +45,11 @@ export async function renderValidation(root) {
   async function refresh() {
     let runs;
     try { runs = await get("/api/validation/runs"); } catch (err) {
-      setHtml($("vl-rows"), html`<tr><td colspan="5" class="error-text">${err.message}</td></tr>`); return;
+      setHtmlIfChanged($("vl-rows"), html`<tr><td colspan="5" class="error-text">${err.message}</td></tr>`); return;
     }
-    setHtml($("vl-rows"), html`${runs.length ? runs.map((r) => {
+    // Rewritten only when a run changed: the 1.5 s refresh must not replace a link or a
+    // button under the pointer.
+    const redrawn = setHtmlIfChanged($("vl-rows"), html`${runs.length ? runs.map((r) => {
       const p = r.progress || {};
       const share = p.stops_total ? p.stops_done / p.stops_total : (r.status === "complete" ? 1 : 0);
       const running = r.status === "running" || r.status === "cancelling";
@@ -63,6 +65,7 @@ export async function renderValidation(root) {
           ${!running && html`<a href="/api/validation/runs/${r.id}/report" target="_blank" rel="noopener" data-report>Report</a>
             · <a href="/api/validation/runs/${r.id}/report" download="validation-${r.id}.html" data-report-download>Download</a>`}</td></tr>`;
     }) : html`<tr><td colspan="5" class="muted">No runs yet.</td></tr>`}`);
+    if (!redrawn) return;
     root.querySelectorAll("[data-cancel]").forEach((b) => b.addEventListener("click", () => act(`/api/validation/runs/${b.dataset.cancel}/cancel`)));
     root.querySelectorAll("[data-resume]").forEach((b) => b.addEventListener("click", () => act(`/api/validation/runs/${b.dataset.resume}/resume`)));
   }
