@@ -5,8 +5,11 @@ Modes (:class:`ControlMode`):
 - ``SAFE`` — all gains and feed-forward zero.
 - ``HOLD`` — hold the pose measured when HOLD was entered, with modest gains.
 - ``STIFFNESS_KP`` — the ``paper``/``secant`` gains as Kp about q0 (the firmware renders them).
-- ``STIFFNESS_HYBRID`` — Kp = the diagonal gains, plus every cycle the feed-forward
-  τ_ff = τ_target(q) − Kp ⊙ (q0 − q) of :func:`backend.stiffness.hybrid_feedforward_nm`.
+- ``STIFFNESS_HYBRID`` — Kp = the diagonal gains about q0, plus every cycle the feed-forward
+  (τ_ff and a small v_des, through Kd) that makes the motor's torque at rest
+  τ_target(q~) − Kp^ ⊙ (q0^ − q~) + Kp^ ⊙ (q0^ − q) (q~ the middle of the position reply's cell,
+  ^ the values the firmware decodes): :func:`backend.stiffness.hybrid.hybrid_command`, the law
+  the mapper's command-path prediction evaluates (:mod:`backend.stiffness.command_path`).
 
 Ramps (SAFETY.md rule 5): every change is blended over ``ControllerConfig.ramp_s`` with a
 smoothstep weight s(t) ∈ [0, 1]. The blend of two MIT commands A and B is the command whose
@@ -27,7 +30,9 @@ import numpy as np
 from backend.control.arm import JointCommand
 from backend.control.config import ControllerConfig, Pair
 from backend.control.estimator import ArmState
-from backend.stiffness import Method, hybrid_feedforward_nm
+from backend.stiffness import Method
+from backend.stiffness.hybrid import hybrid_command_pair
+from backend.stiffness.wire import DEFAULT_GRID, CommandGrid
 from hardware.arm import ArmGeometry
 
 if TYPE_CHECKING:
@@ -159,22 +164,35 @@ class HybridController:
 
     mode = ControlMode.STIFFNESS_HYBRID
 
-    def __init__(self, geometry: ArmGeometry, prescription: Prescription) -> None:
+    def __init__(
+        self, geometry: ArmGeometry, prescription: Prescription, grid: CommandGrid = DEFAULT_GRID
+    ) -> None:
         self.prescription = prescription
         self._geometry = geometry
+        self._grid = grid
         self._k = np.asarray(prescription.k_n_per_m, dtype=np.float64)
         self._q0 = np.asarray(prescription.q0_rad, dtype=np.float64)
-        self._kp = np.asarray(prescription.kp_nm_per_rad, dtype=np.float64)
+        kp = np.asarray(prescription.kp_nm_per_rad, dtype=np.float64)
+        self._decoded = (grid.command_kp(kp), grid.command_q_rad(self._q0))
 
     def command(self, state: ArmState) -> JointCommand:
-        """Kp about q0, τ_ff = τ_target(q) − Kp ⊙ (q0 − q) at the measured q."""
-        ff = hybrid_feedforward_nm(self._geometry, self._k, self._q0, self._kp, state.q_rad)
+        """Kp about q0 and the feed-forward rendering τ_target about the measured q."""
         p = self.prescription
+        qd, tau = hybrid_command_pair(
+            self._geometry,
+            self._grid,
+            self._k,
+            self._q0,
+            self._decoded,
+            p.kd_nms_per_rad,
+            state.q_rad,
+        )
         return JointCommand(
             q_des_rad=p.q0_rad,
+            qd_des_rad_per_s=qd,
             kp_nm_per_rad=p.kp_nm_per_rad,
             kd_nms_per_rad=p.kd_nms_per_rad,
-            tau_ff_nm=(float(ff[0]), float(ff[1])),
+            tau_ff_nm=tau,
         )
 
 
@@ -235,11 +253,15 @@ class ModeManager:
     Args:
         geometry: the arm (for the hybrid law).
         config: ramp duration and HOLD gains.
+        grid: the motors' protocol quantisation (model, calibration signs) for the hybrid law.
     """
 
-    def __init__(self, geometry: ArmGeometry, config: ControllerConfig) -> None:
+    def __init__(
+        self, geometry: ArmGeometry, config: ControllerConfig, *, grid: CommandGrid = DEFAULT_GRID
+    ) -> None:
         self._geometry = geometry
         self._config = config
+        self._grid = grid
         self._from: Controller = SafeController()
         self._to: Controller = SafeController()
         self._t0_s = 0.0
@@ -291,7 +313,7 @@ class ModeManager:
         """Ramp into a prescription: from the live previous law if the mode is unchanged, else
         from the zero command."""
         new: Controller = (
-            HybridController(self._geometry, prescription)
+            HybridController(self._geometry, prescription, self._grid)
             if prescription.mode is ControlMode.STIFFNESS_HYBRID
             else KpController(prescription)
         )

@@ -78,6 +78,12 @@ from backend.control.messages import (
 )
 from backend.exercises import ExerciseError, ExerciseRunner
 from backend.stiffness import StiffnessTargetError, validate_stiffness
+from backend.stiffness.runtime_limits import (
+    command_limit_checks,
+    force_ok,
+    speed_ok,
+    state_limit_checks,
+)
 
 __all__ = ["Action", "CycleTiming", "Decision", "LimitFlag", "Supervisor"]
 
@@ -350,7 +356,14 @@ class Supervisor:
         flags = LimitFlag.NONE
         q = state.q_rad
         for i in (0, 1):
-            if not lim.q_min_rad[i] <= q[i] <= lim.q_max_rad[i]:
+            ok = state_limit_checks(
+                q[i],
+                state.tau_nm[i],
+                q_min_rad=lim.q_min_rad[i],
+                q_max_rad=lim.q_max_rad[i],
+                tau_max_nm=lim.tau_max_nm[i],
+            )
+            if not ok.wall_ok:
                 flags |= LimitFlag.JOINT_WALL
                 self._latch(
                     FaultCode.JOINT_LIMIT,
@@ -359,7 +372,7 @@ class Supervisor:
                     f"{math.degrees(lim.q_max_rad[i]):.1f}°]",
                     now_s,
                 )
-            if abs(state.tau_nm[i]) > lim.tau_max_nm[i]:
+            if not ok.torque_ok:
                 flags |= LimitFlag.TORQUE_MEASURED
                 self._latch(
                     FaultCode.TORQUE_LIMIT,
@@ -368,7 +381,7 @@ class Supervisor:
                     now_s,
                 )
         speed = state.endpoint_speed_m_per_s
-        if speed > lim.endpoint_speed_max_m_per_s:
+        if not speed_ok(speed, speed_max_m_per_s=lim.endpoint_speed_max_m_per_s):
             flags |= LimitFlag.SPEED
             self._latch(
                 FaultCode.SPEED_LIMIT,
@@ -376,7 +389,7 @@ class Supervisor:
                 now_s,
             )
         force = state.force_magnitude_n
-        if math.isfinite(force) and force > lim.force_max_n:
+        if not force_ok(force, force_max_n=lim.force_max_n):
             flags |= LimitFlag.FORCE
             self._latch(
                 FaultCode.FORCE_LIMIT,
@@ -392,11 +405,20 @@ class Supervisor:
         flags = LimitFlag.NONE
         tau = cmd.torque_nm(state.q_rad, state.qd_rad_per_s)
         for i in (0, 1):
-            if not 0.0 <= cmd.kp_nm_per_rad[i] <= lim.kp_max_nm_per_rad[i]:
+            ok = command_limit_checks(  # the one check, shared with the mapper's feasibility
+                cmd.kp_nm_per_rad[i],
+                cmd.kd_nms_per_rad[i],
+                cmd.tau_ff_nm[i],
+                tau[i],
+                tau_max_nm=lim.tau_max_nm[i],
+                kp_max_nm_per_rad=lim.kp_max_nm_per_rad[i],
+                kd_max_nms_per_rad=lim.kd_max_nms_per_rad[i],
+            )
+            if not ok.kp_ok:
                 flags |= LimitFlag.KP
-            if not 0.0 <= cmd.kd_nms_per_rad[i] <= lim.kd_max_nms_per_rad[i]:
+            if not ok.kd_ok:
                 flags |= LimitFlag.KD
-            if abs(tau[i]) > lim.tau_max_nm[i] or abs(cmd.tau_ff_nm[i]) > lim.tau_max_nm[i]:
+            if not ok.torque_ok:
                 flags |= LimitFlag.TORQUE_COMMAND
         return flags
 
