@@ -155,7 +155,7 @@ def directions(n: int) -> FloatArray:
     return np.stack((np.cos(phi), np.sin(phi)), axis=-1)
 
 
-def _holding_force_n(geometry: ArmGeometry, q: FloatArray, tau: FloatArray) -> FloatArray:
+def holding_force_2x2_n(geometry: ArmGeometry, q: FloatArray, tau: FloatArray) -> FloatArray:
     """F = -J(q)^-T tau (closed-form 2x2; NaN where q is NaN or J singular), (..., 2)."""
     j = _jacobian(geometry, q)
     a, b, c, d = j[..., 0, 0], j[..., 0, 1], j[..., 1, 0], j[..., 1, 1]
@@ -213,8 +213,8 @@ def directional_stiffness_at(
     q, _ = inverse_kinematics_masked(
         geometry, p, branch=elbow_branch(q0)[..., None], q_near_rad=q0[..., None, :]
     )
-    f = _holding_force_n(geometry, q, law(q))
-    f0 = _holding_force_n(geometry, q0[..., None, :], law(q0[..., None, :]))
+    f = holding_force_2x2_n(geometry, q, law(q))
+    f0 = holding_force_2x2_n(geometry, q0[..., None, :], law(q0[..., None, :]))
     df = f - f0  # (..., n, 2)
     k_dir = np.einsum("...ni,ni->...n", df, u) / amplitude_m
     k_des = np.einsum("ni,...ij,nj->...n", u, k, u)

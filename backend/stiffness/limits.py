@@ -86,6 +86,8 @@ class LimitKind(enum.StrEnum):
     JOINT_LIMIT = "joint_limit"
     ENDPOINT_STIFFNESS = "endpoint_stiffness"
     FORCE = "force"
+    FEEDFORWARD_TORQUE = "feedforward_torque"
+    WORKSPACE = "workspace"
 
 
 @dataclass(frozen=True, slots=True)

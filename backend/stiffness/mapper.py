@@ -2,6 +2,12 @@
 
 :func:`map_stiffness` is the mapper's front door: target + pose + method in, the joint gains,
 what the endpoint will really feel, and whether the actuators and caps allow it, out.
+
+"What the endpoint will really feel" is the command path's (:mod:`backend.stiffness.
+command_path`): the law the control process runs, through the protocol's quantisation, at a
+small and a large amplitude and at the envelope. "Whether it is allowed" is the control
+process's own per-cycle checks at every point of the envelope (:mod:`backend.stiffness.
+envelope`), plus the mapper's own guards (gains, joint motion share, caps).
 """
 
 from __future__ import annotations
@@ -21,16 +27,30 @@ from backend.stiffness.analysis import (
     holding_force_n,
     reachability_residual,
 )
+from backend.stiffness.command_path import (
+    REPORTED_AMPLITUDES_M,
+    CommandPathAccuracy,
+    command_path_accuracy,
+)
+from backend.stiffness.envelope import (
+    DEFAULT_PUSH_SPEED_M_PER_S,
+    EnvelopeCheck,
+    EnvelopeShape,
+    check_envelope,
+    envelope_violations,
+)
 from backend.stiffness.feasibility import FeasibilityInputs, check_feasibility
 from backend.stiffness.hybrid import damping_from_stiffness, hybrid_feedforward_nm
-from backend.stiffness.limits import AK70_10, ClinicCaps, MotorLimits, Violation
+from backend.stiffness.limits import AK70_10, ClinicCaps, LimitKind, MotorLimits, Violation
 from backend.stiffness.methods import JointStiffness, Method, joint_stiffness
+from backend.stiffness.runtime_limits import RuntimeLimits
 from backend.stiffness.target import (
     Ellipse,
     ellipse_of,
     validate_stiffness,
     worst_directional_error,
 )
+from backend.stiffness.wire import DEFAULT_GRID, CommandGrid
 from hardware.arm import (
     ArmGeometry,
     OutsideWorkspaceError,
@@ -58,15 +78,26 @@ class MappingResult:
         k_target_n_per_m: requested Cartesian stiffness (2, 2).
         joint: the method's joint stiffnesses, K_q and predicted joint displacement.
         kd_nms_per_rad: damping gains (2,).
-        k_achieved_n_per_m: endpoint stiffness actually rendered at q0 (2, 2): for ``hybrid``
-            the full law (equal to the target); else J^-T diag(k_theta) J^-1.
+        k_achieved_n_per_m: the endpoint stiffness the patient feels through the command path
+            (2, 2): the fit at the amplitude of ``accuracy.worst`` (the worst of the reported
+            amplitudes); NaN when the gains are undefined.
         k_gains_only_n_per_m: endpoint stiffness of the diagonal gains alone (2, 2) (for
             ``hybrid``: what the patient feels if the feed-forward stops).
         requested_ellipse / achieved_ellipse: principal decompositions.
-        worst_error: worst relative directional error of the achieved stiffness.
+        worst_error: worst-direction relative error through the command path, the worst over
+            the reported amplitudes (inf when the gains are undefined or a direction leaves
+            the workspace).
         reachability_residual: |j1^T K j2| / sqrt(...) (0: diagonal gains can be exact).
-        profile: force along the path through p0 in the direction of d.
+        profile: force along the path through p0 in the direction of d (the law without the
+            protocol: the finite-displacement asymmetry of the mathematics).
         violations: every violated limit (empty when feasible).
+        k_ideal_n_per_m: the stiffness of the law without the protocol, unloaded, at q0
+            (2, 2): for ``hybrid`` the target; else J^-T diag(k_theta) J^-1.
+        worst_error_ideal: its worst relative directional error (exact, eigenvalues).
+        accuracy: the command path's achieved stiffness, error and quantisation floor per
+            amplitude (None when the gains are undefined).
+        envelope_m: the largest displacement the prescription must render in any direction.
+        envelope: the worst values over the envelope (None when the gains are undefined).
     """
 
     method: Method
@@ -84,6 +115,11 @@ class MappingResult:
     reachability_residual: float
     profile: ForceProfile
     violations: list[Violation]
+    k_ideal_n_per_m: FloatArray
+    worst_error_ideal: float
+    accuracy: CommandPathAccuracy | None
+    envelope_m: float
+    envelope: EnvelopeCheck | None
 
     @property
     def feasible(self) -> bool:
@@ -140,6 +176,11 @@ def map_stiffness(
     motors: tuple[MotorLimits, MotorLimits] = (AK70_10, AK70_10),
     caps: ClinicCaps | None = None,
     path_s_m: FloatArray | None = None,
+    grid: CommandGrid = DEFAULT_GRID,
+    envelope_m: float | None = None,
+    envelope_shape: EnvelopeShape | None = None,
+    limits: RuntimeLimits | None = None,
+    push_speed_m_per_s: float = DEFAULT_PUSH_SPEED_M_PER_S,
 ) -> MappingResult:
     """Map, analyse and check one prescription.
 
@@ -155,6 +196,14 @@ def map_stiffness(
         motors: the two actuators' limits.
         caps: clinic caps and guards.
         path_s_m: stops along the force profile, metres (default -30 ... +30 mm by 2 mm).
+        grid: the protocol's quantisation (motor model, calibration, loop rate).
+        envelope_m: the largest displacement to render in any direction, m (default: the
+            length of ``d_m``).
+        envelope_shape: which directions (default :meth:`EnvelopeShape.default_for` the
+            method).
+        limits: the control process's run-time limits (default: built from ``motors``,
+            ``caps`` and the geometry, as the service builds them for the control process).
+        push_speed_m_per_s: the endpoint speed of a push the torque check allows for, m/s.
 
     Raises:
         ValueError: bad arguments (not finite, wrong shape, zero displacement, bad target).
@@ -180,10 +229,14 @@ def map_stiffness(
     )
     if kd.shape != (2,) or not np.all(np.isfinite(kd)):
         raise ValueError("kd_nms_per_rad must hold two finite numbers")
+    envelope = float(np.hypot(d[0], d[1])) if envelope_m is None else float(envelope_m)
+    if not (math.isfinite(envelope) and envelope > 0.0):
+        raise ValueError("envelope_m must be a positive number of metres")
+    limits = limits or RuntimeLimits.of(geometry, motors, caps)
     law = torque_law(geometry, method, k, q0, np.where(np.isfinite(k_theta), k_theta, 0.0))
     profile = force_profile(geometry, q0, k, d, law, s_m=path_s_m)
     gains_only = achieved_stiffness(geometry, q0, k_theta) if finite else np.full((2, 2), np.nan)
-    k_ach = k.copy() if method is Method.HYBRID else gains_only
+    k_ideal = k.copy() if method is Method.HYBRID else gains_only
     q1 = q0 + joint.delta_q_rad
     q_checked = np.vstack((q0, q1, profile.q_rad))
     tau_checked = law(q_checked)
@@ -202,6 +255,39 @@ def map_stiffness(
         motors=motors,
         caps=caps,
     )
+    accuracy: CommandPathAccuracy | None = None
+    env: EnvelopeCheck | None = None
+    k_ach = np.full((2, 2), np.nan)
+    worst = math.inf
+    if finite:
+        amplitudes = tuple(sorted({*REPORTED_AMPLITUDES_M, envelope}))
+        accuracy = command_path_accuracy(geometry, grid, method, k, q0, k_theta, kd, amplitudes)
+        rendered = [a for a in accuracy.amplitudes if math.isfinite(a.worst_error)]
+        if len(rendered) == len(accuracy.amplitudes):
+            w = accuracy.worst
+            k_ach, worst = w.k_achieved_n_per_m, w.worst_error
+        elif rendered:  # some amplitude leaves the workspace: the error there is unbounded
+            k_ach = max(rendered, key=lambda a: a.worst_error).k_achieved_n_per_m
+        env = check_envelope(
+            geometry,
+            grid,
+            limits,
+            method,
+            k,
+            q0,
+            k_theta,
+            kd,
+            envelope,
+            shape=envelope_shape or EnvelopeShape.default_for(method),
+            d_m=d,
+            min_singularity_margin_rad=caps.min_singularity_margin_rad,
+            push_speed_m_per_s=push_speed_m_per_s,
+        )
+        violations = _merge(
+            violations,
+            envelope_violations(env, limits, grid, min_margin_rad=caps.min_singularity_margin_rad),
+        )
+    ellipse_ok = bool(np.all(np.isfinite(k_ach)))
     return MappingResult(
         method=method,
         q0_rad=q0,
@@ -213,12 +299,39 @@ def map_stiffness(
         k_achieved_n_per_m=k_ach,
         k_gains_only_n_per_m=gains_only,
         requested_ellipse=ellipse_of(k),
-        achieved_ellipse=ellipse_of(k_ach) if finite else None,
-        worst_error=worst_directional_error(k, k_ach) if finite else math.inf,
+        achieved_ellipse=ellipse_of(k_ach) if ellipse_ok else None,
+        worst_error=worst,
         reachability_residual=reachability_residual(geometry, q0, k),
         profile=profile,
         violations=violations,
+        k_ideal_n_per_m=k_ideal,
+        worst_error_ideal=worst_directional_error(k, k_ideal) if finite else math.inf,
+        accuracy=accuracy,
+        envelope_m=envelope,
+        envelope=env,
     )
+
+
+def _excess(v: Violation) -> float:
+    """How far past its bound a violation is (larger: worse)."""
+    if v.limit in (LimitKind.SINGULARITY, LimitKind.JOINT_MOTION):
+        return v.bound - v.value
+    if v.limit is LimitKind.JOINT_LIMIT:
+        return abs(v.value - v.bound)
+    return v.value - v.bound
+
+
+def _merge(first: list[Violation], more: list[Violation]) -> list[Violation]:
+    """``first`` with ``more`` added; one violation per (limit, joint, bound): the worse."""
+    out = list(first)
+    for v in more:
+        key = (v.limit, v.joint, v.bound)
+        same = [i for i, w in enumerate(out) if (w.limit, w.joint, w.bound) == key]
+        if not same:
+            out.append(v)
+        elif _excess(v) > _excess(out[same[0]]):
+            out[same[0]] = v
+    return out
 
 
 __all__ = ["MappingResult", "default_path_m", "map_stiffness", "torque_law"]

@@ -1,6 +1,10 @@
 """Workspace maps of the joint-stiffness ratio (the paper's Figs. 2-5). Layer: backend mapper.
 
-Vectorised over the whole theta1 x theta2 grid: no per-point Python loop.
+Vectorised over the whole theta1 x theta2 grid: no per-point Python loop (the command-path
+evaluation runs in blocks of grid rows to bound its memory). The worst-direction error is the
+command path's (:mod:`backend.stiffness.command_path`) at the map's displacement amplitude, and
+"infeasible" is the envelope check the single-prescription mapper runs
+(:mod:`backend.stiffness.envelope`), on fewer sampled directions.
 """
 
 from __future__ import annotations
@@ -12,9 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.stiffness.command_path import directional_stiffness_at, static_law
+from backend.stiffness.envelope import EnvelopeShape, check_envelope
+from backend.stiffness.hybrid import damping_from_stiffness
 from backend.stiffness.limits import AK70_10, ClinicCaps, MotorLimits
 from backend.stiffness.methods import Method, joint_stiffness
+from backend.stiffness.runtime_limits import RuntimeLimits
 from backend.stiffness.target import validate_stiffness
+from backend.stiffness.wire import DEFAULT_GRID, CommandGrid
 from hardware.arm import ArmGeometry, jacobian, singularity_margin_rad, within_joint_limits
 
 FloatArray = NDArray[np.float64]
@@ -40,11 +49,14 @@ class WorkspaceMap:
         theta2_rad: grid of theta2 values, shape (n2,).
         k_theta_nm_per_rad: joint stiffnesses, shape (n1, n2, 2); NaN where undefined.
         ratio_per_m2: k_theta / k_axis, shape (n1, n2, 2), (N m/rad)/(N/m) = m^2/rad.
-        worst_error: worst relative directional stiffness error of the diagonal gains at q0
-            (for ``hybrid`` with its feed-forward it is zero), shape (n1, n2).
+        worst_error: worst-direction relative error of the stiffness through the command path
+            at the map's displacement amplitude, shape (n1, n2).
         singular: within the clinic's singularity margin, shape (n1, n2).
         unreachable: p0 + d outside the workspace or outside the joint limits, shape (n1, n2).
-        infeasible: any actuator or guard limit violated (includes singular and unreachable).
+        infeasible: any actuator or guard limit violated (includes singular and unreachable),
+            over the envelope (radius: the displacement) as the mapper checks it.
+        worst_error_ideal: the same error without the protocol, unloaded, at q0 (the diagonal
+            gains' for ``paper``/``secant``; zero for ``hybrid``'s law), shape (n1, n2).
     """
 
     method: Method
@@ -58,6 +70,7 @@ class WorkspaceMap:
     singular: BoolArray
     unreachable: BoolArray
     infeasible: BoolArray
+    worst_error_ideal: FloatArray
 
 
 def grid_over_limits(geometry: ArmGeometry, step_rad: float) -> tuple[FloatArray, FloatArray]:
@@ -104,9 +117,13 @@ def workspace_map(
     theta2_rad: FloatArray,
     motors: tuple[MotorLimits, MotorLimits] = (AK70_10, AK70_10),
     caps: ClinicCaps | None = None,
+    grid: CommandGrid = DEFAULT_GRID,
+    limits: RuntimeLimits | None = None,
+    n_directions: int = 12,
 ) -> WorkspaceMap:
     """Compute the joint stiffness over the grid theta1 x theta2 (``ij`` indexing)."""
     caps = caps or ClinicCaps()
+    limits = limits or RuntimeLimits.of(geometry, motors, caps)
     if not (math.isfinite(displacement_m) and displacement_m > 0):
         raise ValueError("displacement_m must be a positive number of metres")
     k = validate_stiffness(
@@ -136,17 +153,21 @@ def workspace_map(
     kp_max = np.array([m.kp_max_nm_per_rad for m in motors])
     if caps.kp_max_nm_per_rad is not None:
         kp_max = np.minimum(kp_max, caps.kp_max_nm_per_rad)
-    tau_lim = np.array([m.torque_limit_nm for m in motors])
     with np.errstate(invalid="ignore"):
         bad_gain = ~np.all(np.isfinite(kt) & (kt >= 0.0) & (kt <= kp_max), axis=-1)
-        tau = np.abs(kt * res.delta_q_rad)
-        bad_torque = np.any(~(tau <= tau_lim), axis=-1)
         bad_share = (
             np.zeros_like(singular)
             if method is Method.HYBRID
             else np.any(~(res.joint_motion_share >= caps.min_joint_motion_share), axis=-1)
         )
-    infeasible = singular | unreachable | bad_gain | bad_torque | bad_share
+    usable = ~(singular | unreachable) & np.all(np.isfinite(kt), axis=-1)
+    command_worst, envelope_ok = _command_path_grid(
+        geometry, grid, limits, method, k, q_safe, kt, d, displacement_m, usable, caps, n_directions
+    )
+    worst_ideal = worst
+    worst = np.where(np.all(np.isfinite(kt), axis=-1), command_worst, np.nan)
+    infeasible = singular | unreachable | bad_gain | bad_share | ~envelope_ok
+    # (the envelope check also covers the gains: the supervisor checks them every cycle)
     kt = np.where((singular | unreachable)[..., None], np.nan, kt)
     return WorkspaceMap(
         method=method,
@@ -160,4 +181,57 @@ def workspace_map(
         singular=singular,
         unreachable=unreachable,
         infeasible=infeasible,
+        worst_error_ideal=np.where(singular | unreachable, np.nan, worst_ideal),
     )
+
+
+#: Poses per block of the command-path evaluation (bounds its memory to some tens of MB).
+_BLOCK_POSES = 600
+
+
+def _command_path_grid(
+    geometry: ArmGeometry,
+    grid: CommandGrid,
+    limits: RuntimeLimits,
+    method: Method,
+    k: FloatArray,
+    q0: FloatArray,
+    kt: FloatArray,
+    d: FloatArray,
+    amplitude_m: float,
+    usable: BoolArray,
+    caps: ClinicCaps,
+    n_directions: int,
+) -> tuple[FloatArray, BoolArray]:
+    """Command-path worst error and envelope verdict on the usable poses (NaN / False else)."""
+    worst = np.full(usable.shape, np.nan)
+    ok = np.zeros(usable.shape, dtype=bool)
+    idx = np.argwhere(usable)
+    for start in range(0, len(idx), _BLOCK_POSES):
+        block = idx[start : start + _BLOCK_POSES]
+        q_b = q0[block[:, 0], block[:, 1]]
+        kt_b = kt[block[:, 0], block[:, 1]]
+        kd_b = damping_from_stiffness(kt_b)
+        law = static_law(
+            geometry, grid, method, k, q_b[:, None, :], kt_b[:, None, :], kd_b[:, None, :]
+        )
+        ds = directional_stiffness_at(geometry, law, q_b, k, amplitude_m, n_directions=n_directions)
+        env = check_envelope(
+            geometry,
+            grid,
+            limits,
+            method,
+            k,
+            q_b,
+            kt_b,
+            kd_b,
+            amplitude_m,
+            shape=EnvelopeShape.default_for(method),
+            d_m=d,
+            min_singularity_margin_rad=caps.min_singularity_margin_rad,
+            n_directions=16,
+            n_radii=3,
+        )
+        worst[block[:, 0], block[:, 1]] = ds.worst_error
+        ok[block[:, 0], block[:, 1]] = env.ok
+    return worst, ok

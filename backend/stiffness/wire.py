@@ -133,6 +133,11 @@ class CommandGrid:
         """The joint angle the host reads back when the joint is at ``q_rad`` (16-bit reply)."""
         return self.joint_q_rad(quantise(self.motor_q_rad(q_rad), self.model.p_rad, P_BITS))
 
+    def reply_tau_nm(self, tau_nm: ArrayLike) -> FloatArray:
+        """The joint torque the host reads back for a motor torque (12-bit reply), N m."""
+        motor = self._s * np.asarray(tau_nm, dtype=np.float64)
+        return self._s * quantise(motor, self.model.t_nm, T_BITS)
+
     def reply_cell_centre_rad(self, q_reply_rad: ArrayLike) -> FloatArray:
         """The middle of the position cell a reply stands for (the truncation puts the true
         angle between the code and the next one, on the motor's side)."""

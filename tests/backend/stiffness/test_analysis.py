@@ -99,9 +99,18 @@ def test_hybrid_is_exact_where_paper_is_not() -> None:
     k = stiffness_from_ellipse(2000.0, 800.0, math.radians(30))
     hybrid = map_stiffness(G, q0, k, [0.0, 0.03], Method.HYBRID)
     paper = map_stiffness(G, q0, k, [0.0, 0.03], Method.PAPER)
-    assert hybrid.worst_error < 1e-12
-    np.testing.assert_allclose(hybrid.k_achieved_n_per_m, k)
+    # the law itself is exact (the worst error of the mathematics, without the protocol) ...
+    assert hybrid.worst_error_ideal < 1e-12
+    np.testing.assert_allclose(hybrid.k_ideal_n_per_m, k)
+    assert paper.worst_error_ideal > 0.05
     assert paper.worst_error > 0.05
+    # ... and through the command path it is not: the protocol's quantisation shows, and the
+    # hybrid law stays within 1.5x of the quantisation floor at every reported amplitude
+    assert hybrid.accuracy is not None
+    assert 0.0 < hybrid.worst_error < paper.worst_error
+    for a in hybrid.accuracy.amplitudes:
+        assert a.floor > 0.0 and 0.0 < a.worst_error <= 1.5 * a.floor
+    np.testing.assert_allclose(hybrid.k_achieved_n_per_m, k, rtol=0.05, atol=0.05 * 2000.0)
     # the hybrid profile is the ideal spring on both sides
     assert hybrid.profile.k_plus_n_per_m == pytest.approx(hybrid.profile.k_designated_n_per_m)
     assert hybrid.profile.k_minus_n_per_m == pytest.approx(hybrid.profile.k_designated_n_per_m)

@@ -73,6 +73,12 @@ def test_singular_band_and_masks() -> None:
     margin = np.arcsin(np.abs(np.cos(q1 - q2)))
     np.testing.assert_array_equal(m.singular, margin < math.radians(10.0))
     assert m.infeasible[m.singular].all()
-    assert np.nanmax(m.worst_error) == 0.0
+    assert np.nanmax(m.worst_error_ideal) == 0.0
     paper = _map(Method.PAPER, Axis.X, step_deg=1.0)
-    assert np.nanmax(paper.worst_error) > 0.5
+    assert np.nanmax(paper.worst_error_ideal) > 0.5
+    # through the command path the hybrid law is not exact (the protocol's quantisation), and
+    # far better than the paper's gains, wherever the prescription is feasible
+    hybrid_ok = m.worst_error[~m.infeasible]
+    paper_ok = paper.worst_error[~paper.infeasible]
+    assert hybrid_ok.size > 1000 and paper_ok.size > 1000
+    assert 0.0 < np.min(hybrid_ok) and np.max(hybrid_ok) < 0.05 < np.max(paper_ok)
