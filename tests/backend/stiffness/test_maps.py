@@ -81,4 +81,4 @@ def test_singular_band_and_masks() -> None:
     hybrid_ok = m.worst_error[~m.infeasible]
     paper_ok = paper.worst_error[~paper.infeasible]
     assert hybrid_ok.size > 1000 and paper_ok.size > 1000
-    assert 0.0 < np.min(hybrid_ok) and np.max(hybrid_ok) < 0.05 < np.max(paper_ok)
+    assert np.min(hybrid_ok) > 0.0 and np.max(hybrid_ok) < 0.05 < np.max(paper_ok)
