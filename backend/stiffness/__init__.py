@@ -12,8 +12,16 @@ from backend.stiffness.analysis import (
     force_profile,
     reachability_residual,
 )
+from backend.stiffness.command_path import (
+    AmplitudeAccuracy,
+    CommandPathAccuracy,
+    HybridLaw,
+    command_path_accuracy,
+)
+from backend.stiffness.envelope import EnvelopeCheck, EnvelopeShape, check_envelope
 from backend.stiffness.hybrid import (
     damping_from_stiffness,
+    hybrid_command,
     hybrid_feedforward_nm,
     target_torque_nm,
 )
@@ -21,6 +29,7 @@ from backend.stiffness.limits import AK70_10, ClinicCaps, LimitKind, MotorLimits
 from backend.stiffness.mapper import MappingResult, map_stiffness, torque_law
 from backend.stiffness.maps import Axis, WorkspaceMap, grid_over_limits, workspace_map
 from backend.stiffness.methods import JointStiffness, Method, joint_stiffness
+from backend.stiffness.runtime_limits import RuntimeLimits, command_limit_checks
 from backend.stiffness.target import (
     Ellipse,
     StiffnessTargetError,
@@ -31,28 +40,41 @@ from backend.stiffness.target import (
     validate_stiffness,
     worst_directional_error,
 )
+from backend.stiffness.wire import DEFAULT_GRID, CommandGrid
 
 __all__ = [
     "AK70_10",
+    "DEFAULT_GRID",
+    "AmplitudeAccuracy",
     "Axis",
     "ClinicCaps",
+    "CommandGrid",
+    "CommandPathAccuracy",
     "Ellipse",
+    "EnvelopeCheck",
+    "EnvelopeShape",
     "ForceProfile",
+    "HybridLaw",
     "JointStiffness",
     "LimitKind",
     "MappingResult",
     "Method",
     "MotorLimits",
+    "RuntimeLimits",
     "StiffnessTargetError",
     "Violation",
     "WorkspaceMap",
     "achieved_stiffness",
+    "check_envelope",
+    "command_limit_checks",
+    "command_path_accuracy",
     "damping_from_stiffness",
     "default_path_m",
     "directional_stiffness",
     "ellipse_of",
     "force_profile",
     "grid_over_limits",
+    "hybrid_command",
     "hybrid_feedforward_nm",
     "joint_stiffness",
     "map_stiffness",

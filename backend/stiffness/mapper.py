@@ -50,7 +50,7 @@ from backend.stiffness.target import (
     validate_stiffness,
     worst_directional_error,
 )
-from backend.stiffness.wire import DEFAULT_GRID, CommandGrid
+from backend.stiffness.wire import DEFAULT_GRID, CommandGrid, vernier_friendly_kd
 from hardware.arm import (
     ArmGeometry,
     OutsideWorkspaceError,
@@ -192,7 +192,9 @@ def map_stiffness(
             direction of the reported force profile), metres.
         method: the mapping.
         kd_nms_per_rad: damping gains; default from the stiffness (see
-            :func:`backend.stiffness.hybrid.damping_from_stiffness`).
+            :func:`backend.stiffness.hybrid.damping_from_stiffness`; for ``hybrid`` moved by
+            at most a few hundredths of N m s/rad to a Kd the law's vernier works well with:
+            :func:`backend.stiffness.wire.vernier_friendly_kd`).
         motors: the two actuators' limits.
         caps: clinic caps and guards.
         path_s_m: stops along the force profile, metres (default -30 ... +30 mm by 2 mm).
@@ -222,11 +224,12 @@ def map_stiffness(
         )
     k_theta = joint.k_theta_nm_per_rad
     finite = bool(np.all(np.isfinite(k_theta)))
-    kd = (
-        damping_from_stiffness(k_theta)
-        if kd_nms_per_rad is None
-        else np.asarray(kd_nms_per_rad, dtype=np.float64)
-    )
+    if kd_nms_per_rad is not None:
+        kd = np.asarray(kd_nms_per_rad, dtype=np.float64)
+    elif method is Method.HYBRID and finite:
+        kd = vernier_friendly_kd(grid, damping_from_stiffness(k_theta))
+    else:
+        kd = damping_from_stiffness(k_theta)
     if kd.shape != (2,) or not np.all(np.isfinite(kd)):
         raise ValueError("kd_nms_per_rad must hold two finite numbers")
     envelope = float(np.hypot(d[0], d[1])) if envelope_m is None else float(envelope_m)

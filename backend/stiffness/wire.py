@@ -33,6 +33,8 @@ VERNIER_CODES = 12
 #: The vernier stops at the first (smallest) velocity code whose residual is below this share
 #: of a torque code (finer is below anything the position reply lets the host know).
 VERNIER_TOLERANCE = 1.0 / 64.0
+#: A Kd whose vernier gap is below this share of a torque code is good enough.
+VERNIER_GOOD_GAP = 0.05
 
 
 def _top(bits: int) -> int:
@@ -275,3 +277,46 @@ class CommandGrid:
 
 DEFAULT_GRID = CommandGrid()
 """AK70-10 motors, identity calibration, 500 Hz: the simulated arm and the validation rig."""
+
+
+def vernier_gap(
+    grid: CommandGrid, kd_nms_per_rad: float, *, half_width: int = VERNIER_CODES
+) -> float:
+    """The largest offset error the vernier can leave with this Kd, N m: half the largest gap
+    between the offsets Kd^ v_des^ + t_ff^ reachable with the candidate velocity codes (modulo
+    one torque code). Small when Kd^ dv and dt are incommensurate; a torque code's half when Kd^
+    dv is a whole number of torque codes (on the AK70-10, dv = 2 dt: Kd^ = 0.5, 1.0, ...)."""
+    kd_hat = float(grid.command_kd(kd_nms_per_rad))
+    step = kd_hat * grid.v_quantum_rad_per_s / grid.t_quantum_nm
+    res = np.sort(np.mod(step * np.arange(-half_width, half_width + 1), 1.0))
+    gaps = np.diff(np.concatenate((res, [res[0] + 1.0])))
+    return float(0.5 * np.max(gaps) * grid.t_quantum_nm)
+
+
+def vernier_friendly_kd(
+    grid: CommandGrid, kd_nms_per_rad: FloatArray, *, max_codes: int = 40
+) -> FloatArray:
+    """Per joint, the Kd nearest the given one (within ``max_codes`` codes, about 0.05 N m s/rad
+    on the AK70-10) whose vernier leaves a gap (:func:`vernier_gap`) below
+    ``VERNIER_GOOD_GAP`` torque codes, else the best within reach, as the middle of its code.
+    A zero Kd stays zero. Shape (2,)."""
+    rng = grid.model.kd_nms_per_rad
+    q = rng.span / _top(K_BITS)
+    out = []
+    for kd in np.asarray(kd_nms_per_rad, dtype=np.float64):
+        u0 = float(code_of(kd, rng, K_BITS))
+        if u0 <= 0.0:
+            out.append(float(kd))
+            continue
+        best = (math.inf, u0)
+        for j in sorted(range(-max_codes, max_codes + 1), key=lambda c: (abs(c), c)):
+            u = u0 + j
+            if not 1.0 <= u <= _top(K_BITS) - 1.0:
+                continue
+            gap = vernier_gap(grid, float(value_of(u, rng, K_BITS)) + 0.5 * q)
+            if gap < best[0]:
+                best = (gap, u)
+            if gap <= VERNIER_GOOD_GAP * grid.t_quantum_nm:
+                break
+        out.append(float(value_of(best[1], rng, K_BITS)) + 0.5 * q)
+    return np.asarray(out)

@@ -13,6 +13,7 @@ from typing import Annotated, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from backend.stiffness import Axis, Method
+from backend.stiffness.envelope import EnvelopeShape
 
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Stiffness = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=1e6)]
@@ -66,6 +67,18 @@ class MapRequest(BaseModel):
     kd_nms_per_rad: Pair | None = Field(
         default=None, description="damping per joint, N m s/rad (default: from the stiffness)"
     )
+    envelope_m: Annotated[float | None, Field(strict=True, allow_inf_nan=False, gt=0, le=0.2)] = (
+        Field(
+            default=None,
+            description="largest displacement the prescription must render, metres (default: the "
+            "length of displacement_m); not stored: computed from the displacement when absent",
+        )
+    )
+    envelope_shape: EnvelopeShape | None = Field(
+        default=None,
+        description="all_directions (default for hybrid) or predicted_line (default for paper "
+        "and secant: along the displacement, both ways)",
+    )
 
     @model_validator(mode="after")
     def _one_target(self) -> Self:
@@ -116,8 +129,34 @@ class ForceProfileOut(BaseModel):
     asymmetry: float
 
 
+class AmplitudeAccuracyOut(BaseModel):
+    """What the endpoint feels at one displacement amplitude through the command path."""
+
+    amplitude_m: float
+    achieved_k_n_per_m: list[list[OptNum]]
+    achieved: EllipseOut | None
+    worst_error: float | None
+    quantisation_floor: float | None
+    worst_direction: list[float]
+
+
+class EnvelopeOut(BaseModel):
+    """The worst values over the envelope (what the feasibility verdict checked)."""
+
+    envelope_m: float
+    shape: str
+    tau_command_nm: list[float]
+    tau_ff_nm: list[float]
+    tau_measured_nm: list[float]
+    force_n: float
+    singularity_margin_rad: float
+    reachable: bool
+
+
 class MapResponse(BaseModel):
-    """The mapped prescription."""
+    """The mapped prescription. ``achieved_k_n_per_m``, ``ellipse.achieved`` and ``worst_error``
+    are the command path's (the law the control process runs through the motor protocol's
+    quantisation), at the worst of the reported amplitudes; ``ideal_*`` are the law's alone."""
 
     method: Method
     p0_m: list[float]
@@ -135,6 +174,11 @@ class MapResponse(BaseModel):
     force_profile: ForceProfileOut
     feasible: bool
     violations: list[ViolationOut]
+    ideal_k_n_per_m: list[list[OptNum]] = Field(default_factory=list)
+    ideal_worst_error: float | None = None
+    by_amplitude: list[AmplitudeAccuracyOut] = Field(default_factory=list)
+    host_delay_s: float | None = None
+    envelope: EnvelopeOut | None = None
 
 
 class MapsRequest(BaseModel):
@@ -166,3 +210,4 @@ class MapsResponse(BaseModel):
     singular: list[list[bool]]
     unreachable: list[list[bool]]
     infeasible: list[list[bool]]
+    ideal_worst_error: list[list[OptNum]] = Field(default_factory=list)

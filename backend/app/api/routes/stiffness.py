@@ -15,8 +15,10 @@ from numpy.typing import NDArray
 from backend.app.deps import SettingsDep
 from backend.app.inline import run_inline
 from backend.app.schemas.stiffness import (
+    AmplitudeAccuracyOut,
     EllipseOut,
     Ellipses,
+    EnvelopeOut,
     ForceProfileOut,
     MapRequest,
     MapResponse,
@@ -30,6 +32,7 @@ from backend.stiffness import (
     ClinicCaps,
     Ellipse,
     MappingResult,
+    ellipse_of,
     grid_over_limits,
     map_stiffness,
     stiffness_from_ellipse,
@@ -87,6 +90,36 @@ def to_response(r: MappingResult) -> MapResponse:
             k_designated_n_per_m=p.k_designated_n_per_m,
             asymmetry=p.asymmetry,
         ),
+        ideal_k_n_per_m=_nullable(r.k_ideal_n_per_m),
+        ideal_worst_error=finite_or_none(r.worst_error_ideal),
+        by_amplitude=[]
+        if r.accuracy is None
+        else [
+            AmplitudeAccuracyOut(
+                amplitude_m=a.amplitude_m,
+                achieved_k_n_per_m=_nullable(a.k_achieved_n_per_m),
+                achieved=_ellipse(ellipse_of(a.k_achieved_n_per_m))
+                if bool(np.all(np.isfinite(a.k_achieved_n_per_m)))
+                else None,
+                worst_error=finite_or_none(a.worst_error),
+                quantisation_floor=finite_or_none(a.floor),
+                worst_direction=a.worst_direction.tolist(),
+            )
+            for a in r.accuracy.amplitudes
+        ],
+        host_delay_s=None if r.accuracy is None else r.accuracy.host_delay_s,
+        envelope=None
+        if r.envelope is None
+        else EnvelopeOut(
+            envelope_m=r.envelope.envelope_m,
+            shape=r.envelope.shape.value,
+            tau_command_nm=r.envelope.tau_command_nm.tolist(),
+            tau_ff_nm=r.envelope.tau_ff_nm.tolist(),
+            tau_measured_nm=r.envelope.tau_measured_nm.tolist(),
+            force_n=float(r.envelope.force_n),
+            singularity_margin_rad=float(r.envelope.singularity_margin_rad),
+            reachable=bool(r.envelope.reachable),
+        ),
         feasible=r.feasible,
         violations=[
             ViolationOut(
@@ -143,6 +176,8 @@ def map_request(settings: Settings, body: MapRequest, caps: ClinicCaps) -> Mappi
             kd_nms_per_rad=None if body.kd_nms_per_rad is None else np.array(body.kd_nms_per_rad),
             motors=settings.motor_limits(),
             caps=caps,
+            envelope_m=body.envelope_m,
+            envelope_shape=body.envelope_shape,
         )
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
@@ -192,4 +227,5 @@ def maps(body: MapsRequest, settings: SettingsDep) -> MapsResponse:
         singular=m.singular.tolist(),
         unreachable=m.unreachable.tolist(),
         infeasible=m.infeasible.tolist(),
+        ideal_worst_error=_nullable(m.worst_error_ideal),
     )
