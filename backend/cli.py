@@ -163,6 +163,7 @@ def compute_maps_with_progress(
             singular=np.concatenate([p.singular for p in parts]),
             unreachable=np.concatenate([p.unreachable for p in parts]),
             infeasible=np.concatenate([p.infeasible for p in parts]),
+            worst_error_ideal=np.concatenate([p.worst_error_ideal for p in parts]),
         )
         if len(parts) > 1
         else first
