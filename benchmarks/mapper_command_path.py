@@ -93,13 +93,14 @@ def part_rig(n: int, seed: int) -> None:
     rows = []
     t0 = time.perf_counter()
     for q0, k in sample(n, seed + 1):
-        for method in (Method.HYBRID, Method.PAPER):
-            kp = joint_stiffness(G, q0, k, np.array([0.0, 0.03]), method).k_theta_nm_per_rad
-            if not np.all(np.isfinite(kp) & (kp > 0) & (kp <= 500)):
+        for method in (Method.HYBRID, Method.PAPER, Method.SECANT):
+            try:
+                mapped = map_stiffness(G, q0, k, [0.0, 0.03], method)
+            except ValueError:
                 continue
-            kd = damping_from_stiffness(kp)
-            if method is Method.HYBRID:
-                kd = vernier_friendly_kd(DEFAULT_GRID, kd)
+            if not mapped.feasible:
+                continue  # the control process would refuse or fault it: nothing to measure
+            kp, kd = mapped.k_theta_nm_per_rad, mapped.kd_nms_per_rad
             acc = command_path_accuracy(G, DEFAULT_GRID, method, k, q0, kp, kd, (0.002, 0.010))
             for i in rng.choice(48, size=2, replace=False):
                 u = directions(48)[i]
