@@ -45,7 +45,7 @@ def test_hybrid_reports_honest_accuracy_per_amplitude_and_its_envelope(client: T
     env = body["envelope"]
     assert env["envelope_m"] == pytest.approx(0.03) and env["shape"] == "all_directions"
     assert len(env["tau_ff_nm"]) == 2 and env["force_n"] > 0
-    assert body["host_delay_s"] == pytest.approx(1.5 / 500.0)
+    assert body["host_delay_s"] == pytest.approx(1.5 / 500.0)  # the settings' control rate
 
 
 def test_a_declared_envelope_is_checked_and_bad_ones_are_refused(client: TestClient) -> None:

@@ -30,6 +30,7 @@ from backend.app.schemas.stiffness import (
 from backend.app.settings import Settings
 from backend.stiffness import (
     ClinicCaps,
+    CommandGrid,
     Ellipse,
     MappingResult,
     ellipse_of,
@@ -178,6 +179,7 @@ def map_request(settings: Settings, body: MapRequest, caps: ClinicCaps) -> Mappi
             caps=caps,
             envelope_m=body.envelope_m,
             envelope_shape=body.envelope_shape,
+            grid=CommandGrid(rate_hz=settings.control_rate_hz),
         )
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc)) from exc
