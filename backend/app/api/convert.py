@@ -20,15 +20,17 @@ from backend.app.schemas.clinical import (
 )
 from backend.app.schemas.exercises import ExerciseGeometryOut, ExerciseOut, ExerciseStatusOut
 from backend.app.schemas.stiffness import (
+    AmplitudeAccuracyOut,
     EllipseOut,
     Ellipses,
+    EnvelopeOut,
     ForceProfileOut,
     MapResponse,
     ViolationOut,
     finite_or_none,
 )
 from backend.app.sessions import recording_stats
-from backend.stiffness import Ellipse, MappingResult
+from backend.stiffness import Ellipse, MappingResult, ellipse_of
 
 
 def patient_public(row: Patient, p: Principal) -> PatientPublic:
@@ -155,6 +157,36 @@ def mapping_public(r: MappingResult) -> MapResponse:
             k_minus_n_per_m=p.k_minus_n_per_m,
             k_designated_n_per_m=p.k_designated_n_per_m,
             asymmetry=p.asymmetry,
+        ),
+        ideal_k_n_per_m=nullable(r.k_ideal_n_per_m),
+        ideal_worst_error=finite_or_none(r.worst_error_ideal),
+        by_amplitude=[]
+        if r.accuracy is None
+        else [
+            AmplitudeAccuracyOut(
+                amplitude_m=a.amplitude_m,
+                achieved_k_n_per_m=nullable(a.k_achieved_n_per_m),
+                achieved=_ellipse(ellipse_of(a.k_achieved_n_per_m))
+                if bool(np.all(np.isfinite(a.k_achieved_n_per_m)))
+                else None,
+                worst_error=finite_or_none(a.worst_error),
+                quantisation_floor=finite_or_none(a.floor),
+                worst_direction=a.worst_direction.tolist(),
+            )
+            for a in r.accuracy.amplitudes
+        ],
+        host_delay_s=None if r.accuracy is None else r.accuracy.host_delay_s,
+        envelope=None
+        if r.envelope is None
+        else EnvelopeOut(
+            envelope_m=r.envelope.envelope_m,
+            shape=r.envelope.shape.value,
+            tau_command_nm=r.envelope.tau_command_nm.tolist(),
+            tau_ff_nm=r.envelope.tau_ff_nm.tolist(),
+            tau_measured_nm=r.envelope.tau_measured_nm.tolist(),
+            force_n=float(r.envelope.force_n),
+            singularity_margin_rad=float(r.envelope.singularity_margin_rad),
+            reachable=bool(r.envelope.reachable),
         ),
         feasible=r.feasible,
         violations=[

@@ -18,6 +18,7 @@ from backend.app.services.errors import InvalidInputError
 from backend.app.settings import Settings
 from backend.stiffness import (
     ClinicCaps,
+    CommandGrid,
     MappingResult,
     map_stiffness,
     stiffness_from_ellipse,
@@ -50,6 +51,9 @@ def map_request(settings: Settings, body: MapRequest, caps: ClinicCaps) -> Mappi
             kd_nms_per_rad=None if body.kd_nms_per_rad is None else np.array(body.kd_nms_per_rad),
             motors=settings.motor_limits(),
             caps=caps,
+            envelope_m=body.envelope_m,
+            envelope_shape=body.envelope_shape,
+            grid=CommandGrid(rate_hz=settings.control_rate_hz),
         )
     except ValueError as exc:
         raise InvalidInputError(str(exc)) from exc

@@ -86,4 +86,5 @@ def maps(body: MapsRequest, settings: SettingsDep) -> MapsResponse:
         singular=m.singular.tolist(),
         unreachable=m.unreachable.tolist(),
         infeasible=m.infeasible.tolist(),
+        ideal_worst_error=nullable(m.worst_error_ideal),
     )
