@@ -25,6 +25,12 @@ the order the paper's figures suggest, not identified on our arm):
   twin's default, 0.005, would overheat at the rated torque; the runner cools the motors down
   between tests when they are warm).
 
+``nonideal-drawn`` — the ``nonideal`` rig with its transmission drawn per seed
+(:func:`drawn_nonideal_plant`; the identification's test rig: the identification sees only
+what the rig measures, never these numbers): per joint, independently and uniformly,
+backlash 0.002-0.006 rad, structure stiffness 500-1000 N·m/rad, Coulomb friction
+0.3-0.7 N·m, gear-side viscous 0.02-0.08 N·m·s/rad, link bearings 0.01-0.03 N·m·s/rad.
+
 The structure's series compliance makes the rendered joint stiffness k_θ k_s/(k_θ + k_s),
 i.e. an experimental stiffness that falls further below the designated one as k grows: the
 curved designated-vs-experimental relation of Figs. 13-14. Friction (smoothed, so it relaxes
@@ -35,11 +41,13 @@ from __future__ import annotations
 
 import enum
 
+import numpy as np
+
 from hardware.arm import DEFAULT_GEOMETRY, ArmGeometry
 from hardware.rig.sim import SimRigConfig
 from hardware.sim import FtSensorParams, PlantParams
 
-__all__ = ["SimPreset", "sim_rig_config"]
+__all__ = ["SimPreset", "drawn_nonideal_plant", "sim_rig_config"]
 
 
 class SimPreset(enum.StrEnum):
@@ -47,6 +55,26 @@ class SimPreset(enum.StrEnum):
 
     IDEAL = "ideal"
     NONIDEAL = "nonideal"
+    NONIDEAL_DRAWN = "nonideal-drawn"
+
+
+def _pair(rng: np.random.Generator, lo: float, hi: float) -> tuple[float, float]:
+    a, b = rng.uniform(lo, hi, size=2)
+    return (float(a), float(b))
+
+
+def drawn_nonideal_plant(seed: int, *, geometry: ArmGeometry = DEFAULT_GEOMETRY) -> PlantParams:
+    """The ``nonideal`` plant with its transmission drawn from ``seed`` (module docstring)."""
+    rng = np.random.default_rng([0x1DE47, seed])
+    return PlantParams(
+        geometry=geometry,
+        backlash_rad=_pair(rng, 0.002, 0.006),
+        link_stiffness_nm_per_rad=_pair(rng, 500.0, 1000.0),
+        coulomb_nm=_pair(rng, 0.3, 0.7),
+        coulomb_smoothing_rad_per_s=0.005,
+        viscous_nm_s_per_rad=_pair(rng, 0.02, 0.08),
+        link_viscous_nm_s_per_rad=_pair(rng, 0.01, 0.03),
+    )
 
 
 def sim_rig_config(
@@ -60,8 +88,10 @@ def sim_rig_config(
             sensor_seed=seed,
             motor_heating_c_per_nm2_s=0.0,
         )
-    return SimRigConfig(
-        plant=PlantParams(
+    if preset is SimPreset.NONIDEAL_DRAWN:
+        plant = drawn_nonideal_plant(seed, geometry=geometry)
+    else:
+        plant = PlantParams(
             geometry=geometry,
             backlash_rad=(0.004, 0.004),
             link_stiffness_nm_per_rad=(600.0, 400.0),
@@ -69,7 +99,9 @@ def sim_rig_config(
             coulomb_smoothing_rad_per_s=0.005,
             viscous_nm_s_per_rad=(0.05, 0.05),
             link_viscous_nm_s_per_rad=(0.02, 0.02),
-        ),
+        )
+    return SimRigConfig(
+        plant=plant,
         sensor=FtSensorParams(force_noise_std_n=(0.05, 0.05, 0.1)),
         sensor_seed=seed,
         motor_heating_c_per_nm2_s=0.0022,

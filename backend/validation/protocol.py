@@ -24,17 +24,36 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.stiffness import Axis, Method, stiffness_matrix
+from backend.stiffness.compensated import CompensatedMethod
 
 __all__ = [
     "TABLE_I",
+    "AnyMethod",
     "Branch",
     "Stop",
     "TestSpec",
     "ValidationProtocol",
+    "parse_method",
 ]
 
 FloatArray = NDArray[np.float64]
 Pair = tuple[float, float]
+
+AnyMethod = Method | CompensatedMethod
+"""A method the experiment can run: the mapper's, or ``compensated`` (which also needs the
+rig's identified transmission, see :mod:`backend.stiffness.compensated`)."""
+
+
+def parse_method(name: str) -> AnyMethod:
+    """``"paper"`` → ``Method.PAPER``, …, ``"compensated"`` → ``CompensatedMethod.COMPENSATED``.
+
+    Raises:
+        ValueError: not a method's name.
+    """
+    if name in CompensatedMethod.__members__.values():
+        return CompensatedMethod(name)
+    return Method(name)
+
 
 #: Stop branches: ``out`` moves away from 0 (|s| grows, loading), ``back`` returns towards it.
 Branch = str
@@ -146,7 +165,7 @@ class ValidationProtocol:
         settle_s: wait after the carriage stops before sampling, s.
         sample_s: averaging window at each stop, s.
         carriage_speed_m_per_s: carriage speed between stops, m/s.
-        method: the mapping method.
+        method: the mapping method (``compensated`` needs the identified transmission).
         control_period_s: the arm's control period (2 ms = 500 Hz), s.
         ramp_s: gain ramp from the zero command into the prescription, s.
         force_limit_n: abort the test (safe state) above this interaction force, N.
@@ -167,7 +186,7 @@ class ValidationProtocol:
     settle_s: float = 0.15
     sample_s: float = 0.05
     carriage_speed_m_per_s: float = 0.040
-    method: Method = Method.PAPER
+    method: AnyMethod = Method.PAPER
     control_period_s: float = 0.002
     ramp_s: float = 0.3
     force_limit_n: float = 150.0
@@ -281,7 +300,7 @@ class ValidationProtocol:
         if "stiffnesses_n_per_m" in values:
             values["stiffnesses_n_per_m"] = tuple(float(k) for k in values["stiffnesses_n_per_m"])
         if "method" in values:
-            values["method"] = Method(values["method"])
+            values["method"] = parse_method(values["method"])
         return cls(**values)
 
 

@@ -39,7 +39,15 @@ from backend.control.arm import ArmReading, JointCommand
 from backend.control.config import ControllerConfig
 from backend.control.controllers import ModeManager, Prescription
 from backend.control.estimator import estimate_state
-from backend.stiffness import MappingResult, map_stiffness
+from backend.stiffness import MappingResult, Method, map_stiffness
+from backend.stiffness.compensated import (
+    CompensatedMapping,
+    CompensatedMethod,
+    Transmission,
+    compensated_feedforward_nm,
+    friction_feedforward_nm,
+    map_compensated,
+)
 from backend.validation.analysis import TestAnalysis, analyse_test
 from backend.validation.protocol import Stop, TestSpec, ValidationProtocol
 from backend.validation.rig import Rig
@@ -205,6 +213,21 @@ class RunResult:
     skipped: tuple[str, ...]
 
 
+Feedforward = Callable[[ArmReading], tuple[float, float]]
+"""A host-side torque added to the prescription's command every cycle, from the latest
+reading (weighted by the ramp), N·m per joint."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Plan:
+    """What one test runs: the mapping's record, and the law (None when infeasible)."""
+
+    mapping_json: dict[str, Any]
+    violations: list[str]
+    prescription: Prescription
+    feedforward: Feedforward | None
+
+
 class _CancelledError(Exception):
     pass
 
@@ -234,6 +257,90 @@ def _mapping_json(m: MappingResult) -> dict[str, Any]:
     }
 
 
+def _compensated_json(m: CompensatedMapping) -> dict[str, Any]:
+    rigid = _mapping_json(m.rigid)
+    tr = m.transmission
+    return {
+        **rigid,
+        "method": CompensatedMethod.COMPENSATED.value,
+        "k_theta_nm_per_rad": m.kp_nm_per_rad.tolist(),
+        "kd_nms_per_rad": m.kd_nms_per_rad.tolist(),
+        "link_k_theta_nm_per_rad": rigid["k_theta_nm_per_rad"],
+        "feasible": m.feasible,
+        "violations": [str(v) for v in m.violations],
+        "transmission": [
+            {
+                "compliance_rad_per_nm": j.compliance_rad_per_nm,
+                "backlash_rad": j.backlash_rad,
+                "coulomb_nm": j.coulomb_nm,
+                "viscous_nm_s_per_rad": j.viscous_nm_s_per_rad,
+            }
+            for j in tr.joints
+        ],
+    }
+
+
+def _pair(a: Any) -> tuple[float, float]:
+    return (float(a[0]), float(a[1]))
+
+
+def _plan(
+    rig: Rig,
+    protocol: ValidationProtocol,
+    spec: TestSpec,
+    transmission: Transmission | None,
+) -> _Plan:
+    """Map one test with the protocol's method."""
+    k = spec.k_matrix_n_per_m()
+    d = protocol.displacement_vector_m(spec)
+    k_rows = (_pair(k[0]), _pair(k[1]))
+    if protocol.method is CompensatedMethod.COMPENSATED:
+        if transmission is None:
+            raise ValueError(
+                "the compensated method needs the rig's identified transmission "
+                "(run the identification first)"
+            )
+        cm = map_compensated(
+            rig.geometry, spec.q0_rad, k, d, transmission, path_s_m=protocol.path_s_m()
+        )
+        c = transmission.compliance_rad_per_nm
+        q0 = np.asarray(spec.q0_rad)
+        kp = np.where(np.isfinite(cm.kp_nm_per_rad), cm.kp_nm_per_rad, 0.0)
+        geometry = rig.geometry
+
+        def feedforward(reading: ArmReading) -> tuple[float, float]:
+            ff = compensated_feedforward_nm(geometry, k, q0, kp, c, np.asarray(reading.q_rad))
+            ff = ff + friction_feedforward_nm(transmission, reading.qd_rad_per_s)
+            return (float(ff[0]), float(ff[1]))
+
+        prescription = Prescription(
+            q0_rad=spec.q0_rad,
+            k_n_per_m=k_rows,
+            method=Method.PAPER,  # the control process's Kp mode; the law adds the rest
+            kp_nm_per_rad=_pair(kp),
+            kd_nms_per_rad=_pair(cm.kd_nms_per_rad),
+            d_m=_pair(cm.rigid.d_m),
+        )
+        return _Plan(
+            _compensated_json(cm),
+            [str(v) for v in cm.violations],
+            prescription,
+            feedforward,
+        )
+    mapping = map_stiffness(
+        rig.geometry, spec.q0_rad, k, d, protocol.method, path_s_m=protocol.path_s_m()
+    )
+    prescription = Prescription(
+        q0_rad=spec.q0_rad,
+        k_n_per_m=k_rows,
+        method=mapping.method,
+        kp_nm_per_rad=_pair(mapping.k_theta_nm_per_rad),
+        kd_nms_per_rad=_pair(mapping.kd_nms_per_rad),
+        d_m=_pair(mapping.d_m),
+    )
+    return _Plan(_mapping_json(mapping), [str(v) for v in mapping.violations], prescription, None)
+
+
 class _Loop:
     """The control loop of one test: one exchange per period, checks, cancellation."""
 
@@ -243,14 +350,17 @@ class _Loop:
         protocol: ValidationProtocol,
         spec: TestSpec,
         cancel: Callable[[], bool],
+        feedforward: Feedforward | None = None,
     ) -> None:
         self.rig = rig
+        self.feedforward = feedforward
         self.period_s = protocol.control_period_s
         self.force_limit_n = protocol.force_limit_n
         self.u = spec.direction
         self.modes = ModeManager(rig.geometry, ControllerConfig(ramp_s=protocol.ramp_s))
         self.cancel = cancel
         self.reading: ArmReading | None = None
+        self.last_command = JointCommand.zero()
         self.bias_n: tuple[float, float] = (0.0, 0.0)
         self._moving = False
         self._next_poll_s = -math.inf
@@ -268,6 +378,15 @@ class _Loop:
             raise _AbortError("the loop has no reading yet (enable first)")
         state = estimate_state(self.rig.geometry, self.reading)
         command = self.modes.command(state, now)
+        if self.feedforward is not None:
+            # the ramp blends from the zero command: its weight scales the whole law
+            s = self.modes.ramp_progress
+            ff = self.feedforward(self.reading)
+            tau = command.tau_ff_nm
+            command = dataclasses.replace(
+                command, tau_ff_nm=(tau[0] + s * ff[0], tau[1] + s * ff[1])
+            )
+        self.last_command = command
         reading = self.rig.arm.cycle(command)
         if reading.faults:
             raise _AbortError("; ".join(f.message for f in reading.faults))
@@ -298,13 +417,13 @@ def _run_test(
     rig: Rig,
     protocol: ValidationProtocol,
     spec: TestSpec,
-    mapping: MappingResult,
+    plan: _Plan,
     cancel: Callable[[], bool],
     on_stop: Callable[[], None],
 ) -> tuple[TestStatus, str, list[tuple[Stop, float, float]], FloatArray]:
     """Run one test; always leaves the arm in the safe state. Returns the status, a message,
     the (stop, mean force, std) of every finished stop and the raw samples."""
-    loop = _Loop(rig, protocol, spec, cancel)
+    loop = _Loop(rig, protocol, spec, cancel, plan.feedforward)
     done: list[tuple[Stop, float, float]] = []
     rows: list[list[float]] = []
     status, message = TestStatus.COMPLETE, ""
@@ -323,18 +442,7 @@ def _run_test(
             loop.cycle()
             tare.append(rig.sensor.planar_force_on_sensor_base_n())
         loop.bias_n = (float(np.mean([t[0] for t in tare])), float(np.mean([t[1] for t in tare])))
-        q0 = spec.q0_rad
-        k = mapping.k_target_n_per_m
-        kp, kd = mapping.k_theta_nm_per_rad, mapping.kd_nms_per_rad
-        prescription = Prescription(
-            q0_rad=q0,
-            k_n_per_m=((float(k[0, 0]), float(k[0, 1])), (float(k[1, 0]), float(k[1, 1]))),
-            method=mapping.method,
-            kp_nm_per_rad=(float(kp[0]), float(kp[1])),
-            kd_nms_per_rad=(float(kd[0]), float(kd[1])),
-            d_m=(float(mapping.d_m[0]), float(mapping.d_m[1])),
-        )
-        loop.modes.set_prescription(prescription, rig.now_s())
+        loop.modes.set_prescription(plan.prescription, rig.now_s())
         loop.run_for(protocol.ramp_s + protocol.settle_s)
         n_sample = max(1, round(protocol.sample_s / loop.period_s))
         for stop in protocol.stops():
@@ -459,6 +567,7 @@ def run_protocol(
     cancel: Callable[[], bool] | None = None,
     metadata: Mapping[str, Any] | None = None,
     only: Callable[[TestSpec], bool] | None = None,
+    transmission: Transmission | None = None,
 ) -> RunResult:
     """Run ``protocol`` on ``rig`` (see the module docstring).
 
@@ -471,13 +580,21 @@ def run_protocol(
         cancel: polled every control cycle; true → safe state, stop, keep partial results.
         metadata: extra run metadata (software version, operator, ...), stored in run.json.
         only: run only the tests for which it returns true (others are left as they are).
+        transmission: the rig's identified transmission (``compensated`` needs it; see
+            :mod:`backend.validation.identification`).
 
     Returns:
         The run's result; Ctrl-C during a test is turned into a ``cancelled`` result.
 
     Raises:
-        ValueError: ``run_dir`` holds a run of another protocol.
+        ValueError: ``run_dir`` holds a run of another protocol, or ``compensated`` without a
+            transmission.
     """
+    if protocol.method is CompensatedMethod.COMPENSATED and transmission is None:
+        raise ValueError(
+            "the compensated method needs the rig's identified transmission "
+            "(run the identification first)"
+        )
     cancel_fn = cancel or (lambda: False)
     store = RunStore(run_dir) if run_dir is not None else None
     now_iso = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
@@ -509,15 +626,8 @@ def run_protocol(
     results: dict[str, TestResult] = {}
     cancelled = False
     for position, spec in enumerate(to_run, 1):
-        mapping = map_stiffness(
-            rig.geometry,
-            spec.q0_rad,
-            spec.k_matrix_n_per_m(),
-            protocol.displacement_vector_m(spec),
-            protocol.method,
-            path_s_m=protocol.path_s_m(),
-        )
-        mapping_json = _mapping_json(mapping)
+        plan = _plan(rig, protocol, spec, transmission)
+        mapping_json = plan.mapping_json
         t_wall, t_rig = time.perf_counter(), rig.now_s()
 
         def on_stop(spec: TestSpec = spec, position: int = position) -> None:
@@ -536,15 +646,15 @@ def run_protocol(
                     )
                 )
 
-        if not mapping.feasible:
-            status, message = TestStatus.INFEASIBLE, "; ".join(str(v) for v in mapping.violations)
+        if plan.violations:
+            status, message = TestStatus.INFEASIBLE, "; ".join(plan.violations)
             done: list[tuple[Stop, float, float]] = []
             samples = np.zeros((0, len(RAW_COLUMNS)))
             stops_done += stops_per_test
         else:
             _log.info("test %s: %s", spec.test_id, mapping_json["k_theta_nm_per_rad"])
             status, message, done, samples = _run_test(
-                rig, protocol, spec, mapping, cancel_fn, on_stop
+                rig, protocol, spec, plan, cancel_fn, on_stop
             )
         result = _result(
             spec,
