@@ -7,8 +7,13 @@ and on the − side (s ≤ 0) separately, each with its R²; the hysteresis as t
 between the out and the back branch on each side (J; positive when the loop dissipates).
 
 Across tests (Figs. 13-14): experimental (+ side) against designated stiffness per pose and
-axis, fitted with a quadratic k_exp = a k² + b k + c, with the standard error of a and its
-t value (|t| ≫ 1: the curvature is real, not noise).
+axis, fitted with a quadratic k_exp = a k² + b k + c. :func:`fit_quadratic`'s standard errors
+treat the fit's residuals as noise, which they are not on a simulated rig (there the residual
+is the model's own higher-order curvature, and a t value of a/stderr measures nothing). The
+report tests the curvature only against a stated noise model instead
+(:func:`curvature_against_noise`): the F/T sensor's scatter within each stop's window, as
+independent Gaussian noise on every sample, propagated into each slope; a run without sensor
+noise is deterministic and gets no significance statistic.
 
 Force sign (``backend.stiffness.target``): the force **the rig applies on the arm**, +K(p − p0)
 for an ideal spring, so a positive slope is a stiffness. The F/T sensor measures the opposite
@@ -27,12 +32,15 @@ from numpy.typing import NDArray
 from backend.validation.protocol import BACK, OUT
 
 __all__ = [
+    "CurvatureTest",
     "LinearFit",
     "QuadraticFit",
     "TestAnalysis",
     "analyse_test",
+    "curvature_against_noise",
     "fit_line",
     "fit_quadratic",
+    "slope_noise_n_per_m",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -136,6 +144,73 @@ def fit_quadratic(k_designated: FloatArray, k_experimental: FloatArray) -> Quadr
         stderr = nan3
     c = coef * unscale
     return QuadraticFit((float(c[0]), float(c[1]), float(c[2])), stderr, r2, int(x.size))
+
+
+def slope_noise_n_per_m(
+    s_m: FloatArray, force_std_n: FloatArray, *, samples_per_stop: int, cycles: int
+) -> float:
+    """Standard deviation of a side's slope under the sensor-noise model, N/m.
+
+    Each stop averages ``samples_per_stop`` samples whose scatter ``force_std_n`` is the
+    sensor's (independent, Gaussian); each fitted point averages ``cycles`` such stops. Then
+    σ_slope = σ_point / sqrt(Σ (s − s̄)²) over the points of the side.
+
+    Args:
+        s_m: the fitted points' positions (one side, both branches), m.
+        force_std_n: the within-window standard deviation of the stops, N.
+        samples_per_stop / cycles: as run.
+    """
+    std = force_std_n[np.isfinite(force_std_n)]
+    if s_m.size < 2 or std.size == 0:
+        return math.nan
+    sigma_point = float(np.sqrt(np.mean(std**2))) / math.sqrt(samples_per_stop * cycles)
+    spread = float(np.sum((s_m - s_m.mean()) ** 2))
+    return sigma_point / math.sqrt(spread) if spread > 0 else math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class CurvatureTest:
+    """The quadratic's curvature against the slopes' noise (weighted least squares).
+
+    Attributes:
+        a: the curvature, (N/m)⁻¹.
+        a_stderr: its standard error under the noise model, (N/m)⁻¹ (NaN without noise).
+        deterministic: no noise in the data: no significance statistic applies.
+    """
+
+    a: float
+    a_stderr: float
+    deterministic: bool
+
+    @property
+    def t(self) -> float:
+        """a / stderr(a) under the noise model (NaN for a deterministic run)."""
+        if self.deterministic or not self.a_stderr > 0:
+            return math.nan
+        return self.a / self.a_stderr
+
+
+def curvature_against_noise(
+    k_designated: FloatArray, k_experimental: FloatArray, slope_sigma_n_per_m: FloatArray
+) -> CurvatureTest:
+    """Weighted quadratic fit: a and its standard error from the slopes' own noise σ_i.
+
+    σ_i = 0 everywhere (no sensor noise: a deterministic run) gives ``deterministic``.
+    """
+    ok = np.isfinite(k_designated) & np.isfinite(k_experimental)
+    x, y, sig = k_designated[ok], k_experimental[ok], slope_sigma_n_per_m[ok]
+    if x.size < 3:
+        return CurvatureTest(math.nan, math.nan, False)
+    if not np.any(np.isfinite(sig) & (sig > 0)):
+        a = fit_quadratic(x, y).coefficients[0]
+        return CurvatureTest(a, math.nan, True)
+    sig = np.where(np.isfinite(sig) & (sig > 0), sig, np.nanmax(sig))
+    scale = float(np.max(np.abs(x)))
+    xs = x / scale
+    design = np.stack((xs**2, xs, np.ones_like(xs)), axis=1) / sig[:, None]
+    coef, *_ = np.linalg.lstsq(design, y / sig, rcond=None)
+    cov = np.linalg.inv(design.T @ design)
+    return CurvatureTest(float(coef[0]) / scale**2, float(math.sqrt(cov[0, 0])) / scale**2, False)
 
 
 @dataclass(frozen=True, slots=True)

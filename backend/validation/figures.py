@@ -1,7 +1,8 @@
 """The validation report's figures as PNG files (layer: backend validation, plots).
 
 - Figs. 9-12 (:func:`draw_force_displacement`): force the rig applies against the carriage
-  position, one colour per designated stiffness, out (solid) and back (dashed) branches
+  displacement (the pin holds the endpoint on the carriage; the axis says "carriage", as the
+  report's text does), one colour per designated stiffness, out (solid) and back (dashed) branches
   averaged over the cycles, the mapper's exact-kinematics prediction as a thin dotted line.
 - Figs. 13-14 (:func:`draw_designated_vs_experimental`): experimental against designated
   stiffness per pose for one axis, + side filled, − side hollow, the quadratic fit of the
@@ -82,7 +83,7 @@ def draw_force_displacement(tests: Sequence[TestResult], title: str, path: Path)
     ax.plot([], [], ":", color="0.35", label="mapper prediction")
     ax.axhline(0.0, color="0.8", lw=0.6)
     ax.axvline(0.0, color="0.8", lw=0.6)
-    ax.set_xlabel("endpoint displacement along the axis (mm)")
+    ax.set_xlabel("carriage displacement along the axis (mm)")
     ax.set_ylabel("force the rig applies along the axis (N)")
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
@@ -111,15 +112,13 @@ def draw_designated_vs_experimental(
         if math.isfinite(quad.coefficients[0]):
             xs = np.linspace(0.0, k.max() * 1.05, 100)
             a, b, c = quad.coefficients
-            t_q = quad.t_quadratic
-            t_txt = f", t = {t_q:.1f}" if math.isfinite(t_q) else ""
             ax.plot(
                 xs,
                 quad(xs),
                 "-",
                 color=colour,
                 lw=1,
-                label=f"fit: {a:.3g} k² + {b:.3f} k + {c:.3g} (R² {quad.r2:.4f}{t_txt})",
+                label=f"fit: {a:.3g} k² + {b:.3f} k + {c:.3g} (R² {quad.r2:.4f})",
             )
     top = max(k_all, default=1.0) * 1.1
     ax.plot([0, top], [0, top], color="0.6", lw=0.8, ls="--", label="experimental = designated")
