@@ -47,7 +47,7 @@ from backend.stiffness.hybrid import damping_from_stiffness, target_torque_nm
 from backend.stiffness.limits import AK70_10, ClinicCaps, LimitKind, MotorLimits, Violation
 from backend.stiffness.mapper import MappingResult, map_stiffness
 from backend.stiffness.methods import Method
-from hardware.arm import ArmGeometry, jacobian
+from hardware.arm import ArmGeometry, forward_kinematics, jacobian, second_derivatives
 
 __all__ = [
     "COMPENSATED",
@@ -76,9 +76,9 @@ class CompensatedMethod(enum.StrEnum):
 
 COMPENSATED = CompensatedMethod.COMPENSATED
 
-#: Newton iterations of the link-angle estimate (quadratic convergence: 3 reach 1e-12 rad
-#: for c·k_θ up to 0.9; the law's cost is dominated by these).
-_NEWTON_ITERATIONS = 4
+#: Newton iterations of the link-angle estimate (exact Newton, quadratic convergence; the
+#: law's cost per cycle is dominated by these).
+_NEWTON_ITERATIONS = 5
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,8 +158,8 @@ def link_angle_estimate(
     """The link angle q at which the law's torque deflects the transmission to the measured
     motor angle: q + c ⊙ τ_target(q) = q_m (Newton from q = q_m), rad, shape (..., 2).
 
-    The Newton matrix is I − C J(q)ᵀ K J(q) (the second-derivative term of τ_target is left
-    out: it only slows convergence, never moves the solution).
+    The Newton matrix is I + C ∂τ_target/∂q with ∂τ_target/∂q = −(JᵀKJ + Σ_k f_k H_k),
+    f = K (p(q) − p0) and H_k the second derivatives of p_k (exact: quadratic convergence).
     """
     k = np.asarray(k_n_per_m, dtype=np.float64)
     c = np.asarray(c_rad_per_nm, dtype=np.float64)
@@ -167,11 +167,18 @@ def link_angle_estimate(
     q = qm.copy()
     if not np.any(c > 0.0):
         return q
+    p0 = forward_kinematics(geometry, np.asarray(q0_rad, dtype=np.float64))
     for _ in range(_NEWTON_ITERATIONS):
         tau = target_torque_nm(geometry, k, q0_rad, q)
         r = q + c * tau - qm
         j = jacobian(geometry, q)
-        kq = np.swapaxes(j, -1, -2) @ k @ j
+        f = (k @ (forward_kinematics(geometry, q) - p0)[..., None])[..., 0]
+        h = second_derivatives(geometry, q)
+        kq = (
+            np.swapaxes(j, -1, -2) @ k @ j
+            + f[..., 0, None, None] * h[..., 0, :, :]
+            + f[..., 1, None, None] * h[..., 1, :, :]
+        )
         a = np.eye(2) - c[..., :, None] * kq
         q = q - np.linalg.solve(a, r[..., None])[..., 0]
     return q
