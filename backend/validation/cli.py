@@ -6,6 +6,10 @@
     python -m backend.validation run RUN_DIR --stiffness 500 3000 --cycles 1 --step-mm 5
     python -m backend.validation run RUN_DIR                      # again: resumes, skips done tests
     python -m backend.validation report RUN_DIR                   # RUN_DIR/report/index.html
+    python -m backend.validation identify transmission.json --preset nonideal-drawn --seed 4
+    python -m backend.validation run RUN_DIR --preset nonideal-drawn --seed 4 \
+        --method compensated --transmission transmission.json
+    python -m backend.validation report RUN_DIR --compare OTHER_RUN_DIR ...
 
 Ctrl-C cancels safely: the arm goes to the safe state (zero gains, motor mode off), finished
 tests and the partial one are kept, and running the same command again resumes.
@@ -25,13 +29,22 @@ from typing import Any
 
 from tqdm import tqdm
 
-from backend.stiffness import Axis, Method
+from backend.stiffness import Axis
+from backend.stiffness.compensated import COMPENSATED, Transmission
+from backend.validation.identification import identify_transmission
 from backend.validation.presets import SimPreset, sim_rig_config
-from backend.validation.protocol import TABLE_I, ValidationProtocol
+from backend.validation.protocol import TABLE_I, ValidationProtocol, parse_method
 from backend.validation.report import write_report
 from backend.validation.rig import SimRig
 from backend.validation.runner import Progress, RunStatus, run_protocol
 from backend.validation.store import RunStore
+from backend.validation.transmission_file import (
+    load_transmission,
+    save_transmission,
+    transmission_file,
+)
+
+_METHODS = ["paper", "secant", "hybrid", COMPENSATED.value]
 
 __all__ = ["main"]
 
@@ -50,8 +63,11 @@ def _parser() -> argparse.ArgumentParser:
         default=SimPreset.IDEAL.value,
         help="simulated rig: ideal (rigid) or nonideal (backlash, compliance, friction)",
     )
-    r.add_argument("--seed", type=int, default=0, help="F/T sensor noise seed")
-    r.add_argument("--method", choices=[m.value for m in Method], help="default: paper")
+    r.add_argument("--seed", type=int, default=0, help="noise seed (nonideal-drawn: the rig too)")
+    r.add_argument("--method", choices=_METHODS, help="default: paper")
+    r.add_argument(
+        "--transmission", type=Path, help="identified transmission (compensated needs it)"
+    )
     r.add_argument("--poses-deg", nargs="+", type=float, metavar="T", help="T1 T2 [T1 T2 ...]")
     r.add_argument("--axes", nargs="+", choices=["x", "y"])
     r.add_argument("--stiffness", nargs="+", type=float, metavar="K", help="N/m")
@@ -69,13 +85,18 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("run_dir", type=Path)
     rep.add_argument("--out", type=Path, help="output folder (default RUN_DIR/report)")
     rep.add_argument("--map-step-deg", type=float, default=1.0)
+    rep.add_argument("--compare", nargs="+", type=Path, default=[], help="other run folders")
+    ide = sub.add_parser("identify", help="identify the simulated rig's transmission")
+    ide.add_argument("out", type=Path, help="the transmission file to write")
+    ide.add_argument("--preset", choices=[s.value for s in SimPreset], default="nonideal")
+    ide.add_argument("--seed", type=int, default=0)
     return p
 
 
 def _protocol(args: argparse.Namespace) -> ValidationProtocol:
     changes: dict[str, Any] = {}
     if args.method:
-        changes["method"] = Method(args.method)
+        changes["method"] = parse_method(args.method)
     if args.poses_deg:
         if len(args.poses_deg) % 2:
             raise SystemExit("--poses-deg takes pairs: T1 T2 [T1 T2 ...]")
@@ -139,6 +160,12 @@ def _software() -> dict[str, Any]:
 
 def _run(args: argparse.Namespace) -> int:
     protocol = _protocol(args)
+    transmission: Transmission | None = None
+    if args.transmission is not None:
+        transmission = load_transmission(args.transmission)
+    elif protocol.method is COMPENSATED:
+        print("the compensated method needs --transmission FILE (see 'identify')", file=sys.stderr)
+        return 2
     preset = SimPreset(args.preset)
     rig = SimRig(sim_rig_config(preset, seed=args.seed), description=preset.value)
     bar: tqdm[Any] | None = None
@@ -161,7 +188,12 @@ def _run(args: argparse.Namespace) -> int:
     )
     try:
         result = run_protocol(
-            protocol, rig, run_dir=args.run_dir, progress=progress, metadata=_software()
+            protocol,
+            rig,
+            run_dir=args.run_dir,
+            progress=progress,
+            metadata=_software(),
+            transmission=transmission,
         )
     except KeyboardInterrupt:  # between tests: the runner had already left the arm safe
         rig.arm.safe_state()
@@ -199,15 +231,40 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _identify(args: argparse.Namespace) -> int:
+    preset = SimPreset(args.preset)
+    rig = SimRig(sim_rig_config(preset, seed=args.seed), description=preset.value)
+    try:
+        result = identify_transmission(rig)
+    finally:
+        rig.close()
+    content = transmission_file(result, rig={"preset": preset.value, "seed": args.seed})
+    save_transmission(args.out, content)
+    for i, fit in enumerate(result.joints, 1):
+        t = fit.transmission
+        print(
+            f"joint {i}: compliance {t.compliance_rad_per_nm * 1e3:.4f} mrad/(N m) "
+            f"({t.stiffness_nm_per_rad:.0f} N m/rad), backlash {t.backlash_rad * 1e3:.2f} mrad, "
+            f"Coulomb {t.coulomb_nm:.3f} N m, viscous {t.viscous_nm_s_per_rad:.3f} N m s/rad"
+        )
+    print(f"identified in {result.rig_time_s:.1f} s of rig time -> {args.out}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.command == "run":
         return _run(args)
-    if not RunStore(args.run_dir).exists():
-        print(f"{args.run_dir} holds no run (no run.json)", file=sys.stderr)
-        return 2
-    path = write_report(args.run_dir, out_dir=args.out, map_step_deg=args.map_step_deg)
+    if args.command == "identify":
+        return _identify(args)
+    for folder in (args.run_dir, *args.compare):
+        if not RunStore(folder).exists():
+            print(f"{folder} holds no run (no run.json)", file=sys.stderr)
+            return 2
+    path = write_report(
+        args.run_dir, out_dir=args.out, map_step_deg=args.map_step_deg, compare=args.compare
+    )
     print(f"report: {path}")
     return 0

@@ -57,6 +57,43 @@ def test_report_is_self_contained_html_with_every_figure(
     assert {f"fig0{n}_ratio.png" for n in (2, 3, 4, 5)} <= files
 
 
+def test_report_states_each_methods_criterion_the_noise_model_and_the_fig5_note(
+    run_dir: Path,
+) -> None:
+    assert main(["report", str(run_dir), "--map-step-deg", "6"]) == 0
+    page = (run_dir / "report" / "index.html").read_text()
+    # paper's criterion is the mapper's exact prediction, not the designated stiffness
+    assert page.count("+ within 2 % of the exact prediction</td>") == 3
+    assert "the exact closed form itself gives +4.6 % at (30°, 30°) along Y" in page
+    # the nonideal rig's sensor is noisy: the curvature is tested against that noise, stated
+    assert "curvature against the sensor-noise model" in page
+    assert re.search(r"a = -?[0-9.]+e-?[0-9]+ ± [0-9.]+e-?[0-9]+ \(t = -?[0-9]+;", page)
+    assert "t of a" not in page
+    assert "Fig. 5 and the paper's text" in page and "θ1 ≈ 0" in page
+    assert "carriage displacement along the tested axis" in page
+    assert "endpoint displacement" not in page
+
+
+@pytest.fixture(scope="module")
+def ideal_run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("ideal")
+    assert main(["run", str(d), "--preset", "ideal", "--no-progress", *ARGS]) == 0
+    return d
+
+
+def test_a_deterministic_run_gets_no_significance_statistic_and_no_negative_zero(
+    ideal_run_dir: Path,
+) -> None:
+    assert main(["report", str(ideal_run_dir), "--map-step-deg", "6"]) == 0
+    page = (ideal_run_dir / "report" / "index.html").read_text()
+    assert "deterministic run: no noise to test against" in page
+    assert "(t = " not in page
+    # an ideal spring's loops are ~1e-6 mJ either way: shown as 0.00, never -0.00
+    cells = re.findall(r"<td>(-?[0-9]+\.[0-9]{2})</td><td class=l>\+ within", page)
+    assert cells and all(c == "0.00" for c in cells)
+    assert ">yes<" in page  # the ideal rig meets paper's criterion
+
+
 def test_report_of_a_folder_without_a_run(tmp_path: Path) -> None:
     assert main(["report", str(tmp_path)]) == 2
 
