@@ -189,7 +189,18 @@ def _slope_sigma(protocol: ValidationProtocol, t: TestResult) -> float:
     )
 
 
-def _fit_table(protocol: ValidationProtocol, tests: Sequence[TestResult]) -> str:
+def _noiseless(meta: dict[str, Any]) -> bool:
+    """A simulated rig whose sensor has no noise: every run of it gives the same numbers."""
+    rig = meta.get("rig") or {}
+    if rig.get("kind") != "simulated":
+        return False
+    noise = rig.get("config", {}).get("sensor", {}).get("force_noise_std_n", [1.0])
+    return all(float(v) == 0.0 for v in noise)
+
+
+def _fit_table(
+    protocol: ValidationProtocol, tests: Sequence[TestResult], *, deterministic: bool
+) -> str:
     rows = []
     for axis in protocol.axes:
         for i, _q in enumerate(protocol.poses_rad):
@@ -205,7 +216,9 @@ def _fit_table(protocol: ValidationProtocol, tests: Sequence[TestResult]) -> str
             quad = fit_quadratic(k, plus)
             a, b, c = quad.coefficients
             sigma = np.array([_slope_sigma(protocol, t) for t in sel])
-            noise = curvature_against_noise(k, plus, sigma)
+            noise = curvature_against_noise(
+                k, plus, np.zeros_like(sigma) if deterministic else sigma
+            )
             if noise.deterministic:
                 against = "deterministic run: no noise to test against"
             else:
@@ -468,7 +481,7 @@ def write_report(
         *_transmission_section(tests),
         *comparison,
         "<h2>Designated vs experimental (+ side), quadratic fits</h2>",
-        _fit_table(protocol, tests),
+        _fit_table(protocol, tests, deterministic=_noiseless(meta)),
         _NOISE_NOTE,
         '<div class="figs">',
         *(_img(p, f"Fig. {n}") for n, p in sorted(stiff_figs)),

@@ -2,10 +2,10 @@
 seed: the identification sees only what the rig measures (carriage, F/T sensor, the motors'
 replies); the drawn parameters are read here only to judge it.
 
-A reduced protocol keeps it short (10 mm steps, one cycle, the paper's settling times; one
-identification pose, which loads both joints); each seed covers one of the paper's poses, both
-axes, the ends of Table I's range (500 and 3000 N/m). The full sweep is
-``benchmarks/validation_compensated.py``.
+A reduced protocol keeps it short (5 mm steps, one cycle, the paper's settling times and
+speed; one identification pose, which loads both joints); each seed covers one of the paper's
+poses, both axes, and between them the ends of Table I's range (500 and 3000 N/m) on each
+axis. The full grid is ``benchmarks/validation_compensated.py``.
 """
 
 from __future__ import annotations
@@ -41,8 +41,9 @@ Q30 = (math.radians(30.0), math.radians(30.0))
 IDENT = IdentificationProtocol(poses_rad=(Q30,), amplitude_m=0.012, slow_speed_m_per_s=0.025)
 #: the designated stiffnesses; 4500 N/m is beyond what the motors can compensate
 KS = (500.0, 3000.0, 4500.0)
-REDUCED = {"step_m": 0.010, "cycles": 1}
-SEEDS = {1: Q0, 2: Q30}
+REDUCED = {"step_m": 0.005, "cycles": 1}
+#: per seed: the pose, and the stiffness run on each axis
+SEEDS = {1: (Q0, {Axis.X: 500.0, Axis.Y: 3000.0}), 2: (Q30, {Axis.X: 3000.0, Axis.Y: 500.0})}
 
 
 @dataclasses.dataclass
@@ -63,15 +64,20 @@ def seeded(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
         ident = identify_transmission(rig, IDENT)
         path = save_transmission(root / "transmission.json", transmission_file(ident))
         transmission = load_transmission(path)
-        base = ValidationProtocol(poses_rad=(SEEDS[seed],), stiffnesses_n_per_m=KS, **REDUCED)  # type: ignore[arg-type]
+        pose, chosen = SEEDS[seed]
+        base = ValidationProtocol(poses_rad=(pose,), stiffnesses_n_per_m=KS, **REDUCED)  # type: ignore[arg-type]
         compensated = run_protocol(
             dataclasses.replace(base, method=COMPENSATED),
             rig,
             run_dir=root / "compensated",
             transmission=transmission,
+            only=lambda t: t.k_n_per_m in (chosen[t.axis], 4500.0),
         )
         paper = run_protocol(
-            dataclasses.replace(base, stiffnesses_n_per_m=(3000.0,)), rig, run_dir=root / "paper"
+            dataclasses.replace(base, stiffnesses_n_per_m=(3000.0,), step_m=0.010),
+            rig,
+            run_dir=root / "paper",
+            only=lambda t: chosen[t.axis] == 3000.0,
         )
     finally:
         rig.close()
@@ -96,7 +102,8 @@ def test_compensated_slopes_are_within_3_percent_of_designated_on_both_sides(
     seeded: Seeded,
 ) -> None:
     done = [t for t in seeded.compensated.tests if t.spec.k_n_per_m <= 3000.0]
-    assert len(done) == 4  # both axes, 500 and 3000 N/m
+    assert sorted(t.spec.k_n_per_m for t in done) == [500.0, 3000.0]  # one on each axis
+    assert {t.spec.axis for t in done} == {Axis.X, Axis.Y}
     for t in done:
         assert t.status is TestStatus.COMPLETE, t.message
         assert t.analysis is not None
@@ -106,6 +113,7 @@ def test_compensated_slopes_are_within_3_percent_of_designated_on_both_sides(
 
 
 def test_uncompensated_paper_is_far_softer_on_the_same_rig(seeded: Seeded) -> None:
+    assert len(seeded.paper.tests) == 1
     for t in seeded.paper.tests:
         assert t.analysis is not None
         ratio = t.analysis.plus.slope / t.spec.k_n_per_m
