@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from backend.stiffness import Axis
-from backend.stiffness.compensated import COMPENSATED
+from backend.stiffness.compensated import COMPENSATED, Transmission
 from backend.validation.identification import (
     IdentificationError,
     IdentificationProtocol,
@@ -47,47 +47,73 @@ SEEDS = {1: (Q0, {Axis.X: 500.0, Axis.Y: 3000.0}), 2: (Q30, {Axis.X: 3000.0, Axi
 
 
 @dataclasses.dataclass
-class Seeded:
+class Identified:
     seed: int
-    identification: IdentificationResult
-    compensated: RunResult
-    paper: RunResult
-    run_root: Path
+    result: IdentificationResult
+    transmission: Transmission
+    root: Path
+
+
+def _rig(seed: int) -> SimRig:
+    # the same seed draws the same arm: each fixture mounts a fresh rig of it
+    return SimRig(sim_rig_config(SimPreset.NONIDEAL_DRAWN, seed=seed), description="drawn")
 
 
 @pytest.fixture(scope="module", params=sorted(SEEDS), ids=lambda s: f"seed{s}")
-def seeded(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Seeded:
+def identified(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Identified:
     seed = int(request.param)
     root = tmp_path_factory.mktemp(f"seed{seed}")
-    rig = SimRig(sim_rig_config(SimPreset.NONIDEAL_DRAWN, seed=seed), description="drawn")
+    rig = _rig(seed)
     try:
-        ident = identify_transmission(rig, IDENT)
-        path = save_transmission(root / "transmission.json", transmission_file(ident))
-        transmission = load_transmission(path)
-        pose, chosen = SEEDS[seed]
-        base = ValidationProtocol(poses_rad=(pose,), stiffnesses_n_per_m=KS, **REDUCED)  # type: ignore[arg-type]
-        compensated = run_protocol(
-            dataclasses.replace(base, method=COMPENSATED),
+        result = identify_transmission(rig, IDENT)
+    finally:
+        rig.close()
+    path = save_transmission(root / "transmission.json", transmission_file(result))
+    return Identified(seed, result, load_transmission(path), root)
+
+
+def _base(seed: int) -> ValidationProtocol:
+    return ValidationProtocol(poses_rad=(SEEDS[seed][0],), stiffnesses_n_per_m=KS, **REDUCED)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def compensated(identified: Identified) -> RunResult:
+    chosen = SEEDS[identified.seed][1]
+    rig = _rig(identified.seed)
+    try:
+        return run_protocol(
+            dataclasses.replace(_base(identified.seed), method=COMPENSATED),
             rig,
-            run_dir=root / "compensated",
-            transmission=transmission,
+            run_dir=identified.root / "compensated",
+            transmission=identified.transmission,
             only=lambda t: t.k_n_per_m in (chosen[t.axis], 4500.0),
         )
-        paper = run_protocol(
-            dataclasses.replace(base, stiffnesses_n_per_m=(3000.0,), step_m=0.010),
+    finally:
+        rig.close()
+
+
+@pytest.fixture(scope="module")
+def paper(identified: Identified) -> RunResult:
+    chosen = SEEDS[identified.seed][1]
+    rig = _rig(identified.seed)
+    try:
+        return run_protocol(
+            dataclasses.replace(_base(identified.seed), stiffnesses_n_per_m=(3000.0,), step_m=0.01),
             rig,
-            run_dir=root / "paper",
+            run_dir=identified.root / "paper",
             only=lambda t: chosen[t.axis] == 3000.0,
         )
     finally:
         rig.close()
-    return Seeded(seed, ident, compensated, paper, root)
 
 
-def test_identification_finds_the_drawn_compliance_and_backlash(seeded: Seeded) -> None:
-    truth = drawn_nonideal_plant(seeded.seed)
+def test_identification_finds_the_drawn_compliance_and_backlash(identified: Identified) -> None:
+    truth = drawn_nonideal_plant(identified.seed)
     kt = truth.transmission_stiffness_nm_per_rad
-    for i, fit in enumerate(seeded.identification.joints):
+    assert identified.transmission == identified.result.transmission  # the file round trip
+    for i, fit in enumerate(identified.result.joints):
         link = (truth.geometry.l1_m, truth.geometry.l2_m)[i]
         # the pin bearing is in series: at links perpendicular it adds 1 / (k_pin l_i²)
         c_true = 1.0 / kt[i] + 1.0 / (truth.pin_stiffness_n_per_m * link**2)
@@ -99,9 +125,9 @@ def test_identification_finds_the_drawn_compliance_and_backlash(seeded: Seeded) 
 
 
 def test_compensated_slopes_are_within_3_percent_of_designated_on_both_sides(
-    seeded: Seeded,
+    compensated: RunResult,
 ) -> None:
-    done = [t for t in seeded.compensated.tests if t.spec.k_n_per_m <= 3000.0]
+    done = [t for t in compensated.tests if t.spec.k_n_per_m <= 3000.0]
     assert sorted(t.spec.k_n_per_m for t in done) == [500.0, 3000.0]  # one on each axis
     assert {t.spec.axis for t in done} == {Axis.X, Axis.Y}
     for t in done:
@@ -112,16 +138,16 @@ def test_compensated_slopes_are_within_3_percent_of_designated_on_both_sides(
         assert t.analysis.minus.slope == pytest.approx(k, rel=0.03), t.spec.test_id
 
 
-def test_uncompensated_paper_is_far_softer_on_the_same_rig(seeded: Seeded) -> None:
-    assert len(seeded.paper.tests) == 1
-    for t in seeded.paper.tests:
+def test_uncompensated_paper_is_far_softer_on_the_same_rig(paper: RunResult) -> None:
+    assert len(paper.tests) == 1
+    for t in paper.tests:
         assert t.analysis is not None
         ratio = t.analysis.plus.slope / t.spec.k_n_per_m
         assert 0.6 < ratio < 0.9, t.spec.test_id
 
 
-def test_compensation_beyond_the_motor_is_reported_not_run(seeded: Seeded) -> None:
-    beyond = [t for t in seeded.compensated.tests if t.spec.k_n_per_m == 4500.0]
+def test_compensation_beyond_the_motor_is_reported_not_run(compensated: RunResult) -> None:
+    beyond = [t for t in compensated.tests if t.spec.k_n_per_m == 4500.0]
     assert len(beyond) == 2
     for t in beyond:
         assert t.status is TestStatus.INFEASIBLE
@@ -129,15 +155,16 @@ def test_compensation_beyond_the_motor_is_reported_not_run(seeded: Seeded) -> No
         assert t.stop_s_m.size == 0
 
 
-def test_report_compares_the_methods_and_shows_the_identification(seeded: Seeded) -> None:
-    index = write_report(
-        seeded.run_root / "compensated", compare=[seeded.run_root / "paper"], map_step_deg=6.0
-    )
+def test_report_compares_the_methods_and_shows_the_identification(
+    identified: Identified, compensated: RunResult, paper: RunResult
+) -> None:
+    assert compensated.run_dir is not None and paper.run_dir is not None
+    index = write_report(compensated.run_dir, compare=[paper.run_dir], map_step_deg=6.0)
     page = index.read_text(encoding="utf-8")
     assert "Methods compared on the same rig" in page
     assert "Identified transmission (compensated method)" in page
     assert "± within 3 % of designated" in page
-    assert "+ within 2 % of the exact prediction" in page
+    assert "paper, secant: + within 2 % of the mapper's exact prediction" in page
     assert "through its transmission" in page  # the infeasible test's reason
     assert ">yes<" in page and ">no<" in page  # compensated meets it, paper does not
     assert "-0.00" not in page and "−0.00" not in page
