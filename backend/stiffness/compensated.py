@@ -51,6 +51,7 @@ from hardware.arm import ArmGeometry, forward_kinematics, jacobian, second_deriv
 
 __all__ = [
     "COMPENSATED",
+    "CompensatedLaw",
     "CompensatedMapping",
     "CompensatedMethod",
     "JointTransmission",
@@ -65,6 +66,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+Pair = tuple[float, float]
 
 
 class CompensatedMethod(enum.StrEnum):
@@ -232,6 +234,104 @@ def friction_feedforward_nm(
     tc = np.array([j.coulomb_nm for j in transmission.joints])
     b = np.array([j.viscous_nm_s_per_rad for j in transmission.joints])
     return np.asarray(tc * np.tanh(qd / smoothing_rad_per_s) + b * qd, dtype=np.float64)
+
+
+class CompensatedLaw:
+    """The per-cycle feed-forward of a compensated prescription, in plain floats.
+
+    ``law(q_motor_rad, qd_motor_rad_per_s)`` returns τ_ff = τ_target(link estimate) −
+    Kp ⊙ (q0 − q_m) + the friction feed-forward, N·m per joint: exactly
+    :func:`compensated_feedforward_nm` + :func:`friction_feedforward_nm` for one state, written
+    out with ``math`` (two joints, once a cycle: numpy's per-call overhead would dominate).
+
+    Args:
+        geometry: the arm.
+        k_n_per_m: target stiffness, 2x2, N/m.
+        q0_rad: reference pose, rad.
+        kp_nm_per_rad: the motors' Kp, N·m/rad.
+        transmission: the identified transmission.
+    """
+
+    def __init__(
+        self,
+        geometry: ArmGeometry,
+        k_n_per_m: ArrayLike,
+        q0_rad: ArrayLike,
+        kp_nm_per_rad: ArrayLike,
+        transmission: Transmission,
+    ) -> None:
+        k = np.asarray(k_n_per_m, dtype=np.float64)
+        q0 = np.asarray(q0_rad, dtype=np.float64)
+        kp = np.asarray(kp_nm_per_rad, dtype=np.float64)
+        self._l1, self._l2 = geometry.l1_m, geometry.l2_m
+        self._kxx, self._kxy, self._kyx, self._kyy = (float(v) for v in k.ravel())
+        self._q0 = (float(q0[0]), float(q0[1]))
+        self._p0 = self._fk(*self._q0)
+        self._kp = (float(kp[0]), float(kp[1]))
+        j1, j2 = transmission.joints
+        self._c = (j1.compliance_rad_per_nm, j2.compliance_rad_per_nm)
+        self._tc = (j1.coulomb_nm, j2.coulomb_nm)
+        self._b = (j1.viscous_nm_s_per_rad, j2.viscous_nm_s_per_rad)
+
+    def _fk(self, q1: float, q2: float) -> tuple[float, float]:
+        return (
+            self._l1 * math.cos(q1) - self._l2 * math.sin(q2),
+            self._l1 * math.sin(q1) + self._l2 * math.cos(q2),
+        )
+
+    def _target(self, q1: float, q2: float) -> tuple[float, float, float, float, float, float]:
+        """τ_target(q) and the four entries of −∂τ_target/∂q (row-major)."""
+        l1, l2 = self._l1, self._l2
+        s1, c1, s2, c2 = math.sin(q1), math.cos(q1), math.sin(q2), math.cos(q2)
+        dx = l1 * c1 - l2 * s2 - self._p0[0]
+        dy = l1 * s1 + l2 * c2 - self._p0[1]
+        fx = self._kxx * dx + self._kxy * dy
+        fy = self._kyx * dx + self._kyy * dy
+        # J = [[a, b], [c, d]]
+        a, b, c, d = -l1 * s1, -l2 * c2, l1 * c1, -l2 * s2
+        tau1 = -(a * fx + c * fy)
+        tau2 = -(b * fx + d * fy)
+        # J^T K J + sum_k f_k H_k (H: d2x/dq1² = -l1 c1, d2y/dq1² = -l1 s1, d2x/dq2² = l2 s2,
+        # d2y/dq2² = -l2 c2; no mixed terms)
+        ka = self._kxx * a + self._kxy * c
+        kb = self._kxx * b + self._kxy * d
+        kc = self._kyx * a + self._kyy * c
+        kd = self._kyx * b + self._kyy * d
+        m11 = a * ka + c * kc + fx * (-l1 * c1) + fy * (-l1 * s1)
+        m12 = a * kb + c * kd
+        m21 = b * ka + d * kc
+        m22 = b * kb + d * kd + fx * (l2 * s2) + fy * (-l2 * c2)
+        return tau1, tau2, m11, m12, m21, m22
+
+    def __call__(self, q_motor_rad: Pair, qd_motor_rad_per_s: Pair) -> Pair:
+        """τ_ff for one reading, N·m per joint."""
+        qm1, qm2 = q_motor_rad
+        c1, c2 = self._c
+        q1, q2 = qm1, qm2
+        tau1, tau2, *_ = self._target(q1, q2)
+        if c1 > 0.0 or c2 > 0.0:
+            for _ in range(_NEWTON_ITERATIONS):
+                tau1, tau2, m11, m12, m21, m22 = self._target(q1, q2)
+                r1 = q1 + c1 * tau1 - qm1
+                r2 = q2 + c2 * tau2 - qm2
+                a11, a12 = 1.0 - c1 * m11, -c1 * m12
+                a21, a22 = -c2 * m21, 1.0 - c2 * m22
+                det = a11 * a22 - a12 * a21
+                q1 -= (a22 * r1 - a12 * r2) / det
+                q2 -= (a11 * r2 - a21 * r1) / det
+            tau1, tau2, *_ = self._target(q1, q2)
+        w = FRICTION_SMOOTHING_RAD_PER_S
+        v1, v2 = qd_motor_rad_per_s
+        return (
+            tau1
+            - self._kp[0] * (self._q0[0] - qm1)
+            + self._tc[0] * math.tanh(v1 / w)
+            + self._b[0] * v1,
+            tau2
+            - self._kp[1] * (self._q0[1] - qm2)
+            + self._tc[1] * math.tanh(v2 / w)
+            + self._b[1] * v2,
+        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -41,11 +41,10 @@ from backend.control.controllers import ModeManager, Prescription
 from backend.control.estimator import estimate_state
 from backend.stiffness import MappingResult, Method, map_stiffness
 from backend.stiffness.compensated import (
+    CompensatedLaw,
     CompensatedMapping,
     CompensatedMethod,
     Transmission,
-    compensated_feedforward_nm,
-    friction_feedforward_nm,
     map_compensated,
 )
 from backend.validation.analysis import TestAnalysis, analyse_test
@@ -303,15 +302,11 @@ def _plan(
         cm = map_compensated(
             rig.geometry, spec.q0_rad, k, d, transmission, path_s_m=protocol.path_s_m()
         )
-        c = transmission.compliance_rad_per_nm
-        q0 = np.asarray(spec.q0_rad)
         kp = np.where(np.isfinite(cm.kp_nm_per_rad), cm.kp_nm_per_rad, 0.0)
-        geometry = rig.geometry
+        law = CompensatedLaw(rig.geometry, k, spec.q0_rad, kp, transmission)
 
         def feedforward(reading: ArmReading) -> tuple[float, float]:
-            ff = compensated_feedforward_nm(geometry, k, q0, kp, c, np.asarray(reading.q_rad))
-            ff = ff + friction_feedforward_nm(transmission, reading.qd_rad_per_s)
-            return (float(ff[0]), float(ff[1]))
+            return law(reading.q_rad, reading.qd_rad_per_s)
 
         prescription = Prescription(
             q0_rad=spec.q0_rad,

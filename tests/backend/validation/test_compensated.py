@@ -12,6 +12,7 @@ import pytest
 
 from backend.stiffness import Method, map_stiffness, stiffness_matrix, target_torque_nm
 from backend.stiffness.compensated import (
+    CompensatedLaw,
     JointTransmission,
     Transmission,
     compensated_feedforward_nm,
@@ -44,9 +45,7 @@ def test_the_motor_side_stiffness_in_series_with_the_compliance_is_the_link_stif
     assert np.allclose(km, km.T)
 
 
-def test_the_link_estimate_solves_the_deflection_equation_and_the_law_is_the_target_there() -> (
-    None
-):
+def test_the_link_estimate_solves_the_deflection_equation_and_the_law_is_the_target_there() -> None:
     k = stiffness_matrix(3000.0, 1000.0)
     rng = np.random.default_rng(3)
     q_m = Q30 + rng.uniform(-0.15, 0.15, size=(50, 2))
@@ -111,3 +110,19 @@ def test_bad_transmissions_are_refused() -> None:
         JointTransmission(-1e-3)
     with pytest.raises(ValueError, match="backlash"):
         JointTransmission(1e-3, backlash_rad=math.nan)
+
+
+def test_the_per_cycle_law_equals_the_vectorised_functions() -> None:
+    k = np.array([[2500.0, 400.0], [400.0, 1200.0]])
+    kp = np.array([210.0, 160.0])
+    law = CompensatedLaw(G, k, Q30, kp, SOFT)
+    rng = np.random.default_rng(7)
+    c = SOFT.compliance_rad_per_nm
+    for _ in range(20):
+        q_m = Q30 + rng.uniform(-0.1, 0.1, size=2)
+        qd_m = rng.uniform(-0.5, 0.5, size=2)
+        expected = compensated_feedforward_nm(G, k, Q30, kp, c, q_m) + friction_feedforward_nm(
+            SOFT, qd_m
+        )
+        got = law((float(q_m[0]), float(q_m[1])), (float(qd_m[0]), float(qd_m[1])))
+        assert got == pytest.approx(expected, abs=1e-9)

@@ -36,6 +36,10 @@ from backend.validation.transmission_file import (
     transmission_file,
 )
 
+#: The simulated time is fixed (about 30 s per seed); the wall time it takes is the machine's.
+#: This is a guard against a hang, not a speed requirement.
+pytestmark = pytest.mark.timeout(1800)
+
 Q0 = (0.0, 0.0)
 Q30 = (math.radians(30.0), math.radians(30.0))
 IDENT = IdentificationProtocol(poses_rad=(Q30,), amplitude_m=0.012, slow_speed_m_per_s=0.025)
