@@ -34,6 +34,7 @@ from backend.app.api.routes import (
 )
 from backend.app.context import lifespan_context
 from backend.app.errors import install_error_handlers
+from backend.app.middleware import install_middleware
 from backend.app.settings import RobotMode, Settings
 
 DESCRIPTION = """
@@ -102,6 +103,7 @@ def create_app(settings: Settings, *, freeze_heap: bool = False) -> FastAPI:
     )
     app.state.settings = settings
     install_error_handlers(app)
+    install_middleware(app, settings)
     for r in (
         health,
         auth,
