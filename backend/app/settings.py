@@ -15,8 +15,8 @@ import enum
 from pathlib import Path
 from typing import Annotated, Self
 
-from pydantic import Field, SecretStr, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import BeforeValidator, Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from backend.stiffness import AK70_10, ClinicCaps, MotorLimits
 from hardware.arm import ArmGeometry
@@ -24,6 +24,17 @@ from hardware.arm import ArmGeometry
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 MIN_SECRET_BYTES = 32
+_WILDCARD_HOSTS = {"0.0.0.0", "::", ""}
+
+
+def _comma_list(value: object) -> object:
+    """``a,b`` (an environment variable) -> ``("a", "b")``; a sequence passes unchanged."""
+    if isinstance(value, str):
+        return tuple(v.strip() for v in value.split(",") if v.strip())
+    return value
+
+
+CommaList = Annotated[tuple[str, ...], NoDecode, BeforeValidator(_comma_list)]
 _KNOWN_DEFAULTS = {"changeme", "secret", "change-me", "changethis", "default"}
 
 
@@ -88,9 +99,30 @@ class Settings(BaseSettings):
     api_token_ttl_days: Annotated[int, Field(ge=1, le=730)] = 180
     cookie_secure: bool = False
     """Mark the session cookie ``Secure`` (set it behind HTTPS; the loopback default is HTTP)."""
-    allowed_origins: tuple[str, ...] = ()
-    """Origins allowed to open the live WebSocket besides this server's own address."""
+    allowed_origins: CommaList = ()
+    """Origins (``scheme://host[:port]``, comma-separated in ``REHAB_ALLOWED_ORIGINS``) a browser
+    may use this service from, besides its own loopback address: cookie-authenticated changes,
+    the live WebSocket and the 3D view accept only these. Required when the service listens on
+    every interface (``host`` 0.0.0.0), where its own address says nothing about the name the
+    browsers use."""
+    trusted_proxies: CommaList = ()
+    """Addresses of reverse proxies whose ``X-Forwarded-For``/``-Proto`` are believed (uvicorn's
+    ``forwarded_allow_ips``; compose: the TLS proxy). Empty: no forwarding header is trusted."""
     login_attempts_per_minute: Annotated[int, Field(ge=1, le=1000)] = 10
+    """Free failed log-ins per account and client before the back-off starts (per minute of
+    quiet, one is forgiven); see :class:`backend.app.security.LoginThrottle`."""
+    login_global_failures_per_minute: Annotated[int, Field(ge=1, le=100_000)] = 300
+    """Failed log-ins per minute across all clients above which clients with recent failures
+    wait; a client without failures is never held back by it."""
+    max_body_bytes: Annotated[int, Field(ge=1024, le=64 << 20)] = 64 * 1024
+    """Largest request body any route accepts (bytes); larger ones get 413 before parsing."""
+    public_maps_in_flight: Annotated[int, Field(ge=1, le=16)] = 1
+    """Workspace maps (the public ``POST /api/stiffness/maps``) computed at once; one more
+    gets 503. Each client may have one in flight."""
+    public_map_requests_per_minute: Annotated[int, Field(ge=1, le=100_000)] = 600
+    """Public stiffness-calculator requests per client and minute (the rest get 429)."""
+    live_connections_per_user: Annotated[int, Field(ge=1, le=100)] = 8
+    """Live-stream WebSockets one user may hold open at once."""
     max_concurrent_verifies: Annotated[int, Field(ge=1, le=16)] = 2
     argon2_time_cost: Annotated[int, Field(ge=1, le=10)] = 3
     argon2_memory_kib: Annotated[int, Field(ge=8, le=1 << 20)] = 64 * 1024
@@ -134,6 +166,18 @@ class Settings(BaseSettings):
             )
         if self.robot is RobotMode.CAN and not self.commissioning_file_exists():
             raise ValueError(f"REHAB_COMMISSIONING_FILE {self.commissioning_file} does not exist")
+        if self.host in _WILDCARD_HOSTS and not self.allowed_origins:
+            raise ValueError(
+                f"REHAB_HOST={self.host or '(all)'} listens on every interface: set "
+                "REHAB_ALLOWED_ORIGINS to the address(es) browsers use to reach the service "
+                "(e.g. https://rehab.clinic.example), comma-separated"
+            )
+        for origin in self.allowed_origins:
+            if not origin.startswith(("http://", "https://")) or origin.rstrip("/").count("/") != 2:
+                raise ValueError(
+                    f"REHAB_ALLOWED_ORIGINS: {origin!r} is not an origin "
+                    "(scheme://host[:port], no path)"
+                )
         pw = self.admin_password
         if pw is not None and len(pw.get_secret_value()) < 12:
             raise ValueError("REHAB_ADMIN_PASSWORD must be at least 12 characters")
@@ -150,16 +194,15 @@ class Settings(BaseSettings):
         return f"sqlite:///{(self.data_dir / 'rehab.sqlite3').resolve()}"
 
     def own_origins(self) -> tuple[str, ...]:
-        """Origins allowed for the live WebSocket: this server's own, plus the configured."""
-        hosts = (
-            {self.host, "127.0.0.1", "localhost"}
-            if self.host
-            in (
-                "127.0.0.1",
-                "localhost",
-            )
-            else {self.host}
-        )
+        """Origins a browser may use this service from (cookie-authenticated changes, the live
+        WebSocket, the 3D view): this server's own address (both loopback names when it
+        listens on loopback; none when it listens on every interface), plus the configured."""
+        if self.host in _WILDCARD_HOSTS:
+            hosts: set[str] = set()
+        elif self.host in ("127.0.0.1", "localhost"):
+            hosts = {self.host, "127.0.0.1", "localhost"}
+        else:
+            hosts = {self.host}
         own = tuple(f"http://{h}:{self.port}" for h in sorted(hosts))
         return own + tuple(o.rstrip("/") for o in self.allowed_origins)
 

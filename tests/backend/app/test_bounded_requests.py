@@ -92,33 +92,30 @@ def test_deeply_nested_json_is_a_422_not_a_500(client: TestClient) -> None:
 
 
 def test_estop_is_answered_while_a_10_mb_body_is_refused(tmp_path: Path) -> None:
-    """The therapist's e-stop during an anonymous 10 MB request: the upload gets 413 and the
-    e-stop its 200, each before a generous deadline (no timing of the machine)."""
-    with running_service(tmp_path, users=[("ther", "a-long-test-password", "therapist")]) as url:
-        with httpx.Client(base_url=url, timeout=60) as c:
-            r = c.post(
-                "/api/auth/token", data={"username": "ther", "password": "a-long-test-password"}
-            )
-            h = {"Authorization": f"Bearer {r.json()['access_token']}"}
-            results: dict[str, int] = {}
-            big = _big_map_body(2_000_000)  # ~10 MB, 2 million numbers
-            assert len(big) > 10_000_000
+    """The therapist's e-stop during an anonymous 10 MB request: the upload is refused (413, or
+    the connection closed after it) and the e-stop gets its 200, each before a generous
+    deadline (no timing of the machine)."""
+    users = [("ther", "a-long-test-password", "therapist")]
+    with running_service(tmp_path, users=users) as url, httpx.Client(base_url=url) as c:
+        r = c.post("/api/auth/token", data={"username": "ther", "password": users[0][1]})
+        h = {"Authorization": f"Bearer {r.json()['access_token']}"}
+        results: dict[str, int] = {}
+        big = _big_map_body(2_000_000)  # ~10 MB, 2 million numbers
+        assert len(big) > 10_000_000
 
-            def flood() -> None:
-                with httpx.Client(base_url=url, timeout=60) as f:
-                    try:
-                        rr = f.post(MAP, content=big, headers={"content-type": "application/json"})
-                        results["big"] = rr.status_code
-                    except httpx.TransportError:
-                        # The server may close the connection after its 413 while the
-                        # client still sends: that is a refusal too.
-                        results["big"] = 413
+        def flood() -> None:
+            with httpx.Client(base_url=url, timeout=60) as f:
+                try:
+                    rr = f.post(MAP, content=big, headers={"content-type": "application/json"})
+                    results["big"] = rr.status_code
+                except httpx.TransportError:
+                    results["big"] = -1  # closed by the server after its 413
 
-            t = threading.Thread(target=flood)
-            t.start()
-            estop = c.post("/api/robot/estop", headers=h, timeout=10)
-            t.join(timeout=30)
-            assert not t.is_alive(), "the 10 MB request was not answered within 30 s"
-            assert estop.status_code == 200, estop.text
-            assert results["big"] == 413
-            assert c.get("/api/health", timeout=10).status_code == 200
+        t = threading.Thread(target=flood)
+        t.start()
+        estop = c.post("/api/robot/estop", headers=h, timeout=10)
+        t.join(timeout=30)
+        assert not t.is_alive(), "the 10 MB request was not answered within 30 s"
+        assert estop.status_code == 200, estop.text
+        assert results["big"] in (413, -1)
+        assert c.get("/api/health", timeout=10).status_code == 200
