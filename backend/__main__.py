@@ -39,6 +39,10 @@ def main(argv: list[str] | None = None) -> None:
         # The C parser: ~30 % more REST requests per second than h11 on the 2-vCPU target
         # (benchmarks/service.py, 20 closed-loop clients).
         http="httptools",
+        # X-Forwarded-For/-Proto only from the configured reverse proxies (uvicorn's own
+        # default trusts 127.0.0.1, so anything on the host could spoof a client address).
+        proxy_headers=bool(settings.trusted_proxies),
+        forwarded_allow_ips=list(settings.trusted_proxies),
     )
 
 

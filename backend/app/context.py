@@ -20,7 +20,7 @@ from sqlalchemy import func, select
 from backend.app.db import Database
 from backend.app.db.models import Role, SessionState, TherapySession, User
 from backend.app.robot import RobotPort, make_robot
-from backend.app.security import LoginLimiter, Passwords
+from backend.app.security import LoginThrottle, Passwords
 from backend.app.settings import RobotMode, Settings
 from backend.app.validation_runs import ValidationRuns
 
@@ -43,7 +43,7 @@ class AppContext:
     secret_key: str
     db: Database
     passwords: Passwords
-    limiter: LoginLimiter
+    limiter: LoginThrottle
     robot: RobotPort
     sessions: SessionManager
     live: LiveHub
@@ -170,7 +170,10 @@ async def lifespan_context(
                     secret_key=secret,
                     db=db,
                     passwords=passwords,
-                    limiter=LoginLimiter(settings.login_attempts_per_minute),
+                    limiter=LoginThrottle(
+                        free_failures=settings.login_attempts_per_minute,
+                        global_failures_per_minute=settings.login_global_failures_per_minute,
+                    ),
                     robot=robot,
                     sessions=manager,
                     live=hub,

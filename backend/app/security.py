@@ -27,7 +27,8 @@ from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatc
 
 __all__ = [
     "API_TOKEN_PREFIX",
-    "LoginLimiter",
+    "ClientBudget",
+    "LoginThrottle",
     "Passwords",
     "TokenError",
     "TooBusyError",
@@ -43,10 +44,10 @@ _ALGORITHM = "HS256"
 
 
 class TooManyAttemptsError(Exception):
-    """Too many login attempts for this user name or client; retry after ``retry_after_s``."""
+    """Too many attempts from this client; retry after ``retry_after_s``."""
 
     def __init__(self, retry_after_s: float) -> None:
-        super().__init__(f"too many login attempts: retry in {retry_after_s:.0f} s")
+        super().__init__(f"too many attempts: retry in {max(1.0, retry_after_s):.0f} s")
         self.retry_after_s = retry_after_s
 
 
@@ -107,32 +108,164 @@ class _Release:
         self._sem.release()
 
 
-class LoginLimiter:
-    """A sliding one-minute window of attempts per key (user name, and client address)."""
+@dataclass
+class _Backoff:
+    failures: int = 0
+    last_s: float = 0.0
 
-    def __init__(self, per_minute: int) -> None:
-        self._per_minute = per_minute
-        self._attempts: dict[str, collections.deque[float]] = {}
+
+class LoginThrottle:
+    """Failed log-ins slow their own source down, never somebody else.
+
+    - Per (account, client): ``free_failures`` failures cost nothing; from then on the next
+      attempt from that client for that account waits 2 s, then 4 s, 8 s ... up to
+      ``max_wait_s``, doubling with each further failure. A success clears it; a quiet
+      minute forgives one failure.
+    - Per client (all accounts, against spraying): the same with ``4 * free_failures``.
+    - Globally: when more than ``global_failures_per_minute`` failures arrived in the last
+      minute, a client that has failures of its own must wait ``global_wait_s`` between
+      attempts; a client without failures is not held back.
+
+    A known account's name therefore never locks its owner out: the counters that grow are
+    the attacker's own (account, client) and client entries. The client is the peer address
+    (uvicorn replaces it by ``X-Forwarded-For`` only from ``REHAB_TRUSTED_PROXIES``).
+
+    Written here rather than taken from a library: the rate limiters installed (``limits``-
+    style fixed windows, pyrate-limiter's buckets) count attempts per key, which is exactly the
+    lock-out finding 4 of issue 15 was about; this is exponential back-off on *failures* per
+    (account, client) with a global cap that spares clean clients, ~80 lines with tests.
+    """
+
+    def __init__(
+        self,
+        *,
+        free_failures: int,
+        global_failures_per_minute: int,
+        max_wait_s: float = 900.0,
+        global_wait_s: float = 5.0,
+        max_entries: int = 100_000,
+    ) -> None:
+        self.free_failures = free_failures
+        self.global_failures_per_minute = global_failures_per_minute
+        self.max_wait_s = max_wait_s
+        self.global_wait_s = global_wait_s
+        self.max_entries = max_entries
+        self._pairs: dict[tuple[str, str], _Backoff] = {}
+        self._clients: dict[str, _Backoff] = {}
+        self._recent: collections.deque[float] = collections.deque()
         self._lock = threading.Lock()
 
-    def hit(self, *keys: str) -> None:
-        """Count one attempt under every key.
+    def _wait_s(self, b: _Backoff | None, free: int, now: float) -> float:
+        if b is None:
+            return 0.0
+        forgiven = int((now - b.last_s) // 60.0)
+        over = b.failures - forgiven - free + 1
+        if over <= 0:
+            return 0.0
+        return max(0.0, b.last_s + min(self.max_wait_s, 2.0**over) - now)
+
+    def check(self, account: str, client: str, *, now: float | None = None) -> None:
+        """Before verifying a password.
 
         Raises:
-            TooManyAttemptsError: one of the keys is over its budget (the attempt is not counted).
+            TooManyAttemptsError: this client must wait (``retry_after_s``) for this account.
         """
-        now = time.monotonic()
+        now = time.monotonic() if now is None else now
+        key = (account.lower(), client)
         with self._lock:
-            if len(self._attempts) > 100_000:
-                self._attempts.clear()
-            for key in keys:
-                q = self._attempts.setdefault(key, collections.deque())
-                while q and q[0] < now - 60.0:
-                    q.popleft()
-                if len(q) >= self._per_minute:
-                    raise TooManyAttemptsError(60.0 - (now - q[0]))
-            for key in keys:
-                self._attempts[key].append(now)
+            pair, cl = self._pairs.get(key), self._clients.get(client)
+            wait = max(
+                self._wait_s(pair, self.free_failures, now),
+                self._wait_s(cl, 4 * self.free_failures, now),
+            )
+            while self._recent and self._recent[0] < now - 60.0:
+                self._recent.popleft()
+            if cl is not None and len(self._recent) > self.global_failures_per_minute:
+                wait = max(wait, cl.last_s + self.global_wait_s - now)
+        if wait > 0:
+            raise TooManyAttemptsError(wait)
+
+    def failed(self, account: str, client: str, *, now: float | None = None) -> None:
+        """Count a failed log-in of ``client`` for ``account``."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            if len(self._pairs) > self.max_entries or len(self._clients) > self.max_entries:
+                self._evict(now)
+            pair = self._pairs.setdefault((account.lower(), client), _Backoff())
+            cl = self._clients.setdefault(client, _Backoff())
+            for b in (pair, cl):
+                b.failures = max(0, b.failures - int((now - b.last_s) // 60.0)) + 1
+                b.last_s = now
+            self._recent.append(now)
+
+    def succeeded(self, account: str, client: str) -> None:
+        """A correct password: this client's counters for the account are cleared."""
+        with self._lock:
+            self._pairs.pop((account.lower(), client), None)
+
+    def _evict(self, now: float) -> None:
+        # Entries quiet for the longest wait are forgotten first; if all are fresh (a flood
+        # from many addresses), everything goes: memory stays bounded.
+        self._pairs = {k: b for k, b in self._pairs.items() if now - b.last_s <= self.max_wait_s}
+        self._clients = {
+            k: b for k, b in self._clients.items() if now - b.last_s <= self.max_wait_s
+        }
+        if len(self._pairs) > self.max_entries or len(self._clients) > self.max_entries:
+            self._pairs.clear()
+            self._clients.clear()
+
+
+class ClientBudget:
+    """Requests per client and minute (sliding window), and work in flight per client and in
+    total: bounds what anonymous clients can make the public stiffness calculator do."""
+
+    def __init__(self, *, per_minute: int, in_flight: int, max_clients: int = 100_000) -> None:
+        self.per_minute = per_minute
+        self.in_flight = in_flight
+        self.max_clients = max_clients
+        self._hits: dict[str, collections.deque[float]] = {}
+        self._busy: dict[str, int] = {}
+        self._total_busy = 0
+        self._lock = threading.Lock()
+
+    def hit(self, client: str, *, now: float | None = None) -> None:
+        """Count one request of ``client``.
+
+        Raises:
+            TooManyAttemptsError: over its budget for this minute.
+        """
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            if len(self._hits) > self.max_clients:
+                self._hits.clear()
+            q = self._hits.setdefault(client, collections.deque())
+            while q and q[0] < now - 60.0:
+                q.popleft()
+            if len(q) >= self.per_minute:
+                raise TooManyAttemptsError(60.0 - (now - q[0]))
+            q.append(now)
+
+    def acquire(self, client: str) -> str | None:
+        """Start one piece of work for ``client``; None, or why not (``"client"``: it already
+        has one; ``"busy"``: ``in_flight`` run)."""
+        with self._lock:
+            if self._busy.get(client, 0) >= 1:
+                return "client"
+            if self._total_busy >= self.in_flight:
+                return "busy"
+            self._busy[client] = self._busy.get(client, 0) + 1
+            self._total_busy += 1
+            return None
+
+    def release(self, client: str) -> None:
+        """End the work :meth:`acquire` started."""
+        with self._lock:
+            n = self._busy.get(client, 0) - 1
+            if n <= 0:
+                self._busy.pop(client, None)
+            else:
+                self._busy[client] = n
+            self._total_busy = max(0, self._total_busy - 1)
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,7 +10,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.security import OAuth2PasswordRequestForm
-from sqlalchemy import select
+from sqlalchemy import func, select
 
 from backend.app import audit
 from backend.app.access import not_found
@@ -48,12 +48,14 @@ def login(
     ctx: CtxDep,
 ) -> TokenPublic:
     """A short-lived access token (``expires_in_s``) for ``Authorization: Bearer``, and the same
-    token in an HttpOnly, SameSite=strict cookie for the dashboard. Attempts are rate-limited
-    per user name and per client address."""
+    token in an HttpOnly, SameSite=strict cookie for the dashboard. User names are matched
+    case-insensitively. Failed attempts slow down their own client for that account (and a
+    client failing on many accounts), never the account's owner elsewhere (429 with
+    Retry-After)."""
     client = request.client.host if request.client else "?"
     username = form.username[:64]
     try:
-        ctx.limiter.hit(f"user:{username.lower()}", f"ip:{client}")
+        ctx.limiter.check(username, client)
     except TooManyAttemptsError as exc:
         raise HTTPException(
             status.HTTP_429_TOO_MANY_REQUESTS,
@@ -61,13 +63,16 @@ def login(
             headers={"Retry-After": str(int(exc.retry_after_s) + 1)},
         ) from exc
     with ctx.db.reader() as s:
-        user = s.scalar(select(User).where(User.username == username))
+        user = s.scalars(
+            select(User).where(func.lower(User.username) == username.lower()).limit(1)
+        ).first()
         stored = user.password_hash if user is not None and user.active else None
     try:
         ok, new_hash = ctx.passwords.verify(stored, form.password[:256])
     except TooBusyError as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
     if not ok or user is None:
+        ctx.limiter.failed(username, client)
         with ctx.db.writer() as s:
             audit.record(
                 s,
@@ -75,12 +80,14 @@ def login(
                 actor=username,
                 action="auth.login",
                 outcome="failed",
+                to_value={"client": client},
             )
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             detail="wrong user name or password",
             headers={"WWW-Authenticate": "Bearer"},
         )
+    ctx.limiter.succeeded(username, client)
     ttl = ctx.settings.access_token_ttl_s
     jti = secrets.token_urlsafe(24)
     expires = expires_in(ttl)
@@ -90,7 +97,13 @@ def login(
             row = s.get(User, user.id)
             if row is not None:
                 row.password_hash = new_hash
-        audit.record(s, actor_id=user.id, actor=user.username, action="auth.login")
+        audit.record(
+            s,
+            actor_id=user.id,
+            actor=user.username,
+            action="auth.login",
+            to_value={"client": client},
+        )
     token = make_access_token(ctx.secret_key, user_id=user.id, jti=jti, expires_at=expires)
     response.set_cookie(
         COOKIE_NAME,
