@@ -43,6 +43,9 @@ def install_middleware(app: FastAPI, settings: Settings) -> None:
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(OriginCheck, allowed_origins=settings.own_origins())
     app.add_middleware(SecurityHeaders, hsts=settings.cookie_secure)
+    from backend.app.throttle import install_public_budget
+
+    install_public_budget(app, settings)
 
 
 async def _refuse(scope: Scope, receive: Receive, send: Send, status: int, detail: str) -> None:

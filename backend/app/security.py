@@ -216,16 +216,15 @@ class LoginThrottle:
 
 
 class ClientBudget:
-    """Requests per client and minute (sliding window), and work in flight per client and in
-    total: bounds what anonymous clients can make the public stiffness calculator do."""
+    """Requests per client and minute (sliding window), and requests in progress per client:
+    bounds what anonymous clients can make the public stiffness calculator do."""
 
-    def __init__(self, *, per_minute: int, in_flight: int, max_clients: int = 100_000) -> None:
+    def __init__(self, *, per_minute: int, per_client: int, max_clients: int = 100_000) -> None:
         self.per_minute = per_minute
-        self.in_flight = in_flight
+        self.per_client = per_client
         self.max_clients = max_clients
         self._hits: dict[str, collections.deque[float]] = {}
         self._busy: dict[str, int] = {}
-        self._total_busy = 0
         self._lock = threading.Lock()
 
     def hit(self, client: str, *, now: float | None = None) -> None:
@@ -245,27 +244,22 @@ class ClientBudget:
                 raise TooManyAttemptsError(60.0 - (now - q[0]))
             q.append(now)
 
-    def acquire(self, client: str) -> str | None:
-        """Start one piece of work for ``client``; None, or why not (``"client"``: it already
-        has one; ``"busy"``: ``in_flight`` run)."""
+    def enter(self, client: str) -> bool:
+        """Start one request of ``client``; False when it has ``per_client`` in progress."""
         with self._lock:
-            if self._busy.get(client, 0) >= 1:
-                return "client"
-            if self._total_busy >= self.in_flight:
-                return "busy"
+            if self._busy.get(client, 0) >= self.per_client:
+                return False
             self._busy[client] = self._busy.get(client, 0) + 1
-            self._total_busy += 1
-            return None
+            return True
 
-    def release(self, client: str) -> None:
-        """End the work :meth:`acquire` started."""
+    def leave(self, client: str) -> None:
+        """End a request :meth:`enter` started."""
         with self._lock:
             n = self._busy.get(client, 0) - 1
             if n <= 0:
                 self._busy.pop(client, None)
             else:
                 self._busy[client] = n
-            self._total_busy = max(0, self._total_busy - 1)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,6 +1,7 @@
 """``POST /api/stiffness/map`` and ``POST /api/stiffness/maps`` (layer: backend app).
 
-Pure computation on no patient data: no authentication. Bad input is a 422 with a message.
+Pure computation on no patient data: no authentication; bounded per client by
+:mod:`backend.app.throttle`. Bad input is a 422 with a message.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ import math
 from typing import Any
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, Depends, HTTPException, status
 from numpy.typing import NDArray
 
 from backend.app.deps import SettingsDep
@@ -26,6 +27,7 @@ from backend.app.schemas.stiffness import (
     finite_or_none,
 )
 from backend.app.settings import Settings
+from backend.app.throttle import public_call, public_map_slot
 from backend.stiffness import (
     ClinicCaps,
     Ellipse,
@@ -40,7 +42,8 @@ from backend.stiffness import (
 router = APIRouter(prefix="/stiffness", tags=["stiffness"])
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    422: {"description": "Invalid input: the message says what is wrong."}
+    422: {"description": "Invalid input: the message says what is wrong."},
+    429: {"description": "Too many requests from this address (Retry-After)."},
 }
 
 
@@ -107,6 +110,7 @@ def to_response(r: MappingResult) -> MapResponse:
     response_model=MapResponse,
     responses=_ERRORS,
     summary="Map an endpoint stiffness to joint stiffnesses",
+    dependencies=[Depends(public_call)],
 )
 async def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
     """Joint stiffnesses for the chosen method, the stiffness the endpoint really gets, the
@@ -151,8 +155,9 @@ def map_request(settings: Settings, body: MapRequest, caps: ClinicCaps) -> Mappi
 @router.post(
     "/maps",
     response_model=MapsResponse,
-    responses=_ERRORS,
+    responses={**_ERRORS, 503: {"description": "Busy with other maps (Retry-After)."}},
     summary="Workspace maps of joint stiffness / Cartesian stiffness (the paper's Figs. 2-5)",
+    dependencies=[Depends(public_map_slot)],
 )
 def maps(body: MapsRequest, settings: SettingsDep) -> MapsResponse:
     """The ratio k_theta_i / k_axis over a grid covering the joint limits, with the singular
