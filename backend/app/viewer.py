@@ -436,8 +436,12 @@ class ServiceViewer:
         ctx = self._ctx
         if ctx is None or not token:
             return None
+        from backend.app.access import may_watch_robot
+
         with ctx.db.reader() as s:
-            return authenticate(ctx, s, token)
+            p = authenticate(ctx, s, token)
+            # The REST rule for the session on view (backend.app.access).
+            return p if p is not None and may_watch_robot(ctx, s, p) else None
 
     async def principal_from_cookie(self, conn: HTTPConnection) -> Principal | None:
         """The dashboard's log-in (the ``rehab_session`` cookie), checked off the event loop."""

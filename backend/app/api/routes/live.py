@@ -14,8 +14,8 @@ import uuid
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
 from starlette.concurrency import run_in_threadpool
 
+from backend.app.access import close_live, open_live, viewable_session
 from backend.app.context import AppContext
-from backend.app.db.models import Patient, Role, TherapySession
 from backend.app.deps import COOKIE_NAME, Principal, authenticate
 
 router = APIRouter(tags=["live"])
@@ -34,12 +34,7 @@ def _check(ctx: AppContext, ws: WebSocket, session_id: uuid.UUID) -> Principal |
         p = authenticate(ctx, s, bearer or cookie)
         if p is None:
             return "not authenticated"
-        row = s.get(TherapySession, session_id)
-        patient = None if row is None else s.get(Patient, row.patient_id)
-        if patient is None or not (
-            p.role is Role.RESEARCHER
-            or (p.role is Role.THERAPIST and patient.therapist_id == p.user_id)
-        ):
+        if viewable_session(s, p, session_id) is None:  # the REST rule (and a read scope)
             return "session not found"
     return p
 
@@ -52,6 +47,16 @@ async def live(ws: WebSocket, session_id: uuid.UUID) -> None:
     if isinstance(who, str):
         await ws.close(code=status.WS_1008_POLICY_VIOLATION, reason=who)
         return
+    if not open_live(ctx, who):
+        await ws.close(code=status.WS_1008_POLICY_VIOLATION, reason="too many live streams")
+        return
+    try:
+        await _stream(ctx, ws, session_id)
+    finally:
+        close_live(ctx, who)
+
+
+async def _stream(ctx: AppContext, ws: WebSocket, session_id: uuid.UUID) -> None:
     await ws.accept()
     client = ctx.live.subscribe(session_id)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, status
 from fastapi.concurrency import run_in_threadpool
 
+from backend.app.access import StopCaller
 from backend.app.db.models import Patient, Role, TherapySession
 from backend.app.deps import AnyUser, CtxDep, ReadDb, short_read
 from backend.app.robot import RobotUnavailableError
@@ -42,7 +43,7 @@ def robot_status(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
     responses=errors(401, 503),
     summary="Software e-stop of the robot (any authenticated user)",
 )
-async def robot_estop(p: AnyUser, ctx: CtxDep, db: ReadDb) -> RobotStatus:
+async def robot_estop(p: StopCaller, ctx: CtxDep, db: ReadDb) -> RobotStatus:
     """The control process goes to the safe state within one cycle and latches the e-stop
     until a therapist recovers; the session holding the robot is aborted. The hardware e-stop
     (a power cut) is independent of all software.

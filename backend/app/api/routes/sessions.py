@@ -15,7 +15,7 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
 from backend.app import audit
-from backend.app.access import patient_for, session_for
+from backend.app.access import StopCaller, patient_for, session_for
 from backend.app.api.convert import prescription_public, session_public
 from backend.app.api.routes.prescriptions import map_for_patient
 from backend.app.context import AppContext
@@ -30,7 +30,6 @@ from backend.app.db.models import (
     TherapySession,
 )
 from backend.app.deps import (
-    AnyUser,
     Clinical,
     CtxDep,
     Principal,
@@ -193,7 +192,7 @@ def _reread(ctx: CtxDep, db: ReadDb, session_id: uuid.UUID) -> SessionPublic:
     summary="Software e-stop (any authenticated user who can see the session)",
 )
 async def estop_session(
-    session_id: uuid.UUID, p: AnyUser, ctx: CtxDep, db: ReadDb
+    session_id: uuid.UUID, p: StopCaller, ctx: CtxDep, db: ReadDb
 ) -> SessionPublic:
     """The control process goes to the safe state within one control cycle, whatever the
     session's state; an active session is aborted. The hardware e-stop is independent of
