@@ -9,11 +9,14 @@ Everything is passed down from the settings read once at start-up.
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import logging
+import os
 import secrets
+import uuid
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import func, select
 
@@ -50,6 +53,8 @@ class AppContext:
     validation: ValidationRuns
     viewer: ServiceViewer | None = None
     principals: PrincipalCache = field(default_factory=lambda: _principal_cache())
+    live_connections: dict[uuid.UUID, int] = field(default_factory=dict)
+    """Open live-stream WebSockets per user (backend.app.access.open_live)."""
 
 
 def _principal_cache() -> PrincipalCache:
@@ -67,6 +72,22 @@ def _secret_key(settings: Settings) -> str:
         "log-ins and cookies do not survive a restart (API tokens do)"
     )
     return secrets.token_urlsafe(48)
+
+
+def protect_sqlite_files(settings: Settings) -> None:
+    """SQLite in ``data_dir`` (password hashes, patient notes): the folder 0700 and the
+    database, its WAL and shared-memory files 0600. The database file is made 0600 before
+    SQLite first opens it: SQLite gives the WAL and -shm files its mode."""
+    if settings.database_url is not None:
+        return
+    folder = settings.data_dir
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    db_file = folder / "rehab.sqlite3"
+    os.close(os.open(db_file, os.O_CREAT | os.O_WRONLY, 0o600))
+    for f in (db_file, folder / "rehab.sqlite3-wal", folder / "rehab.sqlite3-shm"):
+        with contextlib.suppress(FileNotFoundError):
+            f.chmod(0o600)
 
 
 def ensure_first_admin(db: Database, passwords: Passwords, settings: Settings) -> None:
@@ -98,8 +119,37 @@ def ensure_first_admin(db: Database, passwords: Passwords, settings: Settings) -
         )
 
 
+def _last_sample_at(s: Any, row: TherapySession) -> dt.datetime | None:
+    """The wall-clock time of a session's last recorded sample: its last chunk's last
+    monotonic stamp, placed on the wall clock by the latest event that carries both clocks."""
+    from backend.app.db.models import RecordingChunk, SessionEvent
+    from backend.app.recording import decode_chunk
+
+    chunk = s.scalars(
+        select(RecordingChunk)
+        .where(RecordingChunk.session_id == row.id)
+        .order_by(RecordingChunk.seq.desc())
+        .limit(1)
+    ).first()
+    anchor = s.scalars(
+        select(SessionEvent)
+        .where(SessionEvent.session_id == row.id, SessionEvent.t_monotonic_s.is_not(None))
+        .order_by(SessionEvent.id.desc())
+        .limit(1)
+    ).first()
+    if chunk is None or anchor is None or anchor.t_monotonic_s is None:
+        return None
+    rows = decode_chunk(chunk.data, chunk.n_samples, chunk.codec)
+    t_last_s = float(rows["t_monotonic_s"][-1])
+    at: dt.datetime = anchor.at
+    if at.tzinfo is None:
+        at = at.replace(tzinfo=dt.UTC)
+    return at + dt.timedelta(seconds=t_last_s - anchor.t_monotonic_s)
+
+
 def mark_interrupted(db: Database) -> int:
-    """Sessions left active by a previous run (a crash): mark them aborted and interrupted."""
+    """Sessions left active by a previous run (a crash): mark them aborted and interrupted;
+    ``ended_at`` is the session's last recorded sample (the restart time without one)."""
     from backend.app.db.models import SessionEvent, utcnow
 
     active = (
@@ -123,7 +173,7 @@ def mark_interrupted(db: Database) -> int:
             r.state = SessionState.ABORTED
             r.interrupted = True
             r.abort_reason = "interrupted: the service stopped during the session"
-            r.ended_at = utcnow()
+            r.ended_at = _last_sample_at(s, r) or utcnow()
         n = len(rows)
     if n:
         _log.warning("marked %d session(s) interrupted (the service stopped during them)", n)
@@ -146,6 +196,7 @@ async def lifespan_context(
     # The event loop's thread pool (the blocking routes run there): sized by the settings.
     anyio.to_thread.current_default_thread_limiter().total_tokens = settings.worker_threads
     secret = _secret_key(settings)
+    protect_sqlite_files(settings)
     db = Database(settings.resolved_database_url())
     db.migrate()
     passwords = Passwords(

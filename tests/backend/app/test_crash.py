@@ -5,6 +5,7 @@ was acknowledged is intact and contiguous, and at most about the last second is 
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import itertools
 import os
 import signal
@@ -99,6 +100,7 @@ def _crash_round(tmp: Path, db_url: str) -> None:
         assert before["state"] == "running" and before["recording_chunks"] >= 1
     finally:
         orphans = _children(proc.pid)  # the control process outlives a kill -9 of its parent
+        killed_at = dt.datetime.now(dt.UTC)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         time.sleep(0.5)  # it goes safe on the lost heartbeat by itself; end it for the test
@@ -115,6 +117,11 @@ def _crash_round(tmp: Path, db_url: str) -> None:
         after = c.get(f"/sessions/{sid}", headers=h).json()
         assert after["state"] == "aborted" and after["interrupted"] is True
         assert "interrupted" in after["abort_reason"]
+        # ended_at is the last recorded sample (before the kill), not the restart time. The
+        # wall-clock anchor (an event's row) is written a few ms after its event: 1 s slack.
+        ended = dt.datetime.fromisoformat(after["ended_at"]).replace(tzinfo=dt.UTC)
+        started = dt.datetime.fromisoformat(after["started_at"]).replace(tzinfo=dt.UTC)
+        assert started < ended < killed_at + dt.timedelta(seconds=1), (started, ended, killed_at)
         assert after["recording_chunks"] >= killed_at_chunks  # acknowledged chunks all there
     finally:
         proc.terminate()
