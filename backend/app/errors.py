@@ -6,6 +6,7 @@
   strings as they are (NaN and infinity as strings: JSON has neither), anything else as a
   bounded text of at most :data:`MAX_INPUT_PREVIEW_CHARS` characters made without recursion.
 - 400 (an unparseable body) becomes the 422 every route documents.
+- 405 names every method the address accepts, in its ``Allow`` header and its message.
 - A body over the limit is refused before parsing by :class:`backend.app.middleware.BodyLimit`.
 """
 
@@ -22,6 +23,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
+from starlette.routing import Match
 
 __all__ = ["MAX_INPUT_PREVIEW_CHARS", "input_preview", "install_error_handlers"]
 
@@ -105,7 +107,30 @@ async def _http_error(request: Request, exc: Exception) -> Response:
             status_code=status.HTTP_422_UNPROCESSABLE_CONTENT,
             content={"detail": f"malformed request body: {exc.detail}"},
         )
+    if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:
+        # Starlette names the methods of the first route whose path matched; a path served
+        # by several routes (GET and POST /api/patients) allows all of theirs.
+        allow = ", ".join(sorted(_allowed_methods(request)))
+        return JSONResponse(
+            status_code=exc.status_code,
+            content={"detail": f"this address does not accept {request.method}: use {allow}"},
+            headers={"Allow": allow},
+        )
     return await http_exception_handler(request, exc)
+
+
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+
+
+def _allowed_methods(request: Request) -> set[str]:
+    # Ask every route whether it would take the request with another method (FastAPI nests
+    # included routers: their routes are reached through ``matches`` only).
+    allowed = set()
+    for method in _METHODS:
+        scope = {**request.scope, "method": method}
+        if any(route.matches(scope)[0] is Match.FULL for route in request.app.router.routes):
+            allowed.add(method)
+    return allowed or {"GET"}
 
 
 def install_error_handlers(app: FastAPI) -> None:

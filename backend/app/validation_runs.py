@@ -197,6 +197,23 @@ class ValidationRuns:
         self._active = (state.id, proc, q, cancel)
         state.status, state.error, state.progress = "running", None, {}
         self._save_locked(state)
+        threading.Thread(
+            target=self._reap, args=(proc,), name=f"reap-{state.id}", daemon=True
+        ).start()
+
+    def _reap(self, proc: Any) -> None:
+        """Wait for the run's process to end and collect it (no zombie is left, whether it
+        finished, was cancelled or died), reading its queue meanwhile so that a full queue
+        cannot keep it from exiting."""
+        while proc.is_alive():
+            proc.join(0.5)
+            with self._lock:
+                if self._active is not None and self._active[1] is proc:
+                    self._poll_locked()
+        proc.join()
+        with self._lock:
+            if self._active is not None and self._active[1] is proc:
+                self._poll_locked()
 
     def _poll_locked(self) -> None:
         if self._active is None:

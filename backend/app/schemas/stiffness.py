@@ -17,6 +17,10 @@ from backend.stiffness import Axis, Method
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Stiffness = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=1e6)]
 Pair = Annotated[list[Num], Field(min_length=2, max_length=2)]
+Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-7.0, le=7.0)]
+AnglePair = Annotated[list[Angle], Field(min_length=2, max_length=2)]
+"""Two joint angles within about one turn either way (radians): beyond it the trigonometry
+loses every digit (1e308 rad) and the error would name whatever broke first."""
 OptNum = float | None
 
 
@@ -54,7 +58,9 @@ class MapRequest(BaseModel):
         },
     )
 
-    q_rad: Pair = Field(description="reference configuration (theta1, theta2), radians")
+    q_rad: AnglePair = Field(
+        description="reference configuration (theta1, theta2), radians, within [-7, 7]"
+    )
     kx_n_per_m: Stiffness | None = Field(default=None, description="k_x, N/m")
     ky_n_per_m: Stiffness | None = Field(default=None, description="k_y, N/m")
     kxy_n_per_m: Num = Field(default=0.0, description="k_xy, N/m")

@@ -94,3 +94,32 @@ def test_bad_input_and_unknown_runs(client: TestClient) -> None:
     assert client.get("/api/validation/runs/nope", headers=h).status_code == 404
     client.cookies.clear()  # the log-ins above left the browser cookie
     assert client.get("/api/validation/runs").status_code == 401
+
+
+def _zombie_or_running(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False  # collected
+    return state != "X"
+
+
+def test_a_cancelled_run_leaves_no_zombie(client: TestClient) -> None:
+    """Issue 15, finding 13: the run's process is collected once it ends."""
+    h = add_user(client, "researcher4", "researcher")
+    body = {**SMALL, "stiffnesses_n_per_m": [500.0, 1000.0, 1500.0], "step_m": 0.002}
+    run = client.post("/api/validation/runs", json=body, headers=h).json()
+    active = client.app.state.ctx.validation._active  # type: ignore[attr-defined]
+    pid = active[1].pid
+    _wait_progress(client, h, run["id"])
+    assert client.post(f"/api/validation/runs/{run['id']}/cancel", headers=h).status_code == 202
+    assert _wait(client, h, run["id"], {"cancelled", "complete", "failed"})["status"] in (
+        "cancelled",
+        "complete",
+    )
+    deadline = time.monotonic() + 60
+    while _zombie_or_running(pid):
+        assert time.monotonic() < deadline, f"process {pid} was not collected"
+        time.sleep(0.2)

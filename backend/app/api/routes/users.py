@@ -5,14 +5,15 @@ from __future__ import annotations
 import uuid
 
 from fastapi import APIRouter, HTTPException, status
-from sqlalchemy import select
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
 
 from backend.app import audit
 from backend.app.access import not_found
-from backend.app.db.models import AuthSession, Role, User
+from backend.app.db.models import ApiToken, AuthSession, Role, User
 from backend.app.deps import Admin, AdminRead, CtxDep, ReadDb, short_read
 from backend.app.schemas.accounts import UserCreate, UserPublic, UserUpdate
-from backend.app.schemas.common import errors
+from backend.app.schemas.common import Message, errors
 
 router = APIRouter(prefix="/users", tags=["users"])
 
@@ -33,8 +34,12 @@ def list_users(_p: AdminRead, db: ReadDb) -> list[UserPublic]:
 def create_user(body: UserCreate, p: Admin, ctx: CtxDep) -> UserPublic:
     password_hash = ctx.passwords.hash(body.password)
     with ctx.db.writer() as s:
-        if s.scalar(select(User).where(User.username == body.username)) is not None:
-            raise HTTPException(status.HTTP_409_CONFLICT, detail="that user name is taken")
+        taken = select(User).where(func.lower(User.username) == body.username.lower())
+        if s.scalars(taken).first() is not None:
+            raise HTTPException(
+                status.HTTP_409_CONFLICT,
+                detail="that user name is taken (user names do not distinguish case)",
+            )
         u = User(username=body.username, password_hash=password_hash, role=body.role)
         s.add(u)
         s.flush()
@@ -56,7 +61,8 @@ def create_user(body: UserCreate, p: Admin, ctx: CtxDep) -> UserPublic:
     summary="Change a user's role, password or active flag",
 )
 def update_user(user_id: uuid.UUID, body: UserUpdate, p: Admin, ctx: CtxDep) -> UserPublic:
-    """Deactivating a user or changing the password revokes their log-ins."""
+    """Deactivating a user or changing the password revokes their log-ins and API tokens
+    (re-activating does not bring them back)."""
     new_hash = None if body.password is None else ctx.passwords.hash(body.password)
     with ctx.db.writer() as s:
         u = s.get(User, user_id)
@@ -74,8 +80,7 @@ def update_user(user_id: uuid.UUID, body: UserUpdate, p: Admin, ctx: CtxDep) -> 
         if new_hash is not None:
             u.password_hash = new_hash
         if new_hash is not None or body.active is False:
-            for sess in s.scalars(select(AuthSession).where(AuthSession.user_id == u.id)):
-                sess.revoked = True
+            _revoke_all(s, u.id)
         after = {"role": str(u.role), "active": u.active}
         if new_hash is not None:
             after["password"] = "changed"
@@ -89,3 +94,47 @@ def update_user(user_id: uuid.UUID, body: UserUpdate, p: Admin, ctx: CtxDep) -> 
             to_value=after,
         )
         return UserPublic.model_validate(u)
+
+
+def _revoke_tokens(s: Session, user_id: uuid.UUID) -> int:
+    """Revoke every API token of ``user_id`` (ORM rows, so the credential cache sees the
+    change at once); how many were live."""
+    rows = s.scalars(
+        select(ApiToken).where(ApiToken.user_id == user_id, ApiToken.revoked.is_(False))
+    ).all()
+    for t in rows:
+        t.revoked = True
+    return len(rows)
+
+
+def _revoke_all(s: Session, user_id: uuid.UUID) -> None:
+    """Revoke every log-in and API token of ``user_id``."""
+    for sess in s.scalars(select(AuthSession).where(AuthSession.user_id == user_id)):
+        sess.revoked = True
+    _revoke_tokens(s, user_id)
+
+
+@router.delete(
+    "/{user_id}/api-tokens",
+    response_model=Message,
+    responses=errors(401, 403, 404, 422),
+    summary="Revoke all API tokens of a user",
+)
+def revoke_user_api_tokens(user_id: uuid.UUID, p: Admin, ctx: CtxDep) -> Message:
+    """For a lost laptop or a leaked script: every API token of the user stops working at the
+    next request. Their password log-ins stay (change the password to end those too)."""
+    with ctx.db.writer() as s:
+        u = s.get(User, user_id)
+        if u is None:
+            raise not_found("user")
+        n = _revoke_tokens(s, user_id)
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="api_token.revoke_all",
+            target=f"user {u.id}",
+            to_value={"revoked": n},
+        )
+        name = u.username
+    return Message(message=f"revoked {n} API token(s) of {name}")
