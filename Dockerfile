@@ -8,6 +8,9 @@ COPY frontend frontend
 RUN pip install --no-cache-dir -c constraints.txt . && useradd -r -u 10001 rehab \
     && mkdir /data && chown rehab /data
 USER rehab
+# Listening on every interface of the container: REHAB_ALLOWED_ORIGINS (the address browsers
+# use, e.g. https://rehab.clinic.example) must be given, or the service refuses to start.
+# docker-compose.yml sets it and puts the TLS proxy in front.
 ENV REHAB_HOST=0.0.0.0 REHAB_DATA_DIR=/data REHAB_FRONTEND_DIR=/app/frontend
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --retries=5 \
