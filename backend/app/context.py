@@ -16,6 +16,7 @@ import secrets
 import uuid
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import func, select
@@ -75,17 +76,22 @@ def _secret_key(settings: Settings) -> str:
 
 
 def protect_sqlite_files(settings: Settings) -> None:
-    """SQLite in ``data_dir`` (password hashes, patient notes): the folder 0700 and the
-    database, its WAL and shared-memory files 0600. The database file is made 0600 before
-    SQLite first opens it: SQLite gives the WAL and -shm files its mode."""
-    if settings.database_url is not None:
+    """SQLite (password hashes, patient notes): the database, its WAL and shared-memory files
+    0600, and ``data_dir`` 0700 when the database lives there (a database given by URL
+    elsewhere keeps its folder's mode: it may be shared). The database file is made 0600
+    before SQLite first opens it: SQLite gives the WAL and -shm files its mode."""
+    from sqlalchemy.engine import make_url
+
+    url = make_url(settings.resolved_database_url())
+    if not url.drivername.startswith("sqlite") or not url.database or url.database == ":memory:":
         return
-    folder = settings.data_dir
-    folder.mkdir(parents=True, exist_ok=True)
-    folder.chmod(0o700)
-    db_file = folder / "rehab.sqlite3"
+    db_file = Path(url.database)
+    if settings.database_url is None:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        settings.data_dir.chmod(0o700)
+    db_file.parent.mkdir(parents=True, exist_ok=True)
     os.close(os.open(db_file, os.O_CREAT | os.O_WRONLY, 0o600))
-    for f in (db_file, folder / "rehab.sqlite3-wal", folder / "rehab.sqlite3-shm"):
+    for f in (db_file, Path(f"{db_file}-wal"), Path(f"{db_file}-shm")):
         with contextlib.suppress(FileNotFoundError):
             f.chmod(0o600)
 

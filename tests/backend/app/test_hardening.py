@@ -169,3 +169,16 @@ def test_405_names_every_allowed_method(client: TestClient) -> None:
     assert "GET, POST" in r.json()["detail"]
     r = client.get("/api/auth/token")
     assert r.status_code == 405 and r.headers["allow"] == "POST"
+
+
+def test_a_sqlite_database_given_by_url_is_private_too(tmp_path: Path) -> None:
+    from backend.app.main import create_app
+    from tests.backend.app.conftest import make_settings
+
+    shared = tmp_path / "shared"
+    shared.mkdir(mode=0o755)
+    url = f"sqlite:///{shared / 'elsewhere.sqlite3'}"
+    with TestClient(create_app(make_settings(tmp_path / "d", database_url=url))) as c:
+        add_user(c, "ther_url", "therapist")
+    assert stat.S_IMODE((shared / "elsewhere.sqlite3").stat().st_mode) == 0o600
+    assert stat.S_IMODE(shared.stat().st_mode) == 0o755  # a folder it does not own: unchanged
