@@ -59,7 +59,7 @@ def login(
     except TooManyAttemptsError as exc:
         raise HTTPException(
             status.HTTP_429_TOO_MANY_REQUESTS,
-            detail=str(exc),
+            detail=f"too many failed log-ins from this address: {exc}",
             headers={"Retry-After": str(int(exc.retry_after_s) + 1)},
         ) from exc
     with ctx.db.reader() as s:
