@@ -9,18 +9,22 @@ Everything is passed down from the settings read once at start-up.
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import logging
+import os
 import secrets
+import uuid
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 from sqlalchemy import func, select
 
 from backend.app.db import Database
 from backend.app.db.models import Role, SessionState, TherapySession, User
 from backend.app.robot import RobotPort, make_robot
-from backend.app.security import LoginLimiter, Passwords
+from backend.app.security import LoginThrottle, Passwords
 from backend.app.settings import RobotMode, Settings
 from backend.app.validation_runs import ValidationRuns
 
@@ -53,13 +57,15 @@ class AppContext:
     secret_key: str
     db: Database
     passwords: Passwords
-    limiter: LoginLimiter
+    limiter: LoginThrottle
     robot: RobotPort
     sessions: SessionManager
     live: LiveHub
     validation: ValidationRuns
     viewer: Viewer | None = None
     principals: PrincipalCache = field(default_factory=lambda: _principal_cache())
+    live_connections: dict[uuid.UUID, int] = field(default_factory=dict)
+    """Open live-stream WebSockets per user (backend.app.access.open_live)."""
 
 
 def _principal_cache() -> PrincipalCache:
@@ -77,6 +83,27 @@ def _secret_key(settings: Settings) -> str:
         "log-ins and cookies do not survive a restart (API tokens do)"
     )
     return secrets.token_urlsafe(48)
+
+
+def protect_sqlite_files(settings: Settings) -> None:
+    """SQLite (password hashes, patient notes): the database, its WAL and shared-memory files
+    0600, and ``data_dir`` 0700 when the database lives there (a database given by URL
+    elsewhere keeps its folder's mode: it may be shared). The database file is made 0600
+    before SQLite first opens it: SQLite gives the WAL and -shm files its mode."""
+    from sqlalchemy.engine import make_url
+
+    url = make_url(settings.resolved_database_url())
+    if not url.drivername.startswith("sqlite") or not url.database or url.database == ":memory:":
+        return
+    db_file = Path(url.database)
+    if settings.database_url is None:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        settings.data_dir.chmod(0o700)
+    db_file.parent.mkdir(parents=True, exist_ok=True)
+    os.close(os.open(db_file, os.O_CREAT | os.O_WRONLY, 0o600))
+    for f in (db_file, Path(f"{db_file}-wal"), Path(f"{db_file}-shm")):
+        with contextlib.suppress(FileNotFoundError):
+            f.chmod(0o600)
 
 
 def ensure_first_admin(db: Database, passwords: Passwords, settings: Settings) -> None:
@@ -108,8 +135,37 @@ def ensure_first_admin(db: Database, passwords: Passwords, settings: Settings) -
         )
 
 
+def _last_sample_at(s: Any, row: TherapySession) -> dt.datetime | None:
+    """The wall-clock time of a session's last recorded sample: its last chunk's last
+    monotonic stamp, placed on the wall clock by the latest event that carries both clocks."""
+    from backend.app.db.models import RecordingChunk, SessionEvent
+    from backend.app.recording import decode_chunk
+
+    chunk = s.scalars(
+        select(RecordingChunk)
+        .where(RecordingChunk.session_id == row.id)
+        .order_by(RecordingChunk.seq.desc())
+        .limit(1)
+    ).first()
+    anchor = s.scalars(
+        select(SessionEvent)
+        .where(SessionEvent.session_id == row.id, SessionEvent.t_monotonic_s.is_not(None))
+        .order_by(SessionEvent.id.desc())
+        .limit(1)
+    ).first()
+    if chunk is None or anchor is None or anchor.t_monotonic_s is None:
+        return None
+    rows = decode_chunk(chunk.data, chunk.n_samples, chunk.codec)
+    t_last_s = float(rows["t_monotonic_s"][-1])
+    at: dt.datetime = anchor.at
+    if at.tzinfo is None:
+        at = at.replace(tzinfo=dt.UTC)
+    return at + dt.timedelta(seconds=t_last_s - anchor.t_monotonic_s)
+
+
 def mark_interrupted(db: Database) -> int:
-    """Sessions left active by a previous run (a crash): mark them aborted and interrupted."""
+    """Sessions left active by a previous run (a crash): mark them aborted and interrupted;
+    ``ended_at`` is the session's last recorded sample (the restart time without one)."""
     from backend.app.db.models import SessionEvent, utcnow
 
     active = (
@@ -133,7 +189,7 @@ def mark_interrupted(db: Database) -> int:
             r.state = SessionState.ABORTED
             r.interrupted = True
             r.abort_reason = "interrupted: the service stopped during the session"
-            r.ended_at = utcnow()
+            r.ended_at = _last_sample_at(s, r) or utcnow()
         n = len(rows)
     if n:
         _log.warning("marked %d session(s) interrupted (the service stopped during them)", n)
@@ -156,6 +212,7 @@ async def lifespan_context(
     # The event loop's thread pool (the blocking routes run there): sized by the settings.
     anyio.to_thread.current_default_thread_limiter().total_tokens = settings.worker_threads
     secret = _secret_key(settings)
+    protect_sqlite_files(settings)
     db = Database(settings.resolved_database_url())
     db.migrate()
     passwords = Passwords(
@@ -180,7 +237,10 @@ async def lifespan_context(
                     secret_key=secret,
                     db=db,
                     passwords=passwords,
-                    limiter=LoginLimiter(settings.login_attempts_per_minute),
+                    limiter=LoginThrottle(
+                        free_failures=settings.login_attempts_per_minute,
+                        global_failures_per_minute=settings.login_global_failures_per_minute,
+                    ),
                     robot=robot,
                     sessions=manager,
                     live=hub,

@@ -35,6 +35,7 @@ from backend.app.api.routes import (
 )
 from backend.app.context import lifespan_context
 from backend.app.errors import install_error_handlers
+from backend.app.middleware import install_middleware
 from backend.app.settings import RobotMode, Settings
 
 DESCRIPTION = """
@@ -104,6 +105,7 @@ def create_app(settings: Settings, *, freeze_heap: bool = False) -> FastAPI:
     app.state.settings = settings
     install_domain_error_handlers(app)
     install_error_handlers(app)
+    install_middleware(app, settings)
     for r in (
         health,
         auth,

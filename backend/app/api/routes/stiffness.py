@@ -1,6 +1,7 @@
 """``POST /api/stiffness/map`` and ``POST /api/stiffness/maps`` (layer: backend app).
 
-Pure computation on no patient data: no authentication. Bad input is a 422 with a message.
+Pure computation on no patient data: no authentication; bounded per client by
+:mod:`backend.app.throttle`. Bad input is a 422 with a message.
 """
 
 from __future__ import annotations
@@ -8,19 +9,21 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, Depends, HTTPException, status
 
 from backend.app.api.convert import mapping_public, nullable
 from backend.app.deps import SettingsDep
 from backend.app.inline import run_inline
 from backend.app.schemas.stiffness import MapRequest, MapResponse, MapsRequest, MapsResponse
 from backend.app.services.mapping import map_request
+from backend.app.throttle import public_call, public_map_slot
 from backend.stiffness import grid_over_limits, workspace_map
 
 router = APIRouter(prefix="/stiffness", tags=["stiffness"])
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    422: {"description": "Invalid input: the message says what is wrong."}
+    422: {"description": "Invalid input: the message says what is wrong."},
+    429: {"description": "Too many requests from this address (Retry-After)."},
 }
 
 
@@ -29,6 +32,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     response_model=MapResponse,
     responses=_ERRORS,
     summary="Map an endpoint stiffness to joint stiffnesses",
+    dependencies=[Depends(public_call)],
 )
 async def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
     """Joint stiffnesses for the chosen method, the stiffness the endpoint really gets, the
@@ -45,8 +49,9 @@ async def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
 @router.post(
     "/maps",
     response_model=MapsResponse,
-    responses=_ERRORS,
+    responses={**_ERRORS, 503: {"description": "Busy with other maps (Retry-After)."}},
     summary="Workspace maps of joint stiffness / Cartesian stiffness (the paper's Figs. 2-5)",
+    dependencies=[Depends(public_map_slot)],
 )
 def maps(body: MapsRequest, settings: SettingsDep) -> MapsResponse:
     """The ratio k_theta_i / k_axis over a grid covering the joint limits, with the singular
