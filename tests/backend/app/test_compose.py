@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
+import yaml  # type: ignore[import-untyped]  # (schemathesis brings PyYAML)
 
 ROOT = Path(__file__).resolve().parents[3]
 SECRETS = {"POSTGRES_PASSWORD": "x", "REHAB_SECRET_KEY": "y", "REHAB_ADMIN_PASSWORD": "z"}
