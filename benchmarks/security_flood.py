@@ -334,44 +334,55 @@ async def _finish(c: httpx.AsyncClient, h: dict[str, str], cy: Cycle) -> None:
 
 async def run(args: argparse.Namespace, data_dir: Path) -> None:
     env = {"REHAB_LIVE_CONNECTIONS_PER_USER": "8"}
-    with running_service(data_dir, rate_hz=500.0, env=env) as (url, _pid):
-        await asyncio.sleep(1.0)
-        async with httpx.AsyncClient(base_url=url + "/api", timeout=60) as c:
-            h, pid, _sid = await seed(c)
-            r = await c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
-            admin = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
-            user = {"username": RESEARCHER, "password": RESEARCHER_PW, "role": "researcher"}
-            (await c.post("/users", json=user, headers=admin)).raise_for_status()
-            r = await c.post(
-                "/auth/token", data={"username": RESEARCHER, "password": RESEARCHER_PW}
-            )
-            token = r.raise_for_status().json()["access_token"]
-            r = await c.post(f"/patients/{pid}/prescriptions", json=PRESCRIPTION, headers=h)
-            rx_id = r.raise_for_status().json()["id"]
-            results: dict[str, tuple[list[Cycle], Any]] = {}
-            for name in ("baseline", "flood"):
-                flood = None
-                if name == "flood":
-                    mp = multiprocessing.get_context("spawn")
-                    q: Any = mp.Queue()
-                    host, port = url.removeprefix("http://").split(":")
-                    seconds = args.cycles * (args.hold + 4.0)
-                    job = FloodJob(host, int(port), token, seconds, args.max_flood_requests)
-                    flood = (mp.Process(target=flood_main, args=(job, q)), q)
-                    flood[0].start()
-                    await asyncio.sleep(2.0)  # the flood is under way
-                cycles = []
-                t0 = time.monotonic()
-                for _ in range(args.cycles):
-                    cycles.append(await _cycle(c, url, h, pid, rx_id, args))
-                wall = time.monotonic() - t0
-                counts = None
-                if flood is not None:
-                    counts = await asyncio.to_thread(flood[1].get, True, 600)
-                    await asyncio.to_thread(flood[0].join, 30)
-                for cy in cycles:
-                    await _finish(c, h, cy)
-                results[name] = (cycles, (counts, wall))
+    for attempt in range(3):  # a loaded shared machine may miss running_service's deadline
+        try:
+            folder = data_dir / str(attempt)
+            folder.mkdir()
+            with running_service(folder, rate_hz=500.0, env=env) as (url, _):
+                return await _run(args, url)
+        except RuntimeError as exc:
+            if "did not start" not in str(exc) or attempt == 2:
+                raise
+            print(f"  the service did not start in time (attempt {attempt + 1}); again")
+    raise RuntimeError("unreachable")
+
+
+async def _run(args: argparse.Namespace, url: str) -> None:
+    await asyncio.sleep(1.0)
+    async with httpx.AsyncClient(base_url=url + "/api", timeout=60) as c:
+        h, pid, _sid = await seed(c)
+        r = await c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
+        admin = {"Authorization": f"Bearer {r.raise_for_status().json()['access_token']}"}
+        user = {"username": RESEARCHER, "password": RESEARCHER_PW, "role": "researcher"}
+        (await c.post("/users", json=user, headers=admin)).raise_for_status()
+        r = await c.post("/auth/token", data={"username": RESEARCHER, "password": RESEARCHER_PW})
+        token = r.raise_for_status().json()["access_token"]
+        r = await c.post(f"/patients/{pid}/prescriptions", json=PRESCRIPTION, headers=h)
+        rx_id = r.raise_for_status().json()["id"]
+        results: dict[str, tuple[list[Cycle], Any]] = {}
+        for name in ("baseline", "flood"):
+            flood = None
+            if name == "flood":
+                mp = multiprocessing.get_context("spawn")
+                q: Any = mp.Queue()
+                host, port = url.removeprefix("http://").split(":")
+                seconds = args.cycles * (args.hold + 4.0)
+                job = FloodJob(host, int(port), token, seconds, args.max_flood_requests)
+                flood = (mp.Process(target=flood_main, args=(job, q)), q)
+                flood[0].start()
+                await asyncio.sleep(2.0)  # the flood is under way
+            cycles = []
+            t0 = time.monotonic()
+            for _ in range(args.cycles):
+                cycles.append(await _cycle(c, url, h, pid, rx_id, args))
+            wall = time.monotonic() - t0
+            counts = None
+            if flood is not None:
+                counts = await asyncio.to_thread(flood[1].get, True, 600)
+                await asyncio.to_thread(flood[0].join, 30)
+            for cy in cycles:
+                await _finish(c, h, cy)
+            results[name] = (cycles, (counts, wall))
     report(args, results)
 
 
