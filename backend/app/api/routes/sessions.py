@@ -55,11 +55,11 @@ from backend.app.schemas.clinical import (
 )
 from backend.app.schemas.common import errors
 from backend.app.services.prescriptions import change_session_prescription
-from backend.app.sessions import ACTIONS
+from backend.app.sessions import ACTIONS, Transition
 
 router = APIRouter(tags=["sessions"])
 
-_PASSWORD_ONLY = {"arm": "arming needs a therapist's password log-in"}
+_PASSWORD_ONLY = {Transition.ARM: "arming needs a therapist's password log-in"}
 """Transitions an API token may not make (scripts can run an armed session, never arm it),
 and the refusal."""
 
@@ -253,7 +253,7 @@ def session_prescription(
     return change_session_prescription(ctx, p, session_id, body)
 
 
-def _transition_route(action: str) -> Callable[..., SessionPublic]:
+def _transition_route(action: Transition) -> Callable[..., SessionPublic]:
     """``POST /sessions/{id}/<action>``: run ``action`` of :data:`ACTIONS` on the session."""
 
     def run(session_id: uuid.UUID, p: TherapistControl, ctx: CtxDep, db: ReadDb) -> SessionPublic:
