@@ -7,8 +7,9 @@ quantisation floor, and feasibility over the envelope (prints figures, asserts n
 
 Parts:
 
-``rig``    random poses and targets; per prescription two directions and two amplitudes
-           (2 mm, 10 mm): the directional stiffness the mapper predicts through the command
+``rig``    random poses and targets, feasible prescriptions of each method; per prescription
+           two directions within its envelope (hybrid: random; paper/secant: the predicted
+           line, both ways) and two amplitudes (2 mm, 10 mm): the directional stiffness the mapper predicts through the command
            path, and what the simulated rig measures (the real driver, AK70-10 codec, virtual
            CAN bus, firmware twins and plant, in simulated time; ``mapper_sim_rig.py``).
 ``floor``  a workspace sample (poses >= 10 deg from the singular set, isotropic and anisotropic
@@ -102,7 +103,11 @@ def part_rig(n: int, seed: int) -> None:
                 continue  # the control process would refuse or fault it: nothing to measure
             kp, kd = mapped.k_theta_nm_per_rad, mapped.kd_nms_per_rad
             acc = command_path_accuracy(G, DEFAULT_GRID, method, k, q0, kp, kd, (0.002, 0.010))
-            for i in rng.choice(48, size=2, replace=False):
+            if method is Method.HYBRID:  # its envelope: every direction
+                picks = [int(i) for i in rng.choice(48, size=2, replace=False)]
+            else:  # paper/secant: their envelope is the predicted line (+Y here), both ways
+                picks = [12, 36]
+            for i in picks:
                 u = directions(48)[i]
                 try:
                     meas = measure_directional_k(
@@ -121,14 +126,14 @@ def part_rig(n: int, seed: int) -> None:
                         f"{math.degrees(q0[1]):5.1f}) deg  u={angle:6.1f}"
                         f" deg  A={a.amplitude_m * 1e3:4.1f} mm  designated {des:8.2f}"
                         f"  predicted {pred:8.2f}  measured {m:8.2f}"
-                        f"  (pred-meas)/des {100 * (pred - m) / des:+7.3f} %"
+                        f"  (pred-meas)/meas {100 * (pred - m) / m:+7.3f} %"
                         f"  (meas-des)/des {100 * (m - des) / des:+7.3f} %"
                     )
-    d = np.array([abs(r[3] - r[4]) / r[2] for r in rows])
+    d = np.array([abs(r[3] - r[4]) / r[4] for r in rows])
     e = np.array([abs(r[4] - r[2]) / r[2] for r in rows])
     print(
         f"  {len(rows)} measurements in {time.perf_counter() - t0:.1f} s: |predicted - measured| / "
-        f"designated: median {100 * np.median(d):.4f} %, max {100 * np.max(d):.4f} %; "
+        f"measured: median {100 * np.median(d):.4f} %, max {100 * np.max(d):.4f} %; "
         f"|measured - designated| / designated: median {100 * np.median(e):.3f} %, "
         f"max {100 * np.max(e):.3f} %"
     )

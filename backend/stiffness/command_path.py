@@ -172,7 +172,7 @@ class DirectionalStiffness:
     """Per-direction secant stiffness at one amplitude (leading shape ``...`` of q0).
 
     Attributes:
-        amplitude_m: the displacement amplitude A, m.
+        amplitude_m: the displacement amplitude A, m (an array when given one).
         directions: unit directions u, (n, 2).
         k_n_per_m: achieved u . (F(p0 + A u) - F(p0)) / A, (..., n); NaN where p0 + A u is
             unreachable.
@@ -182,7 +182,7 @@ class DirectionalStiffness:
             direction is unreachable.
     """
 
-    amplitude_m: float
+    amplitude_m: FloatArray
     directions: FloatArray
     k_n_per_m: FloatArray
     k_designated_n_per_m: FloatArray
@@ -195,37 +195,42 @@ def directional_stiffness_at(
     law: StaticLaw,
     q0_rad: ArrayLike,
     k_n_per_m: ArrayLike,
-    amplitude_m: float,
+    amplitude_m: float | FloatArray,
     *,
     n_directions: int = MAPPER_DIRECTIONS,
 ) -> DirectionalStiffness:
-    """Evaluate ``law`` at p0 and at p0 + A u for n directions (vectorised over q0 (..., 2)).
+    """Evaluate ``law`` at p0 and at p0 + A u for n directions (vectorised over q0 (..., 2);
+    ``amplitude_m`` a number or an array broadcasting against q0's leading shape).
 
     The law must accept q of shape (..., n, 2) (its q0/gains shaped (..., 1, 2) or (2,)).
     """
-    if not (math.isfinite(amplitude_m) and amplitude_m > 0):
+    amp = np.asarray(amplitude_m, dtype=np.float64)
+    if not (np.all(np.isfinite(amp)) and np.all(amp > 0)):
         raise ValueError("the amplitude must be a positive number of metres")
     q0 = np.asarray(q0_rad, dtype=np.float64)
+    if amp.ndim:
+        q0 = np.broadcast_to(q0, (*np.broadcast_shapes(amp.shape, q0.shape[:-1]), 2))
     k = np.asarray(k_n_per_m, dtype=np.float64)
     u = directions(n_directions)
     p0 = forward_kinematics(geometry, q0)
-    p = p0[..., None, :] + amplitude_m * u
+    a = amp[..., None]  # (..., 1) against the directions
+    p = p0[..., None, :] + a[..., None] * u
     q, _ = inverse_kinematics_masked(
         geometry, p, branch=elbow_branch(q0)[..., None], q_near_rad=q0[..., None, :]
     )
     f = holding_force_2x2_n(geometry, q, law(q))
     f0 = holding_force_2x2_n(geometry, q0[..., None, :], law(q0[..., None, :]))
     df = f - f0  # (..., n, 2)
-    k_dir = np.einsum("...ni,ni->...n", df, u) / amplitude_m
+    k_dir = np.einsum("...ni,ni->...n", df, u) / a
     k_des = np.einsum("ni,...ij,nj->...n", u, k, u)
     # F - F0 = K_fit (A u): K_fit = (sum df u^T) (sum u u^T)^-1 / A; sum u u^T = n/2 I.
-    k_fit = np.einsum("...ni,nj->...ij", df, u) * (2.0 / (n_directions * amplitude_m))
+    k_fit = np.einsum("...ni,nj->...ij", df, u) * (2.0 / (n_directions * a[..., None]))
     k_fit = 0.5 * (k_fit + np.swapaxes(k_fit, -1, -2))
     with np.errstate(invalid="ignore"):
         err = np.abs(k_dir / k_des - 1.0)
     worst = np.where(np.all(np.isfinite(err), axis=-1), np.max(np.nan_to_num(err), axis=-1), np.inf)
     return DirectionalStiffness(
-        amplitude_m=amplitude_m,
+        amplitude_m=amp,
         directions=u,
         k_n_per_m=k_dir,
         k_designated_n_per_m=k_des,
@@ -303,25 +308,24 @@ def command_path_accuracy(
         hybrid_law=hybrid_law,
     )
     floor = floor_law(geometry, grid, k_n_per_m, q0_rad)
+    amps = np.array(sorted(set(amplitudes_m)), dtype=np.float64)
+    ds = directional_stiffness_at(geometry, law, q0_rad, k_n_per_m, amps, n_directions=n_directions)
+    fl = directional_stiffness_at(
+        geometry, floor, q0_rad, k_n_per_m, amps, n_directions=n_directions
+    )
     out: list[AmplitudeAccuracy] = []
-    for a in sorted(set(amplitudes_m)):
-        ds = directional_stiffness_at(
-            geometry, law, q0_rad, k_n_per_m, a, n_directions=n_directions
-        )
-        fl = directional_stiffness_at(
-            geometry, floor, q0_rad, k_n_per_m, a, n_directions=n_directions
-        )
-        err = np.abs(ds.k_n_per_m / ds.k_designated_n_per_m - 1.0)
+    for j, a in enumerate(amps):
+        err = np.abs(ds.k_n_per_m[j] / ds.k_designated_n_per_m[j] - 1.0)
         i = int(np.argmax(np.nan_to_num(err, nan=np.inf)))
         out.append(
             AmplitudeAccuracy(
-                amplitude_m=a,
-                k_achieved_n_per_m=ds.k_fit_n_per_m,
-                worst_error=float(ds.worst_error),
-                floor=float(fl.worst_error),
+                amplitude_m=float(a),
+                k_achieved_n_per_m=ds.k_fit_n_per_m[j],
+                worst_error=float(ds.worst_error[j]),
+                floor=float(fl.worst_error[j]),
                 worst_direction=ds.directions[i],
-                k_directional_n_per_m=ds.k_n_per_m,
-                k_designated_n_per_m=ds.k_designated_n_per_m,
+                k_directional_n_per_m=ds.k_n_per_m[j],
+                k_designated_n_per_m=ds.k_designated_n_per_m[j],
             )
         )
     return CommandPathAccuracy(amplitudes=tuple(out), host_delay_s=1.5 * grid.period_s)
