@@ -9,9 +9,10 @@ Parts:
 
 ``rig``    random poses and targets, feasible prescriptions of each method; per prescription
            two directions within its envelope (hybrid: random; paper/secant: the predicted
-           line, both ways) and two amplitudes (2 mm, 10 mm): the directional stiffness the mapper predicts through the command
-           path, and what the simulated rig measures (the real driver, AK70-10 codec, virtual
-           CAN bus, firmware twins and plant, in simulated time; ``mapper_sim_rig.py``).
+           line, both ways) and two amplitudes (2 mm, 10 mm): the directional stiffness the
+           mapper predicts through the command path, and what the simulated rig measures (the
+           real driver, AK70-10 codec, virtual CAN bus, firmware twins and plant, in simulated
+           time; ``mapper_sim_rig.py``).
 ``floor``  a workspace sample (poses >= 10 deg from the singular set, isotropic and anisotropic
            targets, hybrid gains within the motor's range): the worst-direction error at 2 mm
            and 10 mm of the first hybrid law ("before": t_ff = tau_target(q^) - Kp (q0 - q^)
