@@ -222,7 +222,7 @@ def directional_stiffness_at(
     f0 = holding_force_2x2_n(geometry, q0[..., None, :], law(q0[..., None, :]))
     df = f - f0  # (..., n, 2)
     k_dir = np.einsum("...ni,ni->...n", df, u) / a
-    k_des = np.einsum("ni,...ij,nj->...n", u, k, u)
+    k_des = np.broadcast_to(np.einsum("ni,...ij,nj->...n", u, k, u), k_dir.shape)
     # F - F0 = K_fit (A u): K_fit = (sum df u^T) (sum u u^T)^-1 / A; sum u u^T = n/2 I.
     k_fit = np.einsum("...ni,nj->...ij", df, u) * (2.0 / (n_directions * a[..., None]))
     k_fit = 0.5 * (k_fit + np.swapaxes(k_fit, -1, -2))

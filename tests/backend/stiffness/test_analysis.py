@@ -110,6 +110,12 @@ def test_hybrid_is_exact_where_paper_is_not() -> None:
     assert 0.0 < hybrid.worst_error < paper.worst_error
     for a in hybrid.accuracy.amplitudes:
         assert a.floor > 0.0 and 0.0 < a.worst_error <= 1.5 * a.floor
+        assert a.k_directional_n_per_m.shape == a.k_designated_n_per_m.shape == (48,)
+        rel = np.abs(a.k_directional_n_per_m / a.k_designated_n_per_m - 1.0)
+        assert np.max(rel) == pytest.approx(a.worst_error)
+        u = a.worst_direction
+        assert rel[int(np.argmax(rel))] == pytest.approx(a.worst_error)
+        assert u @ k @ u == pytest.approx(a.k_designated_n_per_m[int(np.argmax(rel))])
     np.testing.assert_allclose(hybrid.k_achieved_n_per_m, k, rtol=0.05, atol=0.05 * 2000.0)
     # the hybrid profile is the ideal spring on both sides
     assert hybrid.profile.k_plus_n_per_m == pytest.approx(hybrid.profile.k_designated_n_per_m)
