@@ -13,6 +13,7 @@ codec), so the mapper's predictions see exactly the values the firmware sees.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -39,6 +40,27 @@ VERNIER_GOOD_GAP = 0.05
 
 def _top(bits: int) -> int:
     return (1 << bits) - 1
+
+
+@functools.lru_cache(maxsize=32)
+def _vernier_velocities(vr: Range, half_width: int) -> tuple[float, ...]:
+    """The velocity codes' values about zero, ordered by |code offset| (then sign), rad/s:
+    the vernier's candidates, so that the first of equal residuals has the smallest |v|."""
+    v_top = _top(V_BITS)
+    zero = math.floor(-vr.min_value * v_top / vr.span)  # the code 0 rad/s truncates to
+    offsets = sorted(range(-half_width, half_width + 1), key=lambda c: (abs(c), c))
+    return tuple((c + zero) * (vr.max_value - vr.min_value) / v_top + vr.min_value for c in offsets)
+
+
+@functools.lru_cache(maxsize=256)
+def _decoded_kd(kr: Range, kd_nms_per_rad: float) -> float:
+    """The Kd the firmware decodes from ``kd_nms_per_rad`` (12-bit, truncated), N m s/rad."""
+    k_top = _top(K_BITS)
+    kd = min(max(kd_nms_per_rad, kr.min_value), kr.max_value)
+    ukd = min(
+        max(math.floor((kd - kr.min_value) * k_top / (kr.max_value - kr.min_value)), 0), k_top
+    )
+    return ukd * (kr.max_value - kr.min_value) / k_top + kr.min_value
 
 
 def code_of(x: ArrayLike, rng: Range, bits: int) -> FloatArray:
@@ -209,28 +231,25 @@ class CommandGrid:
         """:meth:`vernier` for one command of two joints, in plain floats (the control loop's
         path: no array overhead), the same arithmetic in the same order:
         ``((qd_des_1, qd_des_2), (tau_ff_1, tau_ff_2))``."""
-        vr, tr, kr = self.model.v_rad_per_s, self.model.t_nm, self.model.kd_nms_per_rad
-        v_top, t_top, k_top = _top(V_BITS), _top(T_BITS), _top(K_BITS)
-        zero = math.floor(-vr.min_value * v_top / vr.span)
-        offsets = sorted(range(-half_width, half_width + 1), key=lambda c: (abs(c), c))
-        vs = [(c + zero) * (vr.max_value - vr.min_value) / v_top + vr.min_value for c in offsets]
+        # Every cycle (HybridController): the candidates and the decoded Kd are cached per
+        # model and gain, and the inner loop works on local floats only (the same arithmetic
+        # in the same order as vernier(): tests/backend/stiffness/test_wire.py).
+        tr = self.model.t_nm
+        vs = _vernier_velocities(self.model.v_rad_per_s, half_width)
+        t_min, t_span, t_top = tr.min_value, tr.span, float(_top(T_BITS))
+        u_max = t_top - 1.0
         tol = VERNIER_TOLERANCE * self.t_quantum_nm
         out_v: list[float] = []
         out_t: list[float] = []
         for j in (0, 1):
-            kd = min(max(kd_nms_per_rad[j], kr.min_value), kr.max_value)
-            ukd = min(
-                max(math.floor((kd - kr.min_value) * k_top / (kr.max_value - kr.min_value)), 0),
-                k_top,
-            )
-            kd_hat = ukd * (kr.max_value - kr.min_value) / k_top + kr.min_value
+            kd_hat = _decoded_kd(self.model.kd_nms_per_rad, kd_nms_per_rad[j])
+            want = offset_nm[j]
             best_err, best_v, best_t = math.inf, 0.0, 0.0
             for v in vs:
-                rest = offset_nm[j] - kd_hat * v
-                u = min(
-                    max(float(round((rest - tr.min_value) * t_top / tr.span)), 1.0), t_top - 1.0
-                )
-                t = u * tr.span / t_top + tr.min_value
+                rest = want - kd_hat * v
+                u = float(round((rest - t_min) * t_top / t_span))
+                u = 1.0 if u < 1.0 else (u_max if u > u_max else u)
+                t = u * t_span / t_top + t_min
                 err = abs(rest - t)
                 if err <= tol:
                     best_v, best_t = v, t
