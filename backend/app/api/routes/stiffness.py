@@ -10,10 +10,10 @@ import math
 from typing import Any
 
 from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi.concurrency import run_in_threadpool
 
 from backend.app.api.convert import mapping_public, nullable
 from backend.app.deps import SettingsDep
-from backend.app.inline import run_inline
 from backend.app.schemas.stiffness import MapRequest, MapResponse, MapsRequest, MapsResponse
 from backend.app.services.mapping import map_request
 from backend.app.throttle import public_call, public_map_slot
@@ -37,13 +37,12 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 async def map_one(body: MapRequest, settings: SettingsDep) -> MapResponse:
     """Joint stiffnesses for the chosen method, the stiffness the endpoint really gets, the
     force along the predicted path (+ and - side), and feasibility with every violated limit."""
-    # On the event loop (run_inline: one piece of work per loop iteration): one closed-form
-    # mapping of fixed size (~1 ms of numpy on the 2-vCPU target) and no I/O. A thread would
-    # not run it alongside the loop (the GIL) and the hop to the pool and back cost more than
-    # the mapping (benchmarks/service.py). The workspace maps below are bounded by
-    # max_map_points but large: they stay in the pool.
+    # In the thread pool, not on the event loop: with the command path's accuracy (48
+    # directions at three amplitudes) and the envelope check, one mapping is ~5 ms of Python
+    # on the 2-vCPU host (it was ~1 ms and ran inline); in a thread the GIL's switch interval
+    # lets the e-stop and the live stream run between its slices.
     caps = settings.clinic_caps()
-    return await run_inline(lambda: mapping_public(map_request(settings, body, caps)))
+    return await run_in_threadpool(lambda: mapping_public(map_request(settings, body, caps)))
 
 
 @router.post(
