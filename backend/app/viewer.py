@@ -50,7 +50,7 @@ from backend.app.api.errors import DOMAIN_ERRORS, message_of
 from backend.app.db.models import Patient, Prescription, SessionState, TherapySession
 from backend.app.deps import COOKIE_NAME, authenticate
 from backend.app.principals import Principal, may_control
-from backend.app.robot import RobotState, RobotUnavailableError
+from backend.app.robot import FaultCode, RobotState, RobotUnavailableError
 from backend.app.schemas.clinical import SessionPrescriptionCreate
 from backend.app.services.prescriptions import change_session_prescription
 from backend.app.sessions import SessionConflictError
@@ -199,7 +199,7 @@ class ExerciseGeometryCache:
 
 
 def _view_session_state(st: RobotState, state: SessionState | None) -> ViewSessionState:
-    if any(a.code == "estop" for a in st.alarms):
+    if any(a.code is FaultCode.ESTOP for a in st.alarms):
         return ViewSessionState.ESTOPPED
     if st.alarms:
         return ViewSessionState.FAULT

@@ -518,15 +518,30 @@ def stop_when_parent_dies(stop: StopFlag) -> threading.Thread | None:
     return thread
 
 
-def apply_scheduling(loop: LoopConfig) -> str:
+@dataclass(frozen=True, slots=True)
+class Scheduling:
+    """What the kernel granted of :class:`LoopConfig`'s scheduling requests.
+
+    Attributes:
+        words: what was granted and refused, for people (the start event, the status line).
+        refused: the kernel refused at least one request.
+    """
+
+    words: str
+    refused: bool
+
+
+def apply_scheduling(loop: LoopConfig) -> Scheduling:
     """Ask the kernel for the control process's CPU affinity and real-time priority
-    (:class:`LoopConfig`); returns what was granted, in words (never raises)."""
+    (:class:`LoopConfig`); returns what was granted (never raises)."""
     notes: list[str] = []
+    refused = False
     if loop.cpu_affinity is not None:
         try:
             os.sched_setaffinity(0, set(loop.cpu_affinity))
             notes.append(f"CPUs {sorted(os.sched_getaffinity(0))}")
         except (OSError, ValueError) as exc:
+            refused = True
             notes.append(f"CPU affinity {loop.cpu_affinity} refused ({exc})")
     if loop.realtime_priority is None:
         notes.append("normal scheduling")
@@ -535,11 +550,12 @@ def apply_scheduling(loop: LoopConfig) -> str:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop.realtime_priority))
             notes.append(f"real-time priority SCHED_FIFO {loop.realtime_priority}")
         except (OSError, AttributeError) as exc:
+            refused = True
             notes.append(
                 f"real-time priority refused ({exc}): normal scheduling, deadlines may be "
                 "missed under load"
             )
-    return ", ".join(notes)
+    return Scheduling(", ".join(notes), refused)
 
 
 def process_main(config: ControlConfig, channels: Channels) -> None:
@@ -551,6 +567,6 @@ def process_main(config: ControlConfig, channels: Channels) -> None:
         q.cancel_join_thread()  # never hang at exit on a consumer that stopped reading
     stop_when_parent_dies(channels.stop)
     scheduling = apply_scheduling(config.loop)
-    if "refused" in scheduling:
-        _log.warning("control process scheduling: %s", scheduling)
-    run_control(config, channels, scheduling=scheduling, freeze_heap=True)
+    if scheduling.refused:
+        _log.warning("control process scheduling: %s", scheduling.words)
+    run_control(config, channels, scheduling=scheduling.words, freeze_heap=True)

@@ -94,9 +94,11 @@ def test_scheduling_requests_that_cannot_be_granted_are_reported_not_raised() ->
 
     before = os.sched_getaffinity(0)
     try:
-        words = apply_scheduling(LoopConfig(cpu_affinity=(4096,), realtime_priority=None))
+        granted = apply_scheduling(LoopConfig(cpu_affinity=(4096,), realtime_priority=None))
     finally:
         os.sched_setaffinity(0, before)
+    words = granted.words
+    assert granted.refused
     assert "CPU affinity (4096,) refused" in words and "normal scheduling" in words
 
 
