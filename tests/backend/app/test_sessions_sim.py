@@ -62,13 +62,18 @@ def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
     assert _act(c, h, sid, "arm").status_code == 409  # already armed
     r = _act(c, h, sid, "start")
     assert r.json().get("state") == "running", r.text
-    t0 = time.monotonic()
+    # The stream's rate is a benchmark's figure (benchmarks/service.py), not a test's: here the
+    # stream must deliver fresh robot states in order, however slow the machine.
     msgs: list[dict[str, Any]] = []
+    deadline = time.monotonic() + 30.0
     with c.websocket_connect(f"/api/sessions/{sid}/live", headers=h) as ws:
-        while time.monotonic() - t0 < 0.8:
+        while len(msgs) < 20 and time.monotonic() < deadline:
             msgs.append(ws.receive_json())
-    rate = len(msgs) / (time.monotonic() - t0)
-    assert rate > 35, rate
+    assert len(msgs) == 20, len(msgs)
+    seqs = [m["seq"] for m in msgs]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), seqs
+    times = [m["robot"]["t_monotonic_s"] for m in msgs]
+    assert times == sorted(times) and times[-1] > times[0], times  # fresh states, in order
     last = msgs[-1]
     assert last["session_state"] == "running" and last["robot"]["armed"]
     assert last["robot"]["mode"] == "stiffness_hybrid" and len(last["robot"]["q_rad"]) == 2
