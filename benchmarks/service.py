@@ -114,6 +114,8 @@ def running_service(
         "REHAB_SIM_TOLERATE_STALLS": "true",  # measure the misses, do not abort on them
         "REHAB_ARGON2_MEMORY_KIB": "8192",
         "REHAB_ARGON2_TIME_COST": "1",
+        # all viewers log in as one user: the per-user cap on live streams (8) would refuse them
+        "REHAB_LIVE_CONNECTIONS_PER_USER": "100",
         **(env or {}),
     }
     log = data_dir / "service.log"
