@@ -81,7 +81,9 @@ def _print_table(result_json: dict[str, object], q_deg: Sequence[float]) -> None
     kt = r["k_theta_nm_per_rad"]
     dq = r["delta_q_rad"]
     prof = r["force_profile"]
-    assert isinstance(kt, list) and isinstance(dq, list) and isinstance(prof, dict)
+    assert isinstance(kt, list)
+    assert isinstance(dq, list)
+    assert isinstance(prof, dict)
     lines = [
         f"method                {r['method']}",
         f"pose                  theta1 = {q_deg[0]:.2f} deg, theta2 = {q_deg[1]:.2f} deg",

@@ -31,7 +31,8 @@ def test_map_json_matches_the_api_schema() -> None:
     )
     assert r.returncode == 0, r.stderr
     body = json.loads(r.stdout)
-    assert body["method"] == "secant" and body["feasible"] is False
+    assert body["method"] == "secant"
+    assert body["feasible"] is False
     assert body["violations"][0]["limit"] == "joint_stiffness_negative"
 
 

@@ -105,7 +105,8 @@ def kinds(faults: tuple[Any, ...]) -> set[tuple[FaultKind, int | None]]:
 def test_enable_cycle_disable() -> None:
     with rig(reply_arb="zero") as (driver, group, monitor):
         result = driver.enable()
-        assert result.faults == () and result.all_replied
+        assert result.faults == ()
+        assert result.all_replied
         assert all(t.in_motor_mode for t in group.twins.values())
         sent = commands_sent(drain(monitor))
         enter = SpecialFrame.ENTER_MOTOR_MODE.data
@@ -148,7 +149,8 @@ def test_cycle_requires_exactly_the_configured_motors() -> None:
 def test_replies_matched_on_data0(dlc: Literal[6, 8], arb: Literal["motor_id", "zero"]) -> None:
     with rig(reply_dlc=dlc, reply_arb=arb, q0_rad=(0.25, -0.75)) as (driver, _, _):
         result = driver.zero_command()
-        assert result.faults == () and result.all_replied
+        assert result.faults == ()
+        assert result.all_replied
         assert result.replies[1].motor_id == 1
         assert result.replies[1].p_rad == pytest.approx(0.25, abs=1e-3)
         assert result.replies[2].p_rad == pytest.approx(-0.75, abs=1e-3)
@@ -161,7 +163,8 @@ def test_replies_in_either_order(late_motor: int) -> None:
     with rig(reply_arb="zero", q0_rad=(0.1, 0.2)) as (driver, group, monitor):
         group.set_faults(late_motor, reply_delay_s=0.05)
         result = driver.zero_command()
-        assert result.all_replied and result.faults == ()
+        assert result.all_replied
+        assert result.faults == ()
         assert result.replies[1].p_rad == pytest.approx(0.1, abs=1e-3)
         assert result.replies[2].p_rad == pytest.approx(0.2, abs=1e-3)
         order = [f.data[0] for f in drain(monitor) if f.arbitration_id == 0]
@@ -177,7 +180,8 @@ def test_missed_replies_fault_after_n_consecutive() -> None:
         group.set_faults(1, silent=True)
         for n in (1, 2):
             result = driver.zero_command()
-            assert 1 not in result.replies and 2 in result.replies
+            assert 1 not in result.replies
+            assert 2 in result.replies
             assert result.status[1].consecutive_misses == n
             assert (FaultKind.MISSED_REPLIES, 1) not in kinds(result.faults)
         result = driver.zero_command()
@@ -186,14 +190,16 @@ def test_missed_replies_fault_after_n_consecutive() -> None:
         assert result.status[2].consecutive_misses == 0
         group.reset_faults()
         result = driver.zero_command()
-        assert result.faults == () and result.status[1].consecutive_misses == 0
+        assert result.faults == ()
+        assert result.status[1].consecutive_misses == 0
 
 
 def test_a_single_drop_is_not_a_fault() -> None:
     with rig(driver_settings=DriverSettings(reply_timeout_s=0.25)) as (driver, group, _):
         group.set_faults(2, drop_next=1)
         result = driver.zero_command()
-        assert 2 not in result.replies and result.faults == ()
+        assert 2 not in result.replies
+        assert result.faults == ()
         assert driver.zero_command().all_replied
 
 
@@ -366,7 +372,8 @@ def test_fuzzed_commands_never_put_out_of_range_or_nan_on_the_bus() -> None:
                 for name, rng, n in zip(fields, ranges, bits, strict=True):
                     x = getattr(cmd, name)
                     y = getattr(on_bus, name)
-                    assert math.isfinite(y) and rng.contains(y)
+                    assert math.isfinite(y)
+                    assert rng.contains(y)
                     assert (name in clamps.get(motor_id, frozenset())) == (not rng.contains(x))
                     x_in = min(max(x, rng.min_value), rng.max_value)
                     assert abs(y - x_in) <= 2 * quantum(rng, n) + 1e-9
@@ -436,7 +443,8 @@ def test_frames_sent_copy_like_python_can_messages() -> None:
     duplicate = copy.deepcopy(frame)
     assert type(duplicate) is can.Message
     assert duplicate.equals(copy.deepcopy(reference))
-    assert duplicate.data == reference.data and duplicate.data is not frame.data
+    assert duplicate.data == reference.data
+    assert duplicate.data is not frame.data
 
 
 class LockStepBus(VirtualBus):
@@ -466,7 +474,8 @@ def test_replies_received_before_a_late_look_still_count() -> None:
         settings = DriverSettings(reply_timeout_s=0.003, miss_threshold=1)
         with MotorBus(bus, MOTORS, settings=settings, clock=clock) as driver:
             result = driver.zero_command()
-            assert result.faults == () and result.all_replied
+            assert result.faults == ()
+            assert result.all_replied
             group.set_faults(2, silent=True)
             result = driver.zero_command()
             assert set(result.replies) == {1}
@@ -499,10 +508,12 @@ def test_the_state_is_stamped_when_the_frames_went_out_not_when_the_replies_were
             for _ in range(3):
                 t0 = now[0]
                 result = driver.zero_command()
-                assert result.all_replied and result.started_monotonic_s == t0
+                assert result.all_replied
+                assert result.started_monotonic_s == t0
                 # only the stale-frame drain (one empty receive) came before the sends
                 assert result.sampled_monotonic_s == pytest.approx(t0 + 0.004)
                 assert result.finished_monotonic_s >= result.sampled_monotonic_s + 0.008
             bus.fail_sends = True  # nothing went out: the sample time is the exchange's start
             result = driver.zero_command()
-            assert not result.replies and result.sampled_monotonic_s == result.started_monotonic_s
+            assert not result.replies
+            assert result.sampled_monotonic_s == result.started_monotonic_s

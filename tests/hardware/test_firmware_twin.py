@@ -105,7 +105,8 @@ def test_watchdog_goes_limp_after_timeout_and_new_command_resumes() -> None:
     assert not twin.watchdog_tripped
     twin.check_watchdog(0.03)
     assert twin.watchdog_tripped
-    assert twin.command.kp_nm_per_rad == 0.0 and twin.command.kd_nms_per_rad == 0.0
+    assert twin.command.kp_nm_per_rad == 0.0
+    assert twin.command.kd_nms_per_rad == 0.0
     assert twin.commanded_torque(0.0, 1.0) == pytest.approx(0.0, abs=0.01)
     twin.receive(_cmd(t=2.0), 0.04)
     assert not twin.watchdog_tripped
@@ -144,7 +145,8 @@ def test_injected_faults() -> None:
     assert twin.receive(ENTER, 0.0) is not None
     twin.faults.reply_delay_s = 0.01
     reply = twin.receive(ENTER, 1.0)
-    assert reply is not None and reply.due_s == pytest.approx(1.01)
+    assert reply is not None
+    assert reply.due_s == pytest.approx(1.01)
     twin.faults.error_code = 5
     twin.faults.temperature_c = 90.0
     reply = twin.receive(ENTER, 2.0)
@@ -152,7 +154,8 @@ def test_injected_faults() -> None:
     assert reply.frame.data[6:] == bytes([90, 5])
     twin.faults.reply_length = 3
     reply = twin.receive(ENTER, 2.0)
-    assert reply is not None and len(reply.frame.data) == 3
+    assert reply is not None
+    assert len(reply.frame.data) == 3
     twin.faults.silent = True
     assert twin.receive(_cmd(t=1.0), 3.0) is None
     assert twin.commanded_torque(0.0, 0.0) == pytest.approx(1.0, abs=0.02)  # still obeys

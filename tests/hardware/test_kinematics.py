@@ -116,7 +116,8 @@ def test_outside_workspace_is_an_error_not_nan() -> None:
         inverse_kinematics(G, [[0.3, 0.1], [0.01, 0.0]])
     q, ok = inverse_kinematics_masked(G, np.array([[0.3, 0.1], [0.6, 0.0]]))
     assert ok.tolist() == [True, False]
-    assert np.isnan(q[1]).all() and np.isfinite(q[0]).all()
+    assert np.isnan(q[1]).all()
+    assert np.isfinite(q[0]).all()
 
 
 def test_boundary_of_the_annulus_is_reachable() -> None:
@@ -158,4 +159,5 @@ def test_functions_keep_leading_shapes(a: int, b: int) -> None:
 
 def test_doctests() -> None:
     result = doctest.testmod(kinematics_module)
-    assert result.attempted > 0 and result.failed == 0
+    assert result.attempted > 0
+    assert result.failed == 0

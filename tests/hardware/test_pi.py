@@ -45,7 +45,8 @@ def test_example_commissioning_file_builds_the_real_arm_config(tmp_path: Path) -
     joints = config.arm.calibration.joints
     assert [j.motor_id for j in joints] == [1, 2]
     assert [j.sign for j in joints] == [1, -1]
-    assert config.arm.channel == "can0" and config.arm.interface == "socketcan"
+    assert config.arm.channel == "can0"
+    assert config.arm.interface == "socketcan"
     data = json.loads((PI / "commissioning.example.json").read_text())
     assert config.limits.tau_max_nm == tuple(data["limits"]["tau_max_nm"])
     assert config.limits.q_max_rad[0] == pytest.approx(math.pi / 2)

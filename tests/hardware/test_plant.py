@@ -320,7 +320,8 @@ def test_state_snapshot_is_read_only_and_consistent() -> None:
     assert np.allclose(state.p_m, forward_kinematics(g, state.q_rad))
     assert np.allclose(state.v_m_per_s, jacobian(g, state.q_rad) @ state.qd_rad_per_s)
     qm, qdm = plant.motor_state()
-    assert np.array_equal(qm, state.q_rad) and np.array_equal(qdm, state.qd_rad_per_s)
+    assert np.array_equal(qm, state.q_rad)
+    assert np.array_equal(qdm, state.qd_rad_per_s)
 
 
 @pytest.mark.parametrize(

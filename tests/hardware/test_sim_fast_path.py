@@ -116,7 +116,8 @@ def test_state_snapshot_matches_its_parts() -> None:
     s = plant.state
     assert s.f_endpoint_n.tolist() == list(plant.endpoint_force_n())
     for arr in (s.q_rad, s.p_m, s.f_constraint_n):
-        assert arr.shape == (2,) and not arr.flags.writeable
+        assert arr.shape == (2,)
+        assert not arr.flags.writeable
 
 
 class _ReferenceOnly:
@@ -193,12 +194,14 @@ def test_twin_group_uses_the_hot_path_only_where_it_exists(
 
     monkeypatch.setattr(plant, "advance", counting)
     with group:
-        assert isinstance(plant, PairLawPlant) and group.hot_path
+        assert isinstance(plant, PairLawPlant)
+        assert group.hot_path
         group.advance(0.002)
         assert calls == [20]  # one call for the whole advance
         group.hot_path = False  # the reference path, sub-step by sub-step
         group.advance(0.001)
-        assert calls == [20] and group.sim_time_s == pytest.approx(0.003)
+        assert calls == [20]
+        assert group.sim_time_s == pytest.approx(0.003)
     ref, _ = _group(RIGID, hot=False)
     with ref:  # a plant without the hot path
         ref.advance(0.001)

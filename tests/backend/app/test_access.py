@@ -113,11 +113,14 @@ def test_two_therapists_cannot_reach_each_others_patients(
     mine = new_patient(client, h["other_therapist"], notes="B's patient")
     # A does not see B's patient anywhere, and B's is a 404 (not 403) for A ...
     listed = {p["id"] for p in client.get("/api/patients", headers=h["therapist"]).json()}
-    assert mine not in listed and world["pid"] in listed
+    assert mine not in listed
+    assert world["pid"] in listed
     r = client.get(f"/api/patients/{mine}", headers=h["therapist"])
-    assert r.status_code == 404 and r.json()["detail"] == "patient not found"
+    assert r.status_code == 404
+    assert r.json()["detail"] == "patient not found"
     unknown = client.get(f"/api/patients/{uuid.uuid4()}", headers=h["therapist"])
-    assert unknown.status_code == 404 and unknown.json() == r.json()  # same answer as unknown
+    assert unknown.status_code == 404  # same answer as unknown
+    assert unknown.json() == r.json()
     # ... cannot change or erase it ...
     assert client.delete(f"/api/patients/{mine}", headers=h["therapist"]).status_code == 404
     r = client.patch(f"/api/patients/{mine}", json={"notes": "hijack"}, headers=h["therapist"])
@@ -135,7 +138,8 @@ def test_two_therapists_cannot_reach_each_others_patients(
 def test_researcher_sees_pseudonymised_data_only(client: TestClient, world: dict[str, Any]) -> None:
     h = world["h"]
     p = client.get(f"/api/patients/{world['pid']}", headers=h["researcher"]).json()
-    assert p["notes"] is None and p["code"].startswith("P-")
+    assert p["notes"] is None
+    assert p["code"].startswith("P-")
     assert client.get(f"/api/patients/{world['pid']}", headers=h["therapist"]).json()["notes"]
 
 
@@ -160,7 +164,8 @@ def test_api_tokens_are_scoped_revocable_and_cannot_arm(
     r3 = client.post(
         f"/api/sessions/{world['sid']}/arm", headers={"Authorization": f"Bearer {ctl['token']}"}
     )
-    assert r3.status_code == 403 and "password" in r3.json()["detail"]
+    assert r3.status_code == 403
+    assert "password" in r3.json()["detail"]
     assert client.delete(f"/api/auth/api-tokens/{r.json()['id']}", headers=h).status_code == 200
     assert client.get("/api/patients", headers=th).status_code == 401
 
@@ -169,7 +174,8 @@ def test_logout_revokes_the_token_and_cookie_auth_works(client: TestClient) -> N
     add_user(client, "ther_c", "therapist")
     r = client.post("/api/auth/token", data={"username": "ther_c", "password": PASSWORD})
     cookie = r.headers["set-cookie"].lower()
-    assert "httponly" in cookie and "samesite=strict" in cookie
+    assert "httponly" in cookie
+    assert "samesite=strict" in cookie
     assert client.get("/api/auth/me").status_code == 200  # the cookie alone
     h = {"Authorization": f"Bearer {r.json()['access_token']}"}
     assert client.post("/api/auth/logout", headers=h).status_code == 200
@@ -196,7 +202,8 @@ def test_login_is_rate_limited_and_wrong_passwords_are_401(tmp_path: Any) -> Non
             r = c.post("/api/auth/token", data={"username": "nobody", "password": "x" * 12})
             assert r.status_code == 401
         r = c.post("/api/auth/token", data={"username": "nobody", "password": "x" * 12})
-        assert r.status_code == 429 and "Retry-After" in r.headers
+        assert r.status_code == 429
+        assert "Retry-After" in r.headers
 
 
 def test_deactivated_user_loses_access(client: TestClient) -> None:

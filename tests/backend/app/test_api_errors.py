@@ -107,7 +107,8 @@ def test_each_transition_is_its_own_route(tmp_path: Path) -> None:
     assert not any("{action}" in p for p in paths)
     for action, (allowed, target) in ACTIONS.items():
         op = paths[f"/api/sessions/{{session_id}}/{action}"]["post"]
-        assert action in op["summary"] and str(target) in op["summary"]
+        assert action in op["summary"]
+        assert str(target) in op["summary"]
         assert all(str(a) in op["summary"] for a in allowed)
         assert {"404", "409", "503"} <= set(op["responses"])
     ids = [op["operationId"] for p in paths.values() for op in p.values()]
@@ -127,6 +128,8 @@ def test_an_unknown_transition_is_not_a_route(client: TestClient) -> None:
     assert r.status_code == 409, r.text
     # With the robot disabled, a transition that needs it is the 503 with the port's message.
     r = client.post(f"/api/sessions/{sid}/calibrate", headers=h)
-    assert r.status_code == 503 and r.json()["detail"], r.text
+    assert r.status_code == 503, r.text
+    assert r.json()["detail"], r.text
     r = client.post(f"/api/sessions/{sid}/start", headers=h)
-    assert r.status_code == 409 and "allowed from: armed" in r.json()["detail"], r.text
+    assert r.status_code == 409, r.text
+    assert "allowed from: armed" in r.json()["detail"], r.text

@@ -61,7 +61,8 @@ def test_422_echoes_only_a_short_preview(client: TestClient) -> None:
     assert r.status_code == 422
     assert len(r.content) < 2_000, len(r.content)
     (err,) = [e for e in r.json()["detail"] if e["loc"][-1] == "q_rad"]
-    assert isinstance(err["input"], str) and len(err["input"]) <= MAX_INPUT_PREVIEW_CHARS
+    assert isinstance(err["input"], str)
+    assert len(err["input"]) <= MAX_INPUT_PREVIEW_CHARS
     assert err["input"].startswith("[0.5, 0.5")
 
 
@@ -69,7 +70,8 @@ def test_long_string_input_is_cut(client: TestClient) -> None:
     r = client.post(MAP, json={"q_rad": "y" * 50_000, "kx_n_per_m": 1, "ky_n_per_m": 1})
     assert r.status_code == 422
     (err,) = [e for e in r.json()["detail"] if e["loc"][-1] == "q_rad"]
-    assert len(err["input"]) == MAX_INPUT_PREVIEW_CHARS and err["input"].endswith("…")
+    assert len(err["input"]) == MAX_INPUT_PREVIEW_CHARS
+    assert err["input"].endswith("…")
 
 
 def test_non_finite_input_is_still_a_422(client: TestClient) -> None:

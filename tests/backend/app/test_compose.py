@@ -47,7 +47,8 @@ def test_compose_config_is_valid() -> None:
 
 def test_compose_refuses_missing_secrets() -> None:
     r = _config("docker-compose.yml", env={})
-    assert r.returncode != 0 and "POSTGRES_PASSWORD" in (r.stderr + r.stdout)
+    assert r.returncode != 0
+    assert "POSTGRES_PASSWORD" in (r.stderr + r.stdout)
 
 
 def _resolved(*files: str, env: dict[str, str]) -> dict[str, Any]:
@@ -86,16 +87,19 @@ def test_only_the_tls_proxy_is_published() -> None:
         allowed_origins=env["REHAB_ALLOWED_ORIGINS"],
         trusted_proxies=env["REHAB_TRUSTED_PROXIES"],
     )
-    assert s.own_origins() == ("https://rehab.clinic.example",) and s.cookie_secure
+    assert s.own_origins() == ("https://rehab.clinic.example",)
+    assert s.cookie_secure
 
 
 def test_the_can_override_keeps_the_service_behind_the_proxy() -> None:
     env = {**SECRETS, "REHAB_COMMISSIONING_DIR": "/tmp"}
     cfg = _resolved("docker-compose.yml", "docker-compose.can.yml", env=env)
     service = cfg["services"]["service"]
-    assert service["network_mode"] == "host" and not service.get("ports")
+    assert service["network_mode"] == "host"
+    assert not service.get("ports")
     gateway = service["environment"]["REHAB_HOST"]
-    assert gateway.startswith("172.28.0.") and gateway != "0.0.0.0"
+    assert gateway.startswith("172.28.0.")
+    assert gateway != "0.0.0.0"
     assert cfg["services"]["proxy"]["environment"]["REHAB_UPSTREAM"] == f"{gateway}:8000"
     db_ports = cfg["services"]["db"]["ports"]
     assert all(

@@ -97,7 +97,8 @@ def _crash_round(tmp: Path, db_url: str) -> None:
             time.sleep(0.5)
             c.post(f"/sessions/{sid}/heartbeat", headers=h)
         before = c.get(f"/sessions/{sid}", headers=h).json()
-        assert before["state"] == "running" and before["recording_chunks"] >= 1
+        assert before["state"] == "running"
+        assert before["recording_chunks"] >= 1
     finally:
         orphans = _children(proc.pid)  # the control process outlives a kill -9 of its parent
         killed_at = dt.datetime.now(dt.UTC)
@@ -115,7 +116,8 @@ def _crash_round(tmp: Path, db_url: str) -> None:
         t = c.post("/auth/token", data={"username": "ther", "password": "p" * 12}).json()
         h = {"Authorization": f"Bearer {t['access_token']}"}
         after = c.get(f"/sessions/{sid}", headers=h).json()
-        assert after["state"] == "aborted" and after["interrupted"] is True
+        assert after["state"] == "aborted"
+        assert after["interrupted"] is True
         assert "interrupted" in after["abort_reason"]
         # ended_at is the last recorded sample (before the kill), not the restart time. The
         # wall-clock anchor (an event's row) is written a few ms after its event: 1 s slack.

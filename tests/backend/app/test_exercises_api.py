@@ -152,19 +152,26 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     r = c.post(f"/api/sessions/{sid}/exercise", json=REACH, headers=h)
     assert r.status_code == 201, r.text
     ex = r.json()
-    assert ex["spec"]["kind"] == "reach" and ex["spec"]["mode"] == "assist_as_needed"
-    assert ex["spec"]["distance_m"] == 0.06 and len(ex["spec"]["centre_m"]) == 2
-    assert len(ex["geometry"]["targets_m"]) == 4 and ex["geometry"]["n_trials"] == 8
+    assert ex["spec"]["kind"] == "reach"
+    assert ex["spec"]["mode"] == "assist_as_needed"
+    assert ex["spec"]["distance_m"] == 0.06
+    assert len(ex["spec"]["centre_m"]) == 2
+    assert len(ex["geometry"]["targets_m"]) == 4
+    assert ex["geometry"]["n_trials"] == 8
     for target in ex["geometry"]["targets_m"]:  # 6 cm around the prescription's endpoint
         assert math.dist(target, ex["spec"]["centre_m"]) == pytest.approx(0.06)
-    assert ex["virtual_patient"]["weakness"] == 0.5 and ex["started_by"] == "ther_ex"
-    assert ex["ended_at"] is None and ex["status"] is not None
-    assert ex["status"]["virtual_patient"] is True and ex["status"]["n_trials"] == 8
+    assert ex["virtual_patient"]["weakness"] == 0.5
+    assert ex["started_by"] == "ther_ex"
+    assert ex["ended_at"] is None
+    assert ex["status"] is not None
+    assert ex["status"]["virtual_patient"] is True
+    assert ex["status"]["n_trials"] == 8
 
     # a second exercise while one runs is refused, nothing written
     n_runs = _count(c, ExerciseRun)
     r = c.post(f"/api/sessions/{sid}/exercise", json=REACH, headers=h)
-    assert r.status_code == 409 and "already running" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "already running" in r.json()["detail"]
     assert _count(c, ExerciseRun) == n_runs
 
     # the live stream carries the exercise's status
@@ -173,18 +180,24 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
         for _ in range(5):
             msg = ws.receive_json()
     live = msg["exercise"]
-    assert live["kind"] == "reach" and live["mode"] == "assist_as_needed"
+    assert live["kind"] == "reach"
+    assert live["mode"] == "assist_as_needed"
     assert {"p_ref_m", "p_cue_m", "k_scale", "assisted", "trial_index", "finished"} <= set(live)
-    assert 0.0 <= live["k_scale"] <= 1.0 and len(live["p_ref_m"]) == 2
+    assert 0.0 <= live["k_scale"] <= 1.0
+    assert len(live["p_ref_m"]) == 2
 
     done = _wait(c, h, sid, lambda e: e["ended_at"] is not None, timeout_s=60)
-    assert done["end_reason"] == "exercise finished" and done["status"] is None
-    assert done["trials_ended"] == 8 and 0 <= done["trials_succeeded"] <= 8
-    assert done["mean_k_scale"] is not None and 0.0 < done["mean_k_scale"] <= 1.0
+    assert done["end_reason"] == "exercise finished"
+    assert done["status"] is None
+    assert done["trials_ended"] == 8
+    assert 0 <= done["trials_succeeded"] <= 8
+    assert done["mean_k_scale"] is not None
+    assert 0.0 < done["mean_k_scale"] <= 1.0
 
     # measures of a running session are computed on the fly (not stored yet)
     r = c.get(f"/api/sessions/{sid}/measures", headers=h)
-    assert r.status_code == 200 and r.json()["cached"] is False
+    assert r.status_code == 200
+    assert r.json()["cached"] is False
     assert _count(c, SessionOutcome) == 0
 
     # the events: the control process's trials and every adaptation, the service's start/end
@@ -193,19 +206,22 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     assert control[0].startswith("exercise started: reach, assist_as_needed, 8 trials")
     assert sum(m.startswith("trial") and " ended: " in m for m in control) == 8
     adaptations = [m for m in control if m.startswith("assistance adapted after trial")]
-    assert adaptations and all("k_scale" in m for m in adaptations), control
+    assert adaptations, control
+    assert all("k_scale" in m for m in adaptations), control
     service = [e["message"] for e in events if e["source"] == "service" and e["kind"] == "exercise"]
     assert service[0].startswith("exercise started by ther_ex: reach, 4 targets")
     assert service[-1].startswith("exercise ended: exercise finished")
     started = [a for a in _audit(c, "exercise.start") if a["actor"] == "ther_ex"]
-    assert len(started) == 1 and started[0]["patient_id"] == pid
+    assert len(started) == 1
+    assert started[0]["patient_id"] == pid
     assert started[0]["to_value"]["virtual_patient"] is True
 
     _act(c, h, sid, "end")
     c.app.state.ctx.sessions.flush_outcomes()  # type: ignore[attr-defined]
     assert _count(c, SessionOutcome, session_id=uuid.UUID(sid)) == 1
     m1 = c.get(f"/api/sessions/{sid}/measures", headers=h).json()
-    assert m1["cached"] is True and m1["segmentation_version"] == "3"  # low-passed on a time grid
+    assert m1["cached"] is True  # low-passed on a time grid
+    assert m1["segmentation_version"] == "3"
     values = {v["measure"]: v for v in m1["values"]}
     assert values["n_movements"]["value"] == 8 == len(m1["movements"])
     assert [mv["trial_index"] for mv in m1["movements"]] == list(range(8))
@@ -219,9 +235,12 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     peaks = sorted(mv["n_speed_peaks"] for mv in m1["movements"])
     assert peaks[len(peaks) // 2] <= 4, peaks
     assert all(mv["peak_speed_m_per_s"] < 0.4 for mv in m1["movements"]), m1["movements"]
-    assert values["workspace_area_cm2"]["unit"] == "cm2" and values["workspace_area_cm2"]["value"]
-    assert values["movement_time_s"]["unit"] == "s" and values["movement_time_s"]["label"]
-    assert 0.0 <= m1["assisted_share"] <= 1.0 and 0.0 < m1["mean_k_scale"] <= 1.0
+    assert values["workspace_area_cm2"]["unit"] == "cm2"
+    assert values["workspace_area_cm2"]["value"]
+    assert values["movement_time_s"]["unit"] == "s"
+    assert values["movement_time_s"]["label"]
+    assert 0.0 <= m1["assisted_share"] <= 1.0
+    assert 0.0 < m1["mean_k_scale"] <= 1.0
 
     # --- session 2 of the same patient: stop, HOLD, pause/resume, end during an exercise
     rx = c.get(f"/api/patients/{pid}/prescriptions", headers=h).json()[-1]
@@ -234,10 +253,13 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     r = c.post(f"/api/sessions/{sid2}/exercise/stop", headers=h)
     assert r.status_code == 200, r.text
     stopped = r.json()
-    assert stopped["end_reason"] == "stopped by ther_ex" and stopped["ended_at"]
-    assert stopped["trials_ended"] >= 4 and stopped["status"] is None
+    assert stopped["end_reason"] == "stopped by ther_ex"
+    assert stopped["ended_at"]
+    assert stopped["trials_ended"] >= 4
+    assert stopped["status"] is None
     r = c.post(f"/api/sessions/{sid2}/exercise/stop", headers=h)
-    assert r.status_code == 409 and "no exercise" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "no exercise" in r.json()["detail"]
     # after a stop the spring glides back to the reference point: the next one may start
     trace = {"kind": "trace", "mode": "passive", "path": "circle", "size_m": 0.03, "lead_in_s": 0.5}
     r = c.post(f"/api/sessions/{sid2}/exercise", json=trace, headers=h)
@@ -258,7 +280,8 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     ]
     c.app.state.ctx.sessions.flush_outcomes()  # type: ignore[attr-defined]
     m2 = c.get(f"/api/sessions/{sid2}/measures", headers=h).json()
-    assert m2["cached"] is True and len(m2["movements"]) >= 4
+    assert m2["cached"] is True
+    assert len(m2["movements"]) >= 4
 
     # --- progress over the two sessions, with the assistance beside every trend
     r = c.get(f"/api/patients/{pid}/progress", headers=h)
@@ -268,13 +291,16 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     assert all(0.0 < s["mean_k_scale"] <= 1.0 for s in prog["sessions"])
     trends = {t["measure"]: t for t in prog["trends"]}
     mt = trends["movement_time_s"]
-    assert mt["n"] == 2 and mt["slope_per_session"] is not None and mt["unit"] == "s"
+    assert mt["n"] == 2
+    assert mt["slope_per_session"] is not None
+    assert mt["unit"] == "s"
     assert mt["mean_k_scale_slope_per_session"] is not None
     assert isinstance(mt["gain_with_more_help"], bool)
     assert trends["workspace_area_cm2"]["unit"] == "cm2"
 
     r = c.get(f"/api/patients/{pid}/progress.csv", headers=h)
-    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert r.status_code == 200
+    assert r.headers["content-type"].startswith("text/csv")
     assert "attachment" in r.headers["content-disposition"]
     rows = list(csv.DictReader(io.StringIO(r.text)))
     patient = c.get(f"/api/patients/{pid}", headers=h).json()
@@ -283,15 +309,19 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     assert float(rows[0]["movement_time_s"]) == pytest.approx(values["movement_time_s"]["value"])
 
     r = c.get(f"/api/sessions/{sid}/fhir", headers=h)
-    assert r.status_code == 200 and r.headers["content-type"].startswith("application/fhir+json")
+    assert r.status_code == 200
+    assert r.headers["content-type"].startswith("application/fhir+json")
     bundle = json.loads(r.text)
-    assert bundle["resourceType"] == "Bundle" and bundle["type"] == "collection"
+    assert bundle["resourceType"] == "Bundle"
+    assert bundle["type"] == "collection"
     obs = [e["resource"] for e in bundle["entry"]]
-    assert obs and all(o["resourceType"] == "Observation" for o in obs)
+    assert obs
+    assert all(o["resourceType"] == "Observation" for o in obs)
     assert {o["subject"]["reference"] for o in obs} == {f"Patient/{patient['code']}"}
     assert all(o["valueQuantity"]["system"] == UCUM_SYSTEM for o in obs)
     units = {o["code"]["coding"][0]["code"]: o["valueQuantity"]["code"] for o in obs}
-    assert units["movement-time"] == "s" and units["workspace-area"] == "cm2"
+    assert units["movement-time"] == "s"
+    assert units["workspace-area"] == "cm2"
     assert len(_audit(c, "outcomes.export")) >= 2
 
 
@@ -353,7 +383,8 @@ def test_bad_requests_are_refused_and_write_nothing(sim: TestClient) -> None:
     finally:
         robot.simulated = True
     r = c.post(f"/api/sessions/{sid}/exercise/stop", headers=h)
-    assert r.status_code == 409 and "no exercise" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "no exercise" in r.json()["detail"]
     assert (_count(c, ExerciseRun), _count(c, AuditEntry)) == before
     assert c.get(f"/api/sessions/{sid}/measures", headers=h).status_code == 409
     assert c.get(f"/api/sessions/{sid}/fhir", headers=h).status_code == 409
@@ -369,7 +400,9 @@ def test_a_refusal_of_the_control_process_is_a_409_with_its_reason(sim: TestClie
     r = c.post(f"/api/sessions/{sid}/exercise", json=NEAR_SINGULAR, headers=h)
     assert r.status_code == 409, r.text
     detail = r.json()["detail"]
-    assert "refused" in detail and "StartExercise:" in detail and "outside the workspace" in detail
+    assert "refused" in detail
+    assert "StartExercise:" in detail
+    assert "outside the workspace" in detail
     assert (_count(c, ExerciseRun), _count(c, AuditEntry)) == before
     assert _exercises(c, h, sid) == []
     # the session runs on: a good exercise starts, and ending the session closes it
@@ -414,7 +447,8 @@ def test_a_refusal_is_matched_by_its_command_id_and_its_reason_reaches_the_409(
     assert r.status_code == 409, r.text
     (exc,) = raised
     assert isinstance(exc, CommandRefusedError)
-    assert exc.refusal is Refusal.INVALID_EXERCISE and exc.command_id == sent[0]
+    assert exc.refusal is Refusal.INVALID_EXERCISE
+    assert exc.command_id == sent[0]
     assert r.json()["detail"] == str(exc)  # the human message, as the control process said it
     assert "outside the workspace" in str(exc)
     monkeypatch.undo()

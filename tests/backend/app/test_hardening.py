@@ -85,7 +85,8 @@ def test_admin_revokes_a_users_api_tokens(client: TestClient) -> None:
     client.cookies.clear()
     assert client.delete(f"/api/users/{uid}/api-tokens", headers=h).status_code == 403
     r = client.delete(f"/api/users/{uid}/api-tokens", headers=ah)
-    assert r.status_code == 200 and "revoked 2 API token(s)" in r.json()["message"]
+    assert r.status_code == 200
+    assert "revoked 2 API token(s)" in r.json()["message"]
     for t in toks:
         assert client.get("/api/auth/me", headers=t).status_code == 401
     assert client.get("/api/auth/me", headers=h).status_code == 200  # the log-in stays
@@ -98,7 +99,8 @@ def test_sqlite_files_are_private(client: TestClient, tmp_path: Path) -> None:
     add_user(client, "ther_files", "therapist")  # a write: the WAL exists
     assert stat.S_IMODE(tmp_path.stat().st_mode) == 0o700
     files = [tmp_path / f"rehab.sqlite3{s}" for s in ("", "-wal", "-shm")]
-    assert files[0].exists() and files[1].exists()
+    assert files[0].exists()
+    assert files[1].exists()
     for f in files:
         if f.exists():
             assert stat.S_IMODE(f.stat().st_mode) == 0o600, f
@@ -119,7 +121,8 @@ def test_user_names_are_unique_regardless_of_case(client: TestClient) -> None:
     ah = admin_headers(client)
     body = {"username": "ADMIN", "password": PASSWORD, "role": "therapist"}
     r = client.post("/api/users", json=body, headers=ah)
-    assert r.status_code == 409 and "case" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "case" in r.json()["detail"]
     add_user(client, "T.Smith", "therapist")
     r = client.post("/api/auth/token", data={"username": "t.smith", "password": PASSWORD})
     assert r.status_code == 200  # log-in ignores case
@@ -168,7 +171,8 @@ def test_405_names_every_allowed_method(client: TestClient) -> None:
     assert set(r.headers["allow"].split(", ")) == {"GET", "POST"}
     assert "GET, POST" in r.json()["detail"]
     r = client.get("/api/auth/token")
-    assert r.status_code == 405 and r.headers["allow"] == "POST"
+    assert r.status_code == 405
+    assert r.headers["allow"] == "POST"
 
 
 def test_a_sqlite_database_given_by_url_is_private_too(tmp_path: Path) -> None:

@@ -73,7 +73,8 @@ def test_memory_is_bounded() -> None:
     t = LoginThrottle(free_failures=3, global_failures_per_minute=10**6, max_entries=100)
     for i in range(1000):
         t.failed(f"u{i}", f"c{i}", now=float(i))
-    assert len(t._pairs) <= 101 and len(t._clients) <= 101
+    assert len(t._pairs) <= 101
+    assert len(t._clients) <= 101
 
 
 def test_hammering_one_account_does_not_lock_its_owner_out(tmp_path: Path) -> None:
@@ -87,9 +88,11 @@ def test_hammering_one_account_does_not_lock_its_owner_out(tmp_path: Path) -> No
             ).status_code
             for _ in range(10)
         ]
-        assert codes[:3] == [401, 401, 401] and set(codes[3:]) == {429}
+        assert codes[:3] == [401, 401, 401]
+        assert set(codes[3:]) == {429}
         r = attacker.post("/api/auth/token", data={"username": "ther_t", "password": PASSWORD})
-        assert r.status_code == 429 and int(r.headers["Retry-After"]) >= 1
+        assert r.status_code == 429
+        assert int(r.headers["Retry-After"]) >= 1
         # The owner, from their own workstation, while the attacker keeps hammering:
         with TestClient(app, client=("192.0.2.20", 5000)) as owner:
             r = owner.post("/api/auth/token", data={"username": "ther_t", "password": PASSWORD})
@@ -103,7 +106,8 @@ def test_hammering_one_account_does_not_lock_its_owner_out(tmp_path: Path) -> No
             h = {"Authorization": f"Bearer {r.json()['access_token']}"}
             rows = admin.get("/api/audit", params={"action": "auth.login"}, headers=h).json()
         failed = [a for a in rows if a["outcome"] == "failed"]
-        assert failed and all(a["to_value"] == {"client": "203.0.113.9"} for a in failed)
+        assert failed
+        assert all(a["to_value"] == {"client": "203.0.113.9"} for a in failed)
 
 
 def _failed_login_client(url: str, forwarded_for: str) -> str:

@@ -22,7 +22,8 @@ def _cookie_client(client: TestClient) -> dict[str, str]:
     """Log a therapist in; the client keeps the cookie. Returns the bearer headers."""
     h = add_user(client, "ther_o", "therapist")
     r = client.post("/api/auth/token", data={"username": "ther_o", "password": PASSWORD})
-    assert r.status_code == 200 and "rehab_session" in client.cookies
+    assert r.status_code == 200
+    assert "rehab_session" in client.cookies
     return h
 
 
@@ -40,7 +41,8 @@ def test_cookie_write_from_another_origin_is_403(client: TestClient) -> None:
     )
     assert r.status_code == 403
     r = client.post("/api/patients", json={"affected_side": "left"})  # no Origin at all
-    assert r.status_code == 403 and "Origin header" in r.json()["detail"]
+    assert r.status_code == 403
+    assert "Origin header" in r.json()["detail"]
     assert client.get("/api/patients").json() == []  # nothing was created
 
 

@@ -174,7 +174,8 @@ def _record(
 
 def _end(c: TestClient, h: dict[str, str], sid: str) -> None:
     r = c.post(f"/api/sessions/{sid}/end", headers=h)
-    assert r.status_code == 200 and r.json()["state"] == "ended", r.text
+    assert r.status_code == 200, r.text
+    assert r.json()["state"] == "ended", r.text
     c.app.state.ctx.sessions.flush_outcomes()  # type: ignore[attr-defined]
 
 
@@ -196,7 +197,8 @@ def test_reach_measures_have_the_known_answers_and_are_stored_at_the_end(
     new_prescription(c, h, pid)
     sid = _session(c, h, pid)
     r = c.get(f"/api/sessions/{sid}/measures", headers=h)
-    assert r.status_code == 409 and "no exercise" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "no exercise" in r.json()["detail"]
     duration_s = 1.0
     _record(c, h, sid, REACH_SPEC, _reach_recording(duration_s, 0.8, t0_s=1000.0))
     live = c.get(f"/api/sessions/{sid}/measures", headers=h).json()  # not ended: computed now
@@ -208,7 +210,8 @@ def test_reach_measures_have_the_known_answers_and_are_stored_at_the_end(
         stored = s.get(SessionOutcome, uuid.UUID(sid))
     assert stored is not None  # computed when the session ended
     m = c.get(f"/api/sessions/{sid}/measures", headers=h).json()
-    assert m["cached"] is True and m["computed_at"].startswith(stored.computed_at.isoformat()[:19])
+    assert m["cached"] is True
+    assert m["computed_at"].startswith(stored.computed_at.isoformat()[:19])
     assert m["values"] == live["values"]
 
     on_s, off_s = _mj_speed_crossings_s(duration_s, SEGMENTATION_V1.onset_speed_m_per_s)
@@ -287,19 +290,24 @@ def test_progress_trends_csv_and_fhir_over_three_sessions(app: TestClient) -> No
         expected.append(off_s - on_s)
     slope = float(np.polyfit([0, 1, 2], expected, 1)[0])
     assert mt["slope_per_session"] == pytest.approx(slope, abs=2.0 / FS_HZ)
-    assert mt["n"] == 3 and mt["improving"] is True and mt["unit"] == "s"
+    assert mt["n"] == 3
+    assert mt["improving"] is True
+    assert mt["unit"] == "s"
     assert mt["mean_k_scale_slope_per_session"] == pytest.approx(-0.1, abs=1e-6)
     assert mt["gain_with_more_help"] is False  # the help went down
     peak = trends["peak_speed_m_per_s"]
-    assert peak["slope_per_session"] > 0 and peak["improving"] is True
+    assert peak["slope_per_session"] > 0
+    assert peak["improving"] is True
     assert all("gain_with_more_help" in t for t in pg["trends"])
 
     r = c.get(f"/api/patients/{pid}/progress.csv", headers=h)
-    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert r.status_code == 200
+    assert r.headers["content-type"].startswith("text/csv")
     rows = list(csv.DictReader(io.StringIO(r.text)))
     code = c.get(f"/api/patients/{pid}", headers=h).json()["code"]
     assert [row["session_id"] for row in rows] == sids
-    assert {row["patient_id"] for row in rows} == {code} and "private" not in r.text
+    assert {row["patient_id"] for row in rows} == {code}
+    assert "private" not in r.text
     assert float(rows[0]["workspace_area_cm2"]) == pytest.approx(18.0, rel=1e-3)
     assert [float(row["mean_k_scale"]) for row in rows] == pytest.approx([0.8, 0.7, 0.6])
     assert rows[0]["exercise"].startswith("reach, 2 targets")
@@ -308,13 +316,16 @@ def test_progress_trends_csv_and_fhir_over_three_sessions(app: TestClient) -> No
     assert r.status_code == 200, r.text
     assert r.headers["content-type"].startswith("application/fhir+json")
     bundle = json.loads(r.text)
-    assert bundle["resourceType"] == "Bundle" and bundle["type"] == "collection"
+    assert bundle["resourceType"] == "Bundle"
+    assert bundle["type"] == "collection"
     for entry in bundle["entry"]:
         o = entry["resource"]
-        assert o["resourceType"] == "Observation" and o["status"] == "final"
+        assert o["resourceType"] == "Observation"
+        assert o["status"] == "final"
         assert o["subject"] == {"reference": f"Patient/{code}"}
         q = o["valueQuantity"]
-        assert q["system"] == UCUM_SYSTEM and q["unit"] == q["code"]
+        assert q["system"] == UCUM_SYSTEM
+        assert q["unit"] == q["code"]
     back = values_from_bundle(bundle)
     m = c.get(f"/api/sessions/{sids[0]}/measures", headers=h).json()
     shown = {v["measure"]: v["value"] for v in m["values"]}
@@ -340,12 +351,15 @@ def test_stored_exercise_runs_round_trip(app: TestClient) -> None:
     runs = c.get(f"/api/sessions/{sid}/exercises", headers=h).json()
     assert len(runs) == 1
     run: dict[str, Any] = runs[0]
-    assert run["spec"]["kind"] == "reach" and run["spec"]["centre_m"] == list(REACH_SPEC.centre_m)
-    assert run["spec"]["k_scale_initial"] is None and run["status"] is None
+    assert run["spec"]["kind"] == "reach"
+    assert run["spec"]["centre_m"] == list(REACH_SPEC.centre_m)
+    assert run["spec"]["k_scale_initial"] is None
+    assert run["status"] is None
     from backend.app.exercise_runs import spec_from_json
 
     assert spec_from_json(run["spec"]) == REACH_SPEC
-    assert run["started_by"] == "ther_r" and run["trials_ended"] == 4
+    assert run["started_by"] == "ther_r"
+    assert run["trials_ended"] == 4
 
 
 def test_an_exercise_left_open_by_a_crash_is_closed_at_the_next_start(
@@ -362,6 +376,7 @@ def test_an_exercise_left_open_by_a_crash_is_closed_at_the_next_start(
     with TestClient(create_app(settings)) as c:  # the next start of the service
         h = login(c, "ther_c")
         run = c.get(f"/api/sessions/{sid}/exercises", headers=h).json()[0]
-        assert run["ended_at"] is not None and run["end_reason"].startswith("interrupted")
+        assert run["ended_at"] is not None
+        assert run["end_reason"].startswith("interrupted")
         events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
         assert events[-1]["message"].startswith("exercise ended: interrupted")

@@ -70,7 +70,8 @@ def test_versioned_prescriptions_and_infeasible_never_active(
     draft = new_prescription(c, h, pid, **{**too_stiff, "activate": False})
     assert (draft["version"], draft["status"], draft["feasible"]) == (2, "draft", False)
     r = c.post(f"/api/prescriptions/{draft['id']}/activate", headers=h)
-    assert r.status_code == 409 and r.json()["detail"]["violations"]
+    assert r.status_code == 409
+    assert r.json()["detail"]["violations"]
     v3 = new_prescription(c, h, pid, kx_n_per_m=900.0)
     assert (v3["version"], v3["status"]) == (3, "active")
     rows = c.get(f"/api/patients/{pid}/prescriptions", headers=h).json()
@@ -87,11 +88,13 @@ def test_caps_only_tighten_and_changes_are_audited(app_db: tuple[TestClient, Dat
     r = c.post(
         "/api/patients", json={"affected_side": "left", "caps": {"force_max_n": 1e5}}, headers=h
     )
-    assert r.status_code == 422 and "clinic cap" in r.json()["detail"]
+    assert r.status_code == 422
+    assert "clinic cap" in r.json()["detail"]
     assert c.get("/api/patients", headers=h).json() == []
     pid = new_patient(c, h, caps={"force_max_n": 40.0})
     r = c.patch(f"/api/patients/{pid}", json={"caps": {"force_max_n": 30.0}}, headers=h)
-    assert r.status_code == 200 and r.json()["caps"]["force_max_n"] == 30.0
+    assert r.status_code == 200
+    assert r.json()["caps"]["force_max_n"] == 30.0
     log = c.get(f"/api/audit?patient_id={pid}", headers=admin_headers(c)).json()
     upd = next(e for e in log if e["action"] == "patient.update")
     assert upd["from_value"]["caps"]["force_max_n"] == 40.0
@@ -108,7 +111,8 @@ def test_erasure_cascades_and_retention_blocks_it(app_db: tuple[TestClient, Data
     assert r.status_code == 201
     assert c.delete(f"/api/patients/{pid}", headers=h).status_code == 409
     export = c.get(f"/api/patients/{pid}/export", headers=h).json()
-    assert len(export["prescriptions"]) == 1 and len(export["sessions"]) == 1
+    assert len(export["prescriptions"]) == 1
+    assert len(export["sessions"]) == 1
     c.patch(f"/api/patients/{pid}", json={"retention_hold": False}, headers=h)
     assert c.delete(f"/api/patients/{pid}", headers=h).status_code == 204
     assert c.get(f"/api/patients/{pid}", headers=h).status_code == 404

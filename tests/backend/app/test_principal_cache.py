@@ -45,7 +45,8 @@ def test_a_validated_token_is_answered_from_memory(client: TestClient) -> None:
     assert _credential_reads(first), first  # the first request reads the token's rows
     with statements(client) as second:
         assert client.get("/api/patients", headers=h).status_code == 200
-    assert second and not _credential_reads(second), second
+    assert second, second
+    assert not _credential_reads(second), second
 
 
 def test_changes_to_credentials_take_effect_at_the_next_request(client: TestClient) -> None:
@@ -71,7 +72,8 @@ def test_changes_to_credentials_take_effect_at_the_next_request(client: TestClie
     r = client.patch(f"/api/users/{uid}", json={"role": "researcher"}, headers=admin)
     assert r.is_success, r.text
     r = client.get("/api/auth/me", headers=h)
-    assert r.status_code == 200 and r.json()["role"] == "researcher"
+    assert r.status_code == 200
+    assert r.json()["role"] == "researcher"
     r = client.post("/api/patients", json={"affected_side": "left"}, headers=h)
     assert r.status_code == 403
     # a revoked API token

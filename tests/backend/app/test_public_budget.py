@@ -21,7 +21,8 @@ def test_requests_per_client_and_minute(tmp_path: Path) -> None:
         codes = [a.post("/api/stiffness/map", json=BODY).status_code for _ in range(3)]
         assert codes == [200, 200, 200]
         r = a.post("/api/stiffness/maps", json=MAPS)
-        assert r.status_code == 429 and int(r.headers["Retry-After"]) >= 1
+        assert r.status_code == 429
+        assert int(r.headers["Retry-After"]) >= 1
         assert "from this address" in r.json()["detail"]
         with TestClient(app, client=("198.51.100.2", 1)) as b:
             assert b.post("/api/stiffness/maps", json=MAPS).status_code == 200
@@ -29,7 +30,8 @@ def test_requests_per_client_and_minute(tmp_path: Path) -> None:
 
 def test_requests_in_progress_per_client() -> None:
     b = ClientBudget(per_minute=100, per_client=2)
-    assert b.enter("a") and b.enter("a")
+    assert b.enter("a")
+    assert b.enter("a")
     assert not b.enter("a")  # a third at once
     assert b.enter("b")
     b.leave("a")

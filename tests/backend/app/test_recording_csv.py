@@ -36,7 +36,8 @@ def test_chunks_of_the_layout_before_the_exercise_columns_still_decode() -> None
     np.testing.assert_array_equal(back["t_monotonic_s"], rows["t_monotonic_s"])
     np.testing.assert_allclose(back["p_m"], rows["p_m"], rtol=1e-6)
     assert list(back["trial_index"]) == [-1, -1, -1]
-    assert np.isnan(back["p_ref_m"]).all() and np.isnan(back["p_cue_m"]).all()
+    assert np.isnan(back["p_ref_m"]).all()
+    assert np.isnan(back["p_cue_m"]).all()
     assert list(back["k_scale"]) == [1.0, 1.0, 1.0]
     new = recording.decode_chunk(recording.encode_chunk(rows), 3)
     assert list(new["trial_index"]) == [0, 0, 0]  # this build's layout: stored as written

@@ -35,14 +35,17 @@ def test_every_response_carries_the_headers(client: TestClient) -> None:
         assert h["x-frame-options"] == "SAMEORIGIN", path
         assert h["referrer-policy"] == "same-origin", path
         csp = h["content-security-policy"]
-        assert "frame-ancestors 'self'" in csp and "object-src 'none'" in csp, path
-        assert "unsafe-inline" not in _script_src(csp) and "unsafe-eval" not in csp, path
+        assert "frame-ancestors 'self'" in csp, path
+        assert "object-src 'none'" in csp, path
+        assert "unsafe-inline" not in _script_src(csp), path
+        assert "unsafe-eval" not in csp, path
         assert "strict-transport-security" not in h  # plain HTTP on loopback
 
 
 def test_refusals_carry_them_too(client: TestClient) -> None:
     r = client.post("/api/stiffness/map", content=b"x" * 100_000)
-    assert r.status_code == 413 and "content-security-policy" in r.headers
+    assert r.status_code == 413
+    assert "content-security-policy" in r.headers
     r = client.post("/api/patients", json={}, headers={"Origin": "http://evil.example"})
     assert "content-security-policy" in r.headers
 

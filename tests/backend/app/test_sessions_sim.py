@@ -57,7 +57,8 @@ def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
     h = add_user(c, "ther_full", "therapist")
     sid = _session(c, h)
     r = _act(c, h, sid, "start")
-    assert r.status_code == 409 and "allowed from: armed" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "allowed from: armed" in r.json()["detail"]
     _ready(c, h, sid)
     assert _act(c, h, sid, "arm").status_code == 409  # already armed
     r = _act(c, h, sid, "start")
@@ -70,8 +71,10 @@ def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
     rate = len(msgs) / (time.monotonic() - t0)
     assert rate > 35, rate
     last = msgs[-1]
-    assert last["session_state"] == "running" and last["robot"]["armed"]
-    assert last["robot"]["mode"] == "stiffness_hybrid" and len(last["robot"]["q_rad"]) == 2
+    assert last["session_state"] == "running"
+    assert last["robot"]["armed"]
+    assert last["robot"]["mode"] == "stiffness_hybrid"
+    assert len(last["robot"]["q_rad"]) == 2
     assert c.post(f"/api/sessions/{sid}/heartbeat", headers=h).status_code == 200
     assert _act(c, h, sid, "pause").json()["state"] == "paused"
     assert _act(c, h, sid, "resume").json()["state"] == "running"
@@ -83,9 +86,11 @@ def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
     assert r.json()["state"] == "ended", r.text
     c.app.state.ctx.sessions.flush_writes()  # type: ignore[attr-defined]
     s = c.get(f"/api/sessions/{sid}", headers=h).json()
-    assert s["recording_chunks"] >= 2 and s["recording_samples"] > 100
+    assert s["recording_chunks"] >= 2
+    assert s["recording_samples"] > 100
     csv = c.get(f"/api/sessions/{sid}/recording.csv", headers=h).text.splitlines()
-    assert csv[0].startswith("t_monotonic_s,") and ",cycle,q_rad_1," in csv[0]
+    assert csv[0].startswith("t_monotonic_s,")
+    assert ",cycle,q_rad_1," in csv[0]
     assert len(csv) - 1 == s["recording_samples"]
     col = csv[0].split(",").index("cycle")
     cycles = [int(line.split(",")[col]) for line in csv[1:]]
@@ -93,7 +98,8 @@ def test_full_session_with_live_stream_and_recording(sim: TestClient) -> None:
     meta = c.get(f"/api/sessions/{sid}/recording/metadata", headers=h).json()
     kinds = [e["kind"] for e in meta["events"]]
     assert {"calibrate", "arm", "start", "pause", "resume", "end", "armed"} <= set(kinds)
-    assert meta["versions"]["robot"] == "simulated" and meta["prescription"]["version"] == 1
+    assert meta["versions"]["robot"] == "simulated"
+    assert meta["prescription"]["version"] == 1
 
 
 def test_lease_loss_sends_the_arm_to_the_safe_state(sim: TestClient) -> None:
@@ -109,7 +115,8 @@ def test_lease_loss_sends_the_arm_to_the_safe_state(sim: TestClient) -> None:
     assert c.post(f"/api/sessions/{sid}/heartbeat", headers=other).status_code == 409
     time.sleep(2.5)  # no heartbeat for longer than the 1.5 s lease
     s = c.get(f"/api/sessions/{sid}", headers=h).json()
-    assert s["state"] == "aborted" and "lease" in s["abort_reason"]
+    assert s["state"] == "aborted"
+    assert "lease" in s["abort_reason"]
     robot = c.app.state.ctx.robot  # type: ignore[attr-defined]
     assert not robot.latest().armed
 
@@ -121,13 +128,15 @@ def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
     sid = _session(c, h)
     _ready(c, h, sid)
     r = c.post(f"/api/sessions/{sid}/estop", headers=viewer)
-    assert r.status_code == 200 and r.json()["state"] == "aborted"
+    assert r.status_code == 200
+    assert r.json()["state"] == "aborted"
     robot = c.app.state.ctx.robot  # type: ignore[attr-defined]
     deadline = time.monotonic() + 2
     while time.monotonic() < deadline and not robot.latest().alarms:
         time.sleep(0.02)
     st = robot.latest()
-    assert not st.armed and any(a.code == "estop" for a in st.alarms)
+    assert not st.armed
+    assert any(a.code == "estop" for a in st.alarms)
 
     # The control process's e-stop is in the aborted session's log and names who pressed it.
     # When the shared flag stopped the arm before the queued command arrived, the first fault
@@ -146,13 +155,15 @@ def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
     while time.monotonic() < deadline and not any("res_estop" in e["message"] for e in latched):
         time.sleep(0.02)
         latched = control_estops()
-    assert latched and "res_estop" in latched[-1]["message"], latched
+    assert latched, latched
+    assert "res_estop" in latched[-1]["message"], latched
     assert len(latched) <= 2, latched
     # a new session cannot arm before the e-stop is acknowledged (no automatic resume)
     sid2 = _session(c, h)
     assert _act(c, h, sid2, "calibrate").status_code == 200
     r = _act(c, h, sid2, "arm")
-    assert r.status_code == 409 and "estop" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "estop" in r.json()["detail"]
     # another e-stop while latched (no second event) answers and changes nothing
     r = c.post(f"/api/sessions/{sid2}/estop", headers=h)
     assert r.status_code == 200, r.text
@@ -213,7 +224,8 @@ def test_estop_reaches_the_arm_while_the_thread_pool_is_exhausted(sim: TestClien
         while time.monotonic() < deadline and robot.latest().armed:
             time.sleep(0.01)
         st = robot.latest()
-        assert not st.armed and any(a.code == "estop" for a in st.alarms)
+        assert not st.armed
+        assert any(a.code == "estop" for a in st.alarms)
         assert not answer  # the rest of the request waits for a thread
     finally:
 
@@ -223,6 +235,7 @@ def test_estop_reaches_the_arm_while_the_thread_pool_is_exhausted(sim: TestClien
 
         portal.call(release)
         caller.join(10)
-    assert answer and answer[0].status_code == 200, answer
+    assert answer, answer
+    assert answer[0].status_code == 200, answer
     assert answer[0].json()["state"] == "aborted"
     assert _act(c, h, sid, "recover").status_code in (200, 409)

@@ -36,14 +36,18 @@ def test_map_answers_every_documented_field(client: TestClient) -> None:
     r = client.post("/api/stiffness/map", json=GOOD)
     assert r.status_code == 200
     body = r.json()
-    assert len(body["k_theta_nm_per_rad"]) == 2 and all(v > 0 for v in body["k_theta_nm_per_rad"])
+    assert len(body["k_theta_nm_per_rad"]) == 2
+    assert all(v > 0 for v in body["k_theta_nm_per_rad"])
     assert len(body["delta_q_rad"]) == 2
-    assert len(body["kq_nm_per_rad"]) == 2 and len(body["kq_nm_per_rad"][0]) == 2
+    assert len(body["kq_nm_per_rad"]) == 2
+    assert len(body["kq_nm_per_rad"][0]) == 2
     assert len(body["achieved_k_n_per_m"]) == 2
     assert set(body["ellipse"]) == {"requested", "achieved"}
     prof = body["force_profile"]
-    assert len(prof["s_m"]) == 31 and prof["k_minus_n_per_m"] < prof["k_plus_n_per_m"]
-    assert body["feasible"] is True and body["violations"] == []
+    assert len(prof["s_m"]) == 31
+    assert prof["k_minus_n_per_m"] < prof["k_plus_n_per_m"]
+    assert body["feasible"] is True
+    assert body["violations"] == []
 
 
 def test_map_accepts_an_ellipse_and_reports_violations(client: TestClient) -> None:
@@ -135,7 +139,8 @@ def test_maps(client: TestClient) -> None:
     body = r.json()
     n1, n2 = len(body["theta1_rad"]), len(body["theta2_rad"])
     assert n1 == n2 == 25
-    assert len(body["ratio_theta1_m2_per_rad"]) == n1 and len(body["singular"][0]) == n2
+    assert len(body["ratio_theta1_m2_per_rad"]) == n1
+    assert len(body["singular"][0]) == n2
     assert any(any(row) for row in body["singular"])
     assert any(v is None for row in body["ratio_theta1_m2_per_rad"] for v in row)
 
@@ -148,10 +153,12 @@ def test_maps_grid_is_bounded(client: TestClient) -> None:
 
 def test_docs_are_served_offline(client: TestClient) -> None:
     page = client.get("/docs")
-    assert page.status_code == 200 and "swagger-ui-bundle.js" in page.text
+    assert page.status_code == 200
+    assert "swagger-ui-bundle.js" in page.text
     assert "http" not in page.text.split("swagger-ui-bundle.js")[0].rsplit('"', 1)[-1]
     js = client.get("/static-offline-docs/swagger-ui-bundle.js")
-    assert js.status_code == 200 and len(js.content) > 100_000
+    assert js.status_code == 200
+    assert len(js.content) > 100_000
     spec = client.get("/openapi.json").json()
     assert {"/api/health", "/api/stiffness/map", "/api/stiffness/maps"} <= set(spec["paths"])
     assert "422" in spec["paths"]["/api/stiffness/map"]["post"]["responses"]

@@ -39,10 +39,12 @@ def test_a_small_run_completes_with_a_report(client: TestClient) -> None:
     r = client.post("/api/validation/runs", json=SMALL, headers=h)
     assert r.status_code == 202, r.text
     run = r.json()
-    assert run["status"] == "running" and run["protocol"]["method"] == "hybrid"
+    assert run["status"] == "running"
+    assert run["protocol"]["method"] == "hybrid"
     # one run at a time
     again = client.post("/api/validation/runs", json=SMALL, headers=h)
-    assert again.status_code == 409 and "one validation run at a time" in again.text
+    assert again.status_code == 409
+    assert "one validation run at a time" in again.text
     done = _wait(client, h, run["id"], {"complete", "incomplete", "failed"})
     assert done["status"] == "complete", done
     assert done["progress"]["stops_done"] == done["progress"]["stops_total"] > 0
@@ -67,7 +69,8 @@ def test_cancel_keeps_the_run_resumable(client: TestClient) -> None:
     stopped = _wait(client, h, run["id"], {"cancelled", "complete", "failed"})
     assert stopped["status"] == "cancelled", stopped
     r = client.post(f"/api/validation/runs/{run['id']}/resume", headers=h)
-    assert r.status_code == 202 and r.json()["status"] == "running"
+    assert r.status_code == 202
+    assert r.json()["status"] == "running"
     client.post(f"/api/validation/runs/{run['id']}/cancel", headers=h)
     _wait(client, h, run["id"], {"cancelled", "complete", "failed"})
 
@@ -90,7 +93,8 @@ def test_bad_input_and_unknown_runs(client: TestClient) -> None:
         ({"extra": 1}, "Extra inputs"),
     ):
         r = client.post("/api/validation/runs", json={**SMALL, **bad}, headers=h)
-        assert r.status_code == 422 and fragment in r.text, (bad, r.text)
+        assert r.status_code == 422, (bad, r.text)
+        assert fragment in r.text, (bad, r.text)
     assert client.get("/api/validation/runs/nope", headers=h).status_code == 404
     client.cookies.clear()  # the log-ins above left the browser cookie
     assert client.get("/api/validation/runs").status_code == 401

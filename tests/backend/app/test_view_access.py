@@ -32,7 +32,7 @@ def running(served: Served) -> Iterator[tuple[Served, str]]:  # noqa: F811
     )
     assert r.status_code == 201, r.text
     _pid, sid, _rx = _running_session(s)
-    yield s, sid
+    return s, sid
 
 
 def _token(s: Served, scopes: list[str]) -> dict[str, str]:

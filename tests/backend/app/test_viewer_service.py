@@ -201,9 +201,11 @@ def test_view_needs_the_dashboard_login(served: Served) -> None:
     assert http.get("/viewer/", headers=served.therapist.headers).status_code == 401
     cookie = {"Cookie": served.researcher.cookie}
     r = http.get("/viewer/", headers=cookie)
-    assert r.status_code == 307 and r.headers["location"] == "view"
+    assert r.status_code == 307
+    assert r.headers["location"] == "view"
     r = http.get("/viewer/view", headers=cookie)  # (httpx drops a Cookie header on redirects)
-    assert r.status_code == 200 and b"<html" in r.content[:2000].lower()
+    assert r.status_code == 200
+    assert b"<html" in r.content[:2000].lower()
     # The dashboard (same origin) may embed it; nobody else may.
     assert r.headers["x-frame-options"] == "SAMEORIGIN"
 
@@ -227,7 +229,8 @@ def test_scene_follows_the_robot_and_the_active_prescription(served: Served) -> 
     )
     state = viewer.snapshot()
     assert state is not None
-    assert state.k_target_n_per_m is not None and state.k_achieved_n_per_m is not None
+    assert state.k_target_n_per_m is not None
+    assert state.k_achieved_n_per_m is not None
     assert state.q0_rad is not None
     # The state is the robot's, the ellipses the stored mapper numbers.
     assert np.allclose(state.q_rad, s.robot().q_rad, atol=2e-3)
@@ -235,11 +238,14 @@ def test_scene_follows_the_robot_and_the_active_prescription(served: Served) -> 
     assert np.allclose(state.k_target_n_per_m, stored["result"]["target_k_n_per_m"])
     assert np.allclose(state.k_achieved_n_per_m, stored["result"]["achieved_k_n_per_m"])
     assert np.allclose(state.q0_rad, PRESCRIPTION["q_rad"])
-    assert state.method == "hybrid" and state.session_state == "armed" and state.simulated
+    assert state.method == "hybrid"
+    assert state.session_state == "armed"
+    assert state.simulated
     scene = build_scene(geometry, state)
     p0 = forward_kinematics(geometry, np.array(PRESCRIPTION["q_rad"]))
     want = ellipse_drawing(np.array(stored["result"]["target_k_n_per_m"]), p0)
-    assert scene.requested is not None and np.allclose(scene.requested.curve_m, want.curve_m)
+    assert scene.requested is not None
+    assert np.allclose(scene.requested.curve_m, want.curve_m)
     assert np.allclose(scene.arm.endpoint_m, forward_kinematics(geometry, state.q_rad))
 
     async def check(fake: FakeViewer) -> None:
@@ -303,27 +309,31 @@ def test_apply_from_the_lease_holder_commits_a_version_and_the_arm_ramps(served:
         json={k: v for k, v in PRESCRIPTION.items() if k != "activate"},
         headers=s.therapist_view.headers,
     )
-    assert r.status_code == 409 and "lease" in r.json()["detail"]
+    assert r.status_code == 409
+    assert "lease" in r.json()["detail"]
     # An infeasible one is a 409 with the violations, and nothing is written.
     r = s.http.post(
         f"/api/sessions/{sid}/prescription",
         json={**{k: v for k, v in PRESCRIPTION.items() if k != "activate"}, "kx_n_per_m": 9e5},
         headers=h,
     )
-    assert r.status_code == 409 and r.json()["detail"]["violations"], r.text
+    assert r.status_code == 409, r.text
+    assert r.json()["detail"]["violations"], r.text
     assert len(versions()) == 1
     kp_before = s.robot().kp_nm_per_rad
 
     # The holder applies k_x = 1500 N/m from the view.
     _with_viewer(s, s.therapist, lambda f: apply_as(f, 1500.0))
-    assert "Applied." in answers[-1] and "Not applied" not in answers[-1], answers[-1]
+    assert "Applied." in answers[-1], answers[-1]
+    assert "Not applied" not in answers[-1], answers[-1]
     assert len(versions()) == 2
     v1, v2 = versions()
     assert (v1["status"], v2["status"]) == ("retired", "active")
     assert v2["result"]["target_k_n_per_m"][0][0] == pytest.approx(1500.0)
     assert v2["request"]["q_rad"] == rx["request"]["q_rad"]  # same reference pose
     session = s.http.get(f"/api/sessions/{sid}", headers=h).json()
-    assert session["prescription_id"] == v2["id"] and session["state"] == "running"
+    assert session["prescription_id"] == v2["id"]
+    assert session["state"] == "running"
     audit = s.http.get("/api/audit", headers=s.admin.headers).json()
     mine = [a for a in audit if a["target"] == f"prescription {v2['id']}"]
     assert {a["action"] for a in mine} == {"prescription.create", "prescription.activate"}
@@ -362,7 +372,8 @@ def test_apply_refused_by_the_service_shows_the_rest_answers_words(served: Serve
     token = s.therapist.cookie.split("=", 1)[1]
     with s.ctx.db.reader() as db:
         principal = authenticate(s.ctx, db, token)
-    assert principal is not None and s.viewer.holds_control(principal)
+    assert principal is not None
+    assert s.viewer.holds_control(principal)
     request = PrescriptionRequest(
         k1_n_per_m=9e5,
         k2_n_per_m=9e5,
@@ -428,7 +439,8 @@ def test_the_hand_target_moves_the_simulated_endpoint(served: Served) -> None:
             "the endpoint to follow the hand",
         )
         st = s.viewer.snapshot()
-        assert st is not None and st.hand_target_m is not None
+        assert st is not None
+        assert st.hand_target_m is not None
         assert np.allclose(st.hand_target_m, target, atol=1e-6)
         await fake.send(
             {"type": "TransformControlsDragEndMessage", "name": gizmo["name"], "owner": owner}
@@ -453,7 +465,9 @@ def test_estop_from_a_view_only_viewer_reaches_the_safe_state(served: Served) ->
 
     _with_viewer(s, s.researcher, stop)
     st = s.ctx.robot.latest()
-    assert st is not None and not st.armed and any(a.code == "estop" for a in st.alarms)
+    assert st is not None
+    assert not st.armed
+    assert any(a.code == "estop" for a in st.alarms)
     _until(
         lambda: (
             s.http.get(f"/api/sessions/{sid}", headers=s.therapist.headers).json()["state"]
@@ -468,4 +482,5 @@ def test_estop_from_a_view_only_viewer_reaches_the_safe_state(served: Served) ->
 
     _until(audited, "the e-stop's audit entry (written after the abort)")
     view = s.viewer.snapshot()
-    assert view is not None and view.session_state == "estopped"
+    assert view is not None
+    assert view.session_state == "estopped"

@@ -178,7 +178,8 @@ def arm_and_hold(client: ControlClient) -> StateSnapshot:
 @contextmanager
 def running(config: ControlConfig) -> Iterator[tuple[ControlClient, BusMonitor, Heartbeats]]:
     """An in-process control loop with a bus monitor and heartbeats."""
-    assert isinstance(config.arm, SimArmConfig) and config.arm.channel
+    assert isinstance(config.arm, SimArmConfig)
+    assert config.arm.channel
     monitor = BusMonitor(config.arm.channel)
     client = ControlClient(config, in_process=True).start()
     beats = Heartbeats(client)

@@ -21,9 +21,11 @@ def test_calibration_is_refused_away_from_the_reference_and_confirmed_at_it() ->
         client.send(m.ConfirmCalibration(session_token=TOKEN))
         time.sleep(0.3)
         s = client.latest_state()
-        assert s is not None and not s.calibrated
+        assert s is not None
+        assert not s.calibrated
         refused = [e.message for e in client.drain_events() if "calibration refused" in e.message]
-        assert refused and "joint 1 reads 36.0 deg" in refused[0]
+        assert refused
+        assert "joint 1 reads 36.0 deg" in refused[0]
         # at the reference (within the tolerance) it is confirmed
         client.send(m.InjectFault(reset_pose_rad=(math.radians(5.0), math.radians(-4.0))))
         wait(client, lambda s: abs(s.q_rad[0] - math.radians(5.0)) < 0.02)

@@ -53,7 +53,8 @@ def test_estimate_is_the_arm_models_kinematics_and_statics(
         (qd1, qd2),
         (tau1, tau2),
     )
-    assert s.valid and not s.fresh
+    assert s.valid
+    assert not s.fresh
     if abs(np.linalg.det(j)) > 2e-4:  # clear of the singular band
         assert s.force_source is ForceSource.JOINT_TORQUE
         expected = np.linalg.solve(j.T, [tau1, tau2])
@@ -63,6 +64,8 @@ def test_estimate_is_the_arm_models_kinematics_and_statics(
 def test_singular_pose_has_no_torque_force_and_a_sensor_wins() -> None:
     q_singular = (0.3, 0.3 + math.pi / 2)  # theta1 - theta2 = -90°: the links are aligned
     s = estimate_state(GEOM, _reading(q_singular, tau=(1.0, 2.0)))
-    assert s.force_source is ForceSource.NONE and all(math.isnan(f) for f in s.force_n)
+    assert s.force_source is ForceSource.NONE
+    assert all(math.isnan(f) for f in s.force_n)
     s = estimate_state(GEOM, _reading(q_singular, tau=(1.0, 2.0), force=(3.0, -4.0)))
-    assert s.force_source is ForceSource.SENSOR and s.force_n == (3.0, -4.0)
+    assert s.force_source is ForceSource.SENSOR
+    assert s.force_n == (3.0, -4.0)

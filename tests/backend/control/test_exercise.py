@@ -105,7 +105,8 @@ def test_hybrid_exercise_law_is_the_scaled_cartesian_spring_about_the_reference(
         )
         cmd: JointCommand = ctl.command(state)
     rc = ctl.last
-    assert rc is not None and 0.3 < rc.k_scale <= 1.0
+    assert rc is not None
+    assert 0.3 < rc.k_scale <= 1.0
     assert math.dist(rc.p_ref_m, p_hand) > 1e-4
     q_ref = np.array(cmd.q_des_rad)
     np.testing.assert_allclose(forward_kinematics(GEOM, q_ref), rc.p_ref_m, atol=1e-12)
@@ -138,12 +139,17 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         vp = VirtualPatientParams(weakness=0.4, reaction_time_s=0.2, seed=3)
         client.send(m.StartExercise(session_token=TOKEN, spec=reach(), virtual_patient=vp))
         s = wait(client, lambda s: s.exercise is not None, 3.0)
-        assert s.exercise is not None and s.exercise.n_trials == 4
-        assert s.exercise.virtual_patient and s.exercise.mode is ExerciseMode.ASSIST_AS_NEEDED
+        assert s.exercise is not None
+        assert s.exercise.n_trials == 4
+        assert s.exercise.virtual_patient
+        assert s.exercise.mode is ExerciseMode.ASSIST_AS_NEEDED
         s = wait(client, lambda s: s.exercise is not None and s.exercise.finished, 15.0)
-        assert s.armed and not s.latched_faults
+        assert s.armed
+        assert not s.latched_faults
         ex = s.exercise
-        assert ex is not None and ex.trials_ended == 4 and 0.0 < ex.mean_k_scale <= 1.0
+        assert ex is not None
+        assert ex.trials_ended == 4
+        assert 0.0 < ex.mean_k_scale <= 1.0
         time.sleep(0.3)
         events = client.drain_events()
         rows = drain_rows(client)
@@ -160,7 +166,8 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         out = ex_rows[ex_rows["trial_index"] == 0]
         np.testing.assert_allclose(np.hypot(*(out["p_cue_m"][0] - np.array(P0))), 0.05, atol=1e-6)
         k = rows["k_scale"][np.isfinite(rows["p_ref_m"][:, 0])]
-        assert k.min() >= 0.0 and k.max() <= 1.0
+        assert k.min() >= 0.0
+        assert k.max() <= 1.0
         ref = rows["p_ref_m"][np.isfinite(rows["p_ref_m"][:, 0])]
         steps = np.hypot(*np.diff(ref, axis=0).T)
         assert steps.max() < 0.25 * 0.05 + 1e-9  # speed limit × capped step, never a jump
@@ -172,7 +179,8 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         # A finished exercise still holds its last target; a new one may replace it.
         client.send(m.StartExercise(session_token=TOKEN, spec=reach(ExerciseMode.ACTIVE)))
         s = wait(client, lambda s: s.exercise is not None and not s.exercise.finished, 3.0)
-        assert s.exercise is not None and s.exercise.mode is ExerciseMode.ACTIVE
+        assert s.exercise is not None
+        assert s.exercise.mode is ExerciseMode.ACTIVE
         time.sleep(1.0)  # the hand moves off the reference point (the patient is gone)
         client.send(m.SetExternalForce(f_on_arm_n=(0.0, 6.0)))
         time.sleep(0.5)
@@ -181,7 +189,8 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         client.send(m.SetExternalForce(f_on_arm_n=(0.0, 0.0)))
         client.send(m.StopExercise(session_token=TOKEN))
         s = wait(client, lambda s: s.exercise is None, 3.0)
-        assert s.mode.value == "stiffness_hybrid" and s.armed
+        assert s.mode.value == "stiffness_hybrid"
+        assert s.armed
         s = wait(
             client,
             lambda s: math.dist(s.command.q_des_rad, Q0) < 1e-9 and s.ramp_progress >= 1.0,
@@ -202,7 +211,8 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         steps = np.hypot(*np.diff(glide["p_ref_m"], axis=0).T)[consecutive]
         assert steps.max() <= 0.05 * 0.05 + 1e-9  # never faster than the glide's limits
         last = client.latest_state()
-        assert last is not None and math.dist(last.p_m, P0) < 0.005
+        assert last is not None
+        assert math.dist(last.p_m, P0) < 0.005
         assert monitor.violations(cfg.limits) == []
 
 
@@ -233,7 +243,9 @@ def test_refusals_change_nothing() -> None:
             r.startswith("StartExercise:") and "outside the workspace" in r for r in rejected
         )
         s = client.latest_state()
-        assert s is not None and s.exercise is None and s.mode.value == "stiffness_hybrid"
+        assert s is not None
+        assert s.exercise is None
+        assert s.mode.value == "stiffness_hybrid"
 
         client.send(m.StartExercise(session_token=TOKEN, spec=reach(ExerciseMode.ACTIVE)))
         wait(client, lambda s: s.exercise is not None, 3.0)
@@ -284,7 +296,8 @@ def test_a_prescription_away_from_the_hand_is_glided_to_not_pulled_in() -> None:
         wait(client, lambda s: math.dist(s.q_rad, start) < 1e-3, 3.0)
         arm_and_hold(client)
         s0 = client.latest_state()
-        assert s0 is not None and math.dist(s0.p_m, P0) > 0.05
+        assert s0 is not None
+        assert math.dist(s0.p_m, P0) > 0.05
         client.drain_events()
         client.send(
             m.SetPrescription(session_token=TOKEN, prescription=prescription(k_n_per_m=800.0))
@@ -294,11 +307,14 @@ def test_a_prescription_away_from_the_hand_is_glided_to_not_pulled_in() -> None:
             lambda s: math.dist(s.command.q_des_rad, Q0) < 1e-9 and s.ramp_progress >= 1.0,
             15.0,
         )
-        assert s.armed and not s.latched_faults and s.exercise is None
+        assert s.armed
+        assert not s.latched_faults
+        assert s.exercise is None
         time.sleep(0.5)
         modes = messages(client.drain_events(), m.EventKind.MODE)
         assert "gliding to the prescription's reference point at 5 cm/s" in modes
         assert "back at the reference point: prescription running" in modes
         last = client.latest_state()
-        assert last is not None and math.dist(last.p_m, P0) < 0.005
+        assert last is not None
+        assert math.dist(last.p_m, P0) < 0.005
         assert monitor.violations(cfg.limits) == []

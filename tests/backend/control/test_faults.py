@@ -83,13 +83,16 @@ def test_fault_latches_safe_state_until_recover_and_rearm(name: str) -> None:
         client.send(m.Arm(session_token=TOKEN))
         time.sleep(0.2)
         s2 = client.latest_state()
-        assert s2 is not None and not s2.armed and s2.latched_faults
+        assert s2 is not None
+        assert not s2.armed
+        assert s2.latched_faults
         assert any(
             e.kind is m.EventKind.COMMAND_REJECTED and "RECOVER" in e.message
             for e in client.drain_events()
         )
         late = monitor.commands(t_safe + 0.05)
-        assert late and all(is_zero_gain(c.command) for c in late if c.command)
+        assert late
+        assert all(is_zero_gain(c.command) for c in late if c.command)
         assert not monitor.specials(SpecialFrame.ENTER_MOTOR_MODE, t_fault)
         # RECOVER alone does not move the arm either.
         client.send(m.Recover(session_token=TOKEN))
@@ -104,7 +107,8 @@ def test_fault_latches_safe_state_until_recover_and_rearm(name: str) -> None:
         assert not monitor.specials(SpecialFrame.ENTER_MOTOR_MODE, t_fault)
         # Only ARM moves it again — into HOLD, not the old prescription.
         s = arm_and_hold(client)
-        assert s.mode.value == "hold" and s.prescription is None
+        assert s.mode.value == "hold"
+        assert s.prescription is None
         assert monitor.specials(SpecialFrame.ENTER_MOTOR_MODE, t_rec)
         assert monitor.violations(client.config.limits) == []
 
@@ -114,9 +118,13 @@ def test_no_motion_at_start_up() -> None:
         wait(client, lambda s: s.lease_held)
         time.sleep(0.5)
         s2 = client.latest_state()
-        assert s2 is not None and not s2.armed and not s2.motors_enabled and s2.mode.value == "safe"
+        assert s2 is not None
+        assert not s2.armed
+        assert not s2.motors_enabled
+        assert s2.mode.value == "safe"
         cmds = monitor.commands()
-        assert len(cmds) > 10 and all(is_zero_gain(c.command) for c in cmds if c.command)
+        assert len(cmds) > 10
+        assert all(is_zero_gain(c.command) for c in cmds if c.command)
         assert not monitor.specials(SpecialFrame.ENTER_MOTOR_MODE)
 
 
@@ -128,7 +136,9 @@ def test_calibration_gating_and_lease() -> None:
         client.send(m.SetPrescription(session_token=TOKEN, prescription=hybrid_prescription()))
         time.sleep(0.2)
         s2 = client.latest_state()
-        assert s2 is not None and s2.prescription is None and s2.mode.value == "hold"
+        assert s2 is not None
+        assert s2.prescription is None
+        assert s2.mode.value == "hold"
         assert any("calibration" in e.message for e in client.drain_events())
         # Calibration can only be confirmed while disarmed; another session cannot arm.
         client.send(m.Disarm(session_token=TOKEN))
@@ -137,7 +147,9 @@ def test_calibration_gating_and_lease() -> None:
         client.send(m.Arm(session_token="intruder"))
         time.sleep(0.2)
         s2 = client.latest_state()
-        assert s2 is not None and not s2.calibrated and not s2.armed
+        assert s2 is not None
+        assert not s2.calibrated
+        assert not s2.armed
         client.send(m.ConfirmCalibration(session_token=TOKEN))
         wait(client, lambda s: s.calibrated)
         arm_and_hold(client)

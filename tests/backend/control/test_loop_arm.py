@@ -124,7 +124,8 @@ def test_an_injected_stall_delays_the_next_exchange_once() -> None:
         t0 = time.monotonic()
         reading = arm.cycle(JointCommand.zero())
         assert time.monotonic() - t0 >= 0.2
-        assert all(reading.fresh) and not reading.faults
+        assert all(reading.fresh)
+        assert not reading.faults
     finally:
         arm.close()
 

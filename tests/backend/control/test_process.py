@@ -59,7 +59,8 @@ def test_spawned_process_end_to_end() -> None:
         assert np.all(np.diff(rows["cycle"].astype(np.int64)) == 1)  # nothing lost
         after = rows[rows["t_monotonic_s"] > t_stop + 0.1]
         assert len(after) > 10
-        assert np.all(after["kp_nm_per_rad"] == 0) and np.all(after["tau_ff_nm"] == 0)
+        assert np.all(after["kp_nm_per_rad"] == 0)
+        assert np.all(after["tau_ff_nm"] == 0)
         assert not after["armed"].any()
         events = client.drain_events()
         assert any(e.kind is m.EventKind.FAULT and e.fault is FaultCode.ESTOP for e in events)
@@ -97,7 +98,8 @@ def test_scheduling_requests_that_cannot_be_granted_are_reported_not_raised() ->
         words = apply_scheduling(LoopConfig(cpu_affinity=(4096,), realtime_priority=None))
     finally:
         os.sched_setaffinity(0, before)
-    assert "CPU affinity (4096,) refused" in words and "normal scheduling" in words
+    assert "CPU affinity (4096,) refused" in words
+    assert "normal scheduling" in words
 
 
 def test_the_e_stop_flag_stops_the_arm_without_the_command_queue() -> None:
@@ -108,7 +110,8 @@ def test_the_e_stop_flag_stops_the_arm_without_the_command_queue() -> None:
     with running(sim_config()) as (client, monitor, _beats):
         arm_and_hold(client)
         channels = client._channels
-        assert channels is not None and channels.estop is not None
+        assert channels is not None
+        assert channels.estop is not None
         t0 = time.monotonic()
         channels.estop.set()
         s = wait(client, lambda s: any(f.code is FaultCode.ESTOP for f in s.latched_faults))

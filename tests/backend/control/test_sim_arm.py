@@ -43,7 +43,8 @@ def test_readings_carry_the_plant_time_of_their_state() -> None:
             reading = arm.cycle(JointCommand(kd_nms_per_rad=(0.1, 0.1)))
             assert all(reading.fresh)
             # both motors answered with the state of one plant time
-            assert len(sim_time_at_reply) == 2 and sim_time_at_reply[0] == sim_time_at_reply[1]
+            assert len(sim_time_at_reply) == 2
+            assert sim_time_at_reply[0] == sim_time_at_reply[1]
             offsets.append(reading.t_monotonic_s - sim_time_at_reply[0])
         # wall clock minus plant time is one constant (no slip: every gap was < 50 ms)
         assert max(offsets) - min(offsets) < 1e-6, offsets

@@ -74,7 +74,8 @@ class Rig:
     def armed(self) -> None:
         self.step(self.cmd(m.Heartbeat))
         d = self.step(self.cmd(m.Arm))
-        assert d.action is Action.ENABLE and self.sup.armed
+        assert d.action is Action.ENABLE
+        assert self.sup.armed
         for _ in range(60):
             self.step(self.cmd(m.Heartbeat))
 
@@ -83,8 +84,10 @@ def test_start_up_is_disarmed_zero_command() -> None:
     r = Rig()
     for _ in range(10):
         d = r.step()
-        assert d.action is Action.COMMAND and d.command.is_zero_gain()
-    assert not r.sup.armed and not r.sup.motors_enabled
+        assert d.action is Action.COMMAND
+        assert d.command.is_zero_gain()
+    assert not r.sup.armed
+    assert not r.sup.motors_enabled
 
 
 def test_arm_needs_the_lease_and_ramps_hold_from_zero() -> None:
@@ -100,7 +103,8 @@ def test_arm_needs_the_lease_and_ramps_hold_from_zero() -> None:
     assert d.command.kp_nm_per_rad[0] < 1.0  # the ramp starts at zero
     for _ in range(60):
         d = r.step(r.cmd(m.Heartbeat))
-    assert r.modes.mode is ControlMode.HOLD and d.command.kp_nm_per_rad == (20.0, 15.0)
+    assert r.modes.mode is ControlMode.HOLD
+    assert d.command.kp_nm_per_rad == (20.0, 15.0)
 
 
 def test_estop_acts_in_the_same_cycle_and_discards_queued_commands() -> None:
@@ -108,7 +112,8 @@ def test_estop_acts_in_the_same_cycle_and_discards_queued_commands() -> None:
     r.armed()
     old_arm = r.cmd(m.Arm)
     d = r.step(r.cmd(m.SetPrescription, prescription=hybrid_prescription()), m.EStop(source="key"))
-    assert d.action is Action.SAFE_STATE and not r.sup.armed
+    assert d.action is Action.SAFE_STATE
+    assert not r.sup.armed
     assert [f.code for f in r.sup.latched] == [FaultCode.ESTOP]
     r.step(r.cmd(m.Recover))  # issued now: accepted
     assert not r.sup.latched
@@ -123,7 +128,8 @@ def test_an_estop_made_from_the_flag_is_named_when_its_queued_command_arrives() 
     r = Rig()
     r.armed()
     d = r.step(m.EStop(source=m.ESTOP_FLAG_SOURCE))
-    assert d.action is Action.SAFE_STATE and not r.sup.armed
+    assert d.action is Action.SAFE_STATE
+    assert not r.sup.armed
     assert [f.message for f in r.sup.latched] == [f"e-stop from {m.ESTOP_FLAG_SOURCE}"]
     r.step(m.EStop(source="service: res_estop"))
     assert [f.message for f in r.sup.latched] == ["e-stop from service: res_estop"]
@@ -170,7 +176,8 @@ def test_damped_safe_state_option() -> None:
     r = Rig(safe_state=SafeStateKind.DAMPED)
     r.armed()
     d = r.step(m.EStop())
-    assert d.action is Action.COMMAND and d.command.kp_nm_per_rad == (0.0, 0.0)
+    assert d.action is Action.COMMAND
+    assert d.command.kp_nm_per_rad == (0.0, 0.0)
     assert d.command.kd_nms_per_rad == r.sup._sup.damped_kd_nms_per_rad
     d = r.step(r.cmd(m.Recover))
     assert d.action is Action.SAFE_STATE  # acknowledging goes limp and leaves motor mode
@@ -180,13 +187,15 @@ def test_state_limits_fault_while_armed() -> None:
     r = Rig()
     r.armed()
     d = r.step(r.cmd(m.Heartbeat), s=state(q=(math.radians(95.0), Q[1]), t=r.t))
-    assert d.action is Action.SAFE_STATE and r.sup.latched[0].code is FaultCode.JOINT_LIMIT
+    assert d.action is Action.SAFE_STATE
+    assert r.sup.latched[0].code is FaultCode.JOINT_LIMIT
 
 
 def test_patient_limits_only_tighten() -> None:
     clinic = SafetyLimits()
     tight = clinic.tightened(PatientLimits(tau_max_nm=(5.0, 5.0), force_max_n=30.0))
-    assert tight.tau_max_nm == (5.0, 5.0) and tight.force_max_n == 30.0
+    assert tight.tau_max_nm == (5.0, 5.0)
+    assert tight.force_max_n == 30.0
     with pytest.raises(LimitsError):
         clinic.tightened(PatientLimits(kp_max_nm_per_rad=(600.0, 100.0)))
     r = Rig()
@@ -221,7 +230,8 @@ def test_no_bad_command_is_ever_decided(a, b, c, d, e) -> None:  # type: ignore[
             assert 0 <= out.kd_nms_per_rad[i] <= lim.kd_max_nms_per_rad[i]
             assert abs(tau[i]) <= lim.tau_max_nm[i]
     else:
-        assert dec.action is Action.SAFE_STATE and r.sup.latched
+        assert dec.action is Action.SAFE_STATE
+        assert r.sup.latched
 
 
 @settings(max_examples=200, deadline=None)
@@ -267,7 +277,8 @@ def test_every_answer_carries_its_commands_id_and_a_refusal_its_reason() -> None
     hb = r.cmd(m.Heartbeat)
     r.step(hb)
     (acquired,) = [e for e in r.events if e.kind is m.EventKind.LEASE_ACQUIRED]
-    assert acquired.command_id == hb.command_id and acquired.refusal is None
+    assert acquired.command_id == hb.command_id
+    assert acquired.refusal is None
     stranger = m.Arm(session_token="other", issued_monotonic_s=r.t)
     arm = r.cmd(m.Arm)
     r.step(stranger, arm)
@@ -292,7 +303,8 @@ def test_every_answer_carries_its_commands_id_and_a_refusal_its_reason() -> None
     # an event no command caused carries none
     r.step(timing=CycleTiming(overran=False, gap_s=10.0))
     fault = [e for e in r.events if e.kind is m.EventKind.FAULT][-1]
-    assert fault.fault is FaultCode.LOOP_OVERRUN and fault.command_id is None
+    assert fault.fault is FaultCode.LOOP_OVERRUN
+    assert fault.command_id is None
 
 
 def test_command_ids_are_unique() -> None:
@@ -340,7 +352,8 @@ def test_exercise_events_say_what_happened_and_which_command_they_answer() -> No
         m.ExercisePhase.FINISHED,
         m.ExercisePhase.STOPPED,
     ]
-    assert ex[0].command_id == start.command_id and ex[-1].command_id == stop.command_id
+    assert ex[0].command_id == start.command_id
+    assert ex[-1].command_id == stop.command_id
     assert all(e.command_id is None for e in ex[1:-1])  # the runner's own, no command's
     assert [e.exercise.ends for e in ex if e.exercise] == [False] * 7 + [True, True]
     again = r.cmd(m.StopExercise)  # the glide back is no exercise of the patient's

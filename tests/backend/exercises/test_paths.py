@@ -42,10 +42,12 @@ def test_line_and_circle_lengths() -> None:
 
 def test_figure_eight_starts_at_the_centre_and_crosses_there() -> None:
     eight = figure_eight_path(CENTRE, 0.1)
-    assert eight.start_m == pytest.approx(CENTRE) and eight.end_m == pytest.approx(CENTRE)
+    assert eight.start_m == pytest.approx(CENTRE)
+    assert eight.end_m == pytest.approx(CENTRE)
     assert eight.point_at(eight.length_m / 2) == pytest.approx(CENTRE, abs=1e-4)
     xs, ys = eight.points_m[:, 0], eight.points_m[:, 1]
-    assert np.ptp(xs) == pytest.approx(0.2, rel=1e-3) and np.ptp(ys) == pytest.approx(0.1, rel=1e-3)
+    assert np.ptp(xs) == pytest.approx(0.2, rel=1e-3)
+    assert np.ptp(ys) == pytest.approx(0.1, rel=1e-3)
 
 
 def test_point_at_clamps_and_interpolates() -> None:
@@ -75,7 +77,8 @@ def test_nearest_is_no_farther_than_any_vertex(x: float, y: float) -> None:
 
 
 def test_minimum_jerk_profile() -> None:
-    assert minimum_jerk_fraction(-1.0) == 0.0 and minimum_jerk_fraction(2.0) == 1.0
+    assert minimum_jerk_fraction(-1.0) == 0.0
+    assert minimum_jerk_fraction(2.0) == 1.0
     assert minimum_jerk_fraction(0.5) == pytest.approx(0.5)
     t = np.linspace(0.0, 2.0, 20001)
     p = minimum_jerk_trajectory_m((0, 0), (0.1, 0), 2.0, t)
@@ -83,7 +86,8 @@ def test_minimum_jerk_profile() -> None:
     a = np.gradient(v, t)
     assert v.max() == pytest.approx(PEAK_SPEED_FACTOR * 0.1 / 2.0, rel=1e-4)
     assert a.max() == pytest.approx(PEAK_ACCEL_FACTOR * 0.1 / 4.0, rel=1e-3)
-    assert p[0] == pytest.approx((0, 0)) and p[-1] == pytest.approx((0.1, 0))
+    assert p[0] == pytest.approx((0, 0))
+    assert p[-1] == pytest.approx((0.1, 0))
 
 
 def test_centre_out_targets_and_timing() -> None:
@@ -91,7 +95,8 @@ def test_centre_out_targets_and_timing() -> None:
     np.testing.assert_allclose(targets, [[0.1, 0.4], [0, 0.5], [-0.1, 0.4], [0, 0.3]], atol=1e-12)
     ex = centre_out(CENTRE, workspace_ok=everywhere, n_targets=4, movement_time_s=1.5,
                     hold_s=0.5, rest_s=1.0, lead_in_s=2.0)  # fmt: skip
-    assert ex.kind is ExerciseKind.REACH and len(ex.legs) == 8
+    assert ex.kind is ExerciseKind.REACH
+    assert len(ex.legs) == 8
     assert ex.t_total_s == pytest.approx(2.0 + 4 * (1.5 + 0.5 + 1.5 + 1.0))
     assert ex.legs[0].p_target_m == pytest.approx(tuple(targets[0]))
     assert ex.legs[1].p_target_m == pytest.approx(CENTRE)

@@ -69,11 +69,13 @@ def test_passive_reference_reaches_every_target_and_logs_events() -> None:
     assert [e.trial_index for e in appeared] == [0, 1, 2, 3]
     assert [e.p_target_m for e in appeared] == [leg.p_target_m for leg in ex.legs]
     assert len(events(cmds, EventKind.STARTED)) == len(events(cmds, EventKind.FINISHED)) == 1
-    assert cmds[0].p_ref_m == CENTRE and cmds[0].k_scale == 0.0
+    assert cmds[0].p_ref_m == CENTRE
+    assert cmds[0].k_scale == 0.0
     for leg in ex.legs:  # at the end of each hold the reference is at the target
         i = int(leg.t_next_s / DT_S) - 1
         assert math.dist(cmds[i].p_ref_m, leg.p_target_m) < 1e-3
-    assert cmds[-1].finished and cmds[-1].trial_index is None
+    assert cmds[-1].finished
+    assert cmds[-1].trial_index is None
     assert max(c.k_scale for c in cmds) == pytest.approx(1.0)
     assert all(c.assisted for c in cmds if c.trial_index is not None)
 
@@ -102,7 +104,8 @@ def test_assist_as_needed_leads_a_stalled_patient_and_follows_a_keen_one() -> No
     i_end = int(leg0.t_end_s / DT_S)
     assert math.dist(stalled[i_end].p_ref_m, CENTRE) == pytest.approx(0.08, abs=2e-3)
     ended = events(stalled, EventKind.TRIAL_ENDED)
-    assert ended[0].success is False and ended[0].reason == "target not reached"
+    assert ended[0].success is False
+    assert ended[0].reason == "target not reached"
 
     keen = run_kinematic(ExerciseRunner(ex, prescription, limits=LIMITS), "cue")
     assert not any(c.assisted for c in keen)
@@ -148,7 +151,8 @@ def test_progress_follows_a_figure_eight_through_its_crossing() -> None:
     runner = ExerciseRunner(ex, Prescription(mode=ExerciseMode.ASSIST_AS_NEEDED), limits=LIMITS)
     cmds = run_kinematic(runner, "cue")
     (ended,) = events(cmds, EventKind.TRIAL_ENDED)
-    assert ended.success and ended.assisted_share == 0.0
+    assert ended.success
+    assert ended.assisted_share == 0.0
 
 
 def test_free_exploration_leaves_the_arm_free() -> None:
@@ -206,7 +210,8 @@ def test_reference_never_jumps_and_stays_finite(
     runner = ExerciseRunner(EXERCISES[name], Prescription(mode=mode), limits=LIMITS)
     t = 0.0
     prev = runner.step(t, (steps[0][1], steps[0][2]))
-    assert prev.p_ref_m == (steps[0][1], steps[0][2]) and prev.k_scale == 0.0
+    assert prev.p_ref_m == (steps[0][1], steps[0][2])
+    assert prev.k_scale == 0.0
     v_prev = (0.0, 0.0)
     for dt, x, y in steps[1:]:
         t += dt

@@ -111,7 +111,8 @@ def test_uneven_readings_give_one_smooth_movement_with_v3_not_with_v2() -> None:
         assert m3.peak_speed_m_per_s == pytest.approx(nominal_peak, rel=0.03)
         assert m3.movement_time_s == pytest.approx(clean.movement_time_s, abs=0.02)
         (m2,) = session_measures(traj, trial, segmentation=SEGMENTATION_V2).movements
-        assert m2.n_speed_peaks > 3 and m2.peak_speed_m_per_s > 1.5 * nominal_peak
+        assert m2.n_speed_peaks > 3
+        assert m2.peak_speed_m_per_s > 1.5 * nominal_peak
 
 
 def test_time_grid_lowpass_treats_a_gap_as_two_recordings() -> None:

@@ -52,7 +52,8 @@ def test_straight_constant_speed_line() -> None:
     assert m.mean_path_deviation_m == pytest.approx(0.0, abs=1e-12)
     assert m.reaction_time_s == pytest.approx(0.0)
     assert m.ldlj > 20.0  # jerk-free up to rounding (exactly jerk-free gives +inf)
-    assert m.mean_force_n is None and m.assisted_share is None
+    assert m.mean_force_n is None
+    assert m.assisted_share is None
 
 
 def test_two_bump_speed_profile_has_two_peaks() -> None:
@@ -141,10 +142,12 @@ def test_trial_measures_reaction_time_and_endpoint_error() -> None:
     assert m.trial_index == 0
     onset = segment_movements(traj)[0].t_onset_s
     assert m.reaction_time_s == pytest.approx(onset - 0.3)
-    assert m.reaction_time_s is not None and 0.3 < m.reaction_time_s < 0.5
+    assert m.reaction_time_s is not None
+    assert 0.3 < m.reaction_time_s < 0.5
     assert m.endpoint_error_m == pytest.approx(0.005, abs=5e-4)
     assert m.n_speed_peaks == 1
-    assert m.segmentation_version == "1" and m.measures_version == "1"
+    assert m.segmentation_version == "1"
+    assert m.measures_version == "1"
     assert -2.0 < m.sparc < -1.3
 
 

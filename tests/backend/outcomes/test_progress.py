@@ -62,9 +62,12 @@ def test_progress_puts_assistance_beside_performance() -> None:
                  for k in range(4)]  # fmt: skip
     rows = {r.measure: r for r in progress(list(reversed(less_help)))}  # order by date
     mt = rows[Measure.MOVEMENT_TIME]
-    assert mt.trend is not None and mt.trend.slope_per_session == pytest.approx(-0.2)
-    assert mt.first == 2.0 and mt.last == pytest.approx(1.4)
-    assert mt.improving is True and mt.gain_with_more_help is False
+    assert mt.trend is not None
+    assert mt.trend.slope_per_session == pytest.approx(-0.2)
+    assert mt.first == 2.0
+    assert mt.last == pytest.approx(1.4)
+    assert mt.improving is True
+    assert mt.gain_with_more_help is False
     assert mt.assisted_share_trend is not None
     assert mt.assisted_share_trend.slope_per_session == pytest.approx(-0.1)
     assert rows[Measure.SPARC].improving is True
@@ -82,7 +85,8 @@ def test_sessions_csv_uses_export_units() -> None:
     assert float(row["movement_time_s"]) == 1.5
     assert float(row["workspace_area_cm2"]) == pytest.approx(110.0)
     assert float(row["mean_k_scale"]) == 0.6
-    assert row["ldlj"] == "" and row["reaction_time_s"] == ""
+    assert row["ldlj"] == ""
+    assert row["reaction_time_s"] == ""
     assert datetime.fromisoformat(row["effective_datetime"]) == START + timedelta(days=7)
     rows = list(csv.DictReader(io.StringIO(progress_csv(progress([
         _summary(k, mt_s=2.0 - 0.2 * k, share=0.1, k_scale=0.5) for k in range(3)
@@ -99,14 +103,19 @@ def _check_observation(obs: dict[str, Any], summary: SessionSummary) -> None:
     assert obs["status"] == "final"
     assert re.fullmatch(r"[A-Za-z0-9\-.]{1,64}", obs["id"])
     coding = obs["code"]["coding"]
-    assert coding and all({"system", "code", "display"} <= set(c) for c in coding)
+    assert coding
+    assert all({"system", "code", "display"} <= set(c) for c in coding)
     assert any(c["system"] == LOCAL_CODE_SYSTEM for c in coding)
     assert obs["subject"] == {"reference": f"Patient/{summary.patient_id}"}
     effective = datetime.fromisoformat(obs["effectiveDateTime"])
-    assert effective.tzinfo is not None and effective == summary.effective
+    assert effective.tzinfo is not None
+    assert effective == summary.effective
     q = obs["valueQuantity"]
-    assert q["system"] == UCUM_SYSTEM and q["code"] in UCUM_UNITS and q["unit"] == q["code"]
-    assert isinstance(q["value"], float) and math.isfinite(q["value"])
+    assert q["system"] == UCUM_SYSTEM
+    assert q["code"] in UCUM_UNITS
+    assert q["unit"] == q["code"]
+    assert isinstance(q["value"], float)
+    assert math.isfinite(q["value"])
     category = obs["category"][0]["coding"][0]
     assert category["system"] == "http://terminology.hl7.org/CodeSystem/observation-category"
 
@@ -114,7 +123,8 @@ def _check_observation(obs: dict[str, Any], summary: SessionSummary) -> None:
 def test_fhir_bundle_is_structurally_valid_and_round_trips() -> None:
     summary = _summary(2, mt_s=1.25, share=0.3, k_scale=0.7)
     bundle = json.loads(json.dumps(fhir_bundle(summary)))  # JSON-serialisable
-    assert bundle["resourceType"] == "Bundle" and bundle["type"] == "collection"
+    assert bundle["resourceType"] == "Bundle"
+    assert bundle["type"] == "collection"
     entries = bundle["entry"]
     assert len(entries) == 4  # LDLJ (inf) omitted
     full_urls = [e["fullUrl"] for e in entries]

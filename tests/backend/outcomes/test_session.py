@@ -105,7 +105,8 @@ def test_session_of_two_reaches() -> None:
     assert values[Measure.WORKSPACE_AREA] == pytest.approx(0.005, rel=1e-3)  # half of 10x10 cm
     assert values[Measure.ASSISTED_SHARE] == pytest.approx(2.5 / t_s[-1], rel=0.01)
     mt = session.aggregate(Measure.MOVEMENT_TIME)
-    assert mt is not None and mt.n == 2
+    assert mt is not None
+    assert mt.n == 2
     assert values[Measure.MOVEMENT_TIME] == pytest.approx(mt.mean)
     assert Measure.MEAN_FORCE not in values  # no force recorded
     with pytest.raises(ValueError):

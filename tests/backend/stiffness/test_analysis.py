@@ -109,7 +109,8 @@ def test_hybrid_is_exact_where_paper_is_not() -> None:
     assert hybrid.accuracy is not None
     assert 0.0 < hybrid.worst_error < paper.worst_error
     for a in hybrid.accuracy.amplitudes:
-        assert a.floor > 0.0 and 0.0 < a.worst_error <= 1.5 * a.floor
+        assert a.floor > 0.0
+        assert 0.0 < a.worst_error <= 1.5 * a.floor
         assert a.k_directional_n_per_m.shape == a.k_designated_n_per_m.shape == (48,)
         rel = np.abs(a.k_directional_n_per_m / a.k_designated_n_per_m - 1.0)
         assert np.max(rel) == pytest.approx(a.worst_error)
@@ -145,7 +146,8 @@ def test_each_violation_names_limit_value_and_bound() -> None:
     r = map_stiffness(G, q0, k, [0, 0.03], Method.PAPER, motors=(weak, weak))
     v = [x for x in r.violations if x.limit is LimitKind.JOINT_STIFFNESS_MAX]
     assert {x.joint for x in v} == {1, 2}
-    assert v[0].bound == 50.0 and v[0].value == pytest.approx(r.k_theta_nm_per_rad[0])
+    assert v[0].bound == 50.0
+    assert v[0].value == pytest.approx(r.k_theta_nm_per_rad[0])
     assert "exceeds the limit 50.0 N m/rad" in v[0].message
     # torque at the predicted displacement over a continuous limit
     cont = MotorLimits(torque_continuous_nm=1.0)
@@ -154,7 +156,9 @@ def test_each_violation_names_limit_value_and_bound() -> None:
     # damping over the motor's range
     r = map_stiffness(G, q0, k, [0, 0.03], Method.PAPER, kd_nms_per_rad=[6.0, 0.1])
     (kd,) = [x for x in r.violations if x.limit is LimitKind.DAMPING_MAX]
-    assert kd.joint == 1 and kd.value == 6.0 and kd.bound == AK70_10.kd_max_nms_per_rad
+    assert kd.joint == 1
+    assert kd.value == 6.0
+    assert kd.bound == AK70_10.kd_max_nms_per_rad
     # clinic caps: stiffness and force
     caps = ClinicCaps(k_max_n_per_m=1000.0, force_max_n=20.0)
     r = map_stiffness(G, q0, k, [0, 0.03], Method.HYBRID, caps=caps)
@@ -163,7 +167,8 @@ def test_each_violation_names_limit_value_and_bound() -> None:
     wide = ClinicCaps(min_singularity_margin_rad=math.radians(40.0))
     r = map_stiffness(G, np.radians([60.0, 5.0]), k, [-0.01, 0], Method.HYBRID, caps=wide)
     (sing,) = [x for x in r.violations if x.limit is LimitKind.SINGULARITY]
-    assert sing.value < math.radians(40.0) and sing.bound == math.radians(40.0)
+    assert sing.value < math.radians(40.0)
+    assert sing.bound == math.radians(40.0)
     # outside the joint limits
     r = map_stiffness(G, np.radians([85.0, 30.0]), k, [-0.03, 0.0], Method.HYBRID)
     assert "joint_limit" in _kinds(r)
@@ -181,7 +186,8 @@ def test_each_violation_names_limit_value_and_bound() -> None:
 
 def test_feasible_prescription_has_no_violations() -> None:
     r = map_stiffness(G, np.radians([30.0, 30.0]), np.diag([1000.0] * 2), [0, 0.03], Method.PAPER)
-    assert r.feasible and r.violations == []
+    assert r.feasible
+    assert r.violations == []
 
 
 def test_errors_for_unmappable_input() -> None:

@@ -43,8 +43,10 @@ def test_hybrid_reports_honest_accuracy_per_amplitude_and_its_envelope(client: T
         assert 0.0 < a["worst_error"] <= 1.5 * a["quantisation_floor"]
         assert a["achieved"]["k_major_n_per_m"] > 0
     env = body["envelope"]
-    assert env["envelope_m"] == pytest.approx(0.03) and env["shape"] == "all_directions"
-    assert len(env["tau_ff_nm"]) == 2 and env["force_n"] > 0
+    assert env["envelope_m"] == pytest.approx(0.03)
+    assert env["shape"] == "all_directions"
+    assert len(env["tau_ff_nm"]) == 2
+    assert env["force_n"] > 0
     assert body["host_delay_s"] == pytest.approx(1.5 / 500.0)  # the settings' control rate
 
 

@@ -97,7 +97,8 @@ def _push_on_rig(
             0.15,
             [SetPrescription(session_token=TOKEN, issued_monotonic_s=rig.now_s(), prescription=p)],
         )
-        assert sup.armed and modes.prescription == p, [e.message for e in events]
+        assert sup.armed, [e.message for e in events]
+        assert modes.prescription == p, [e.message for e in events]
         rig.actuator.move_to(s_m)
         while rig.actuator.moving:
             run(0.02)
@@ -200,7 +201,8 @@ def test_hybrid_feedforward_over_the_limit_is_infeasible_even_when_the_total_is_
     (the supervisor faults on |t_ff| > limit even where the total torque is within it)."""
     q0, k = np.radians([10.0, 60.0]), np.eye(2) * 2000.0
     r = map_stiffness(G, q0, k, [0.03, 0.0], Method.HYBRID)
-    assert r.feasible and r.envelope is not None
+    assert r.feasible
+    assert r.envelope is not None
     ff, total = r.envelope.tau_ff_nm, r.envelope.tau_command_nm
     bound = 0.5 * (float(np.max(ff)) + float(np.max(total)))
     assert float(np.max(total)) < bound < float(np.max(ff))
@@ -215,6 +217,8 @@ def test_hybrid_feedforward_over_the_limit_is_infeasible_even_when_the_total_is_
     )
     r2 = map_stiffness(G, q0, k, [0.03, 0.0], Method.HYBRID, limits=tight)
     ff_v = [v for v in r2.violations if v.limit is LimitKind.FEEDFORWARD_TORQUE]
-    assert ff_v and {v.limit for v in r2.violations} == {LimitKind.FEEDFORWARD_TORQUE}
-    assert ff_v[0].bound == pytest.approx(bound) and ff_v[0].value > bound
+    assert ff_v
+    assert {v.limit for v in r2.violations} == {LimitKind.FEEDFORWARD_TORQUE}
+    assert ff_v[0].bound == pytest.approx(bound)
+    assert ff_v[0].value > bound
     assert "feed-forward" in ff_v[0].message

@@ -27,8 +27,10 @@ def _map(method: Method, axis: Axis, step_deg: float = 2.0) -> WorkspaceMap:
 
 def test_grid_covers_the_joint_limits() -> None:
     t1, t2 = grid_over_limits(G, math.radians(1.0))
-    assert t1[0] == G.q_min_rad[0] and t1[-1] == pytest.approx(G.q_max_rad[0])
-    assert t1.size == 121 and t2.size == 121
+    assert t1[0] == G.q_min_rad[0]
+    assert t1[-1] == pytest.approx(G.q_max_rad[0])
+    assert t1.size == 121
+    assert t2.size == 121
     with pytest.raises(ValueError):
         grid_over_limits(G, 0.0)
 
@@ -60,7 +62,8 @@ def test_paper_observations_are_visible() -> None:
     j40 = int(np.argmin(np.abs(t2 - 40.0)))
     rows = (t1 >= 10) & (t1 <= 60)
     column = ratio[rows, j40]
-    assert np.all(np.isfinite(column)) and np.all(np.diff(column) > 0)
+    assert np.all(np.isfinite(column))
+    assert np.all(np.diff(column) > 0)
     i30 = int(np.argmin(np.abs(t1 - 30.0)))
     near_zero = np.abs(ratio[i30, (t2 > -5) & (t2 < 10)])
     typical = np.abs(ratio[i30, (t2 > 30) & (t2 < 60)])
@@ -80,5 +83,7 @@ def test_singular_band_and_masks() -> None:
     # far better than the paper's gains, wherever the prescription is feasible
     hybrid_ok = m.worst_error[~m.infeasible]
     paper_ok = paper.worst_error[~paper.infeasible]
-    assert hybrid_ok.size > 1000 and paper_ok.size > 1000
-    assert np.min(hybrid_ok) > 0.0 and np.max(hybrid_ok) < 0.05 < np.max(paper_ok)
+    assert hybrid_ok.size > 1000
+    assert paper_ok.size > 1000
+    assert np.min(hybrid_ok) > 0.0
+    assert np.max(hybrid_ok) < 0.05 < np.max(paper_ok)

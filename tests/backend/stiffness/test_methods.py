@@ -205,7 +205,8 @@ def test_secant_at_the_paper_poses(axis: str) -> None:
     in the predicted motion (under 7 %) and the exact secant needs a slightly negative stiffness
     there: that is reported as a violation, never clamped."""
     r30 = map_stiffness(G, np.radians([30, 30]), np.diag([1500.0] * 2), AXES[axis], Method.SECANT)
-    assert np.all(r30.k_theta_nm_per_rad > 0) and r30.feasible
+    assert np.all(r30.k_theta_nm_per_rad > 0)
+    assert r30.feasible
     r0 = map_stiffness(G, np.radians([0, 0]), np.diag([1500.0] * 2), AXES[axis], Method.SECANT)
     still = 0 if axis == "x" else 1
     assert r0.joint.joint_motion_share[still] < 0.07

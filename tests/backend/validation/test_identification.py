@@ -125,7 +125,8 @@ def test_identification_finds_the_drawn_compliance_and_backlash(identified: Iden
         assert t.compliance_rad_per_nm == pytest.approx(c_true, rel=0.03), i
         assert t.backlash_rad == pytest.approx(truth.backlash_rad[i], rel=0.25, abs=5e-4), i
         assert t.coulomb_nm == pytest.approx(truth.coulomb_nm[i], rel=0.3), i
-        assert fit.n_deflection > 100 and fit.n_friction > 100
+        assert fit.n_deflection > 100
+        assert fit.n_friction > 100
 
 
 def test_compensated_slopes_are_within_3_percent_of_designated_on_both_sides(
@@ -155,14 +156,16 @@ def test_compensation_beyond_the_motor_is_reported_not_run(compensated: RunResul
     assert len(beyond) == 2
     for t in beyond:
         assert t.status is TestStatus.INFEASIBLE
-        assert "through its transmission" in t.message and "above the limit" in t.message
+        assert "through its transmission" in t.message
+        assert "above the limit" in t.message
         assert t.stop_s_m.size == 0
 
 
 def test_report_compares_the_methods_and_shows_the_identification(
     identified: Identified, compensated: RunResult, paper: RunResult
 ) -> None:
-    assert compensated.run_dir is not None and paper.run_dir is not None
+    assert compensated.run_dir is not None
+    assert paper.run_dir is not None
     index = write_report(compensated.run_dir, compare=[paper.run_dir], map_step_deg=6.0)
     page = index.read_text(encoding="utf-8")
     assert "Methods compared on the same rig" in page
@@ -170,8 +173,10 @@ def test_report_compares_the_methods_and_shows_the_identification(
     assert "± within 3 % of designated" in page
     assert "paper, secant: + within 2 % of the mapper's exact prediction" in page
     assert "through its transmission" in page  # the infeasible test's reason
-    assert ">yes<" in page and ">no<" in page  # compensated meets it, paper does not
-    assert "-0.00" not in page and "−0.00" not in page
+    assert ">yes<" in page  # compensated meets it, paper does not
+    assert ">no<" in page
+    assert "-0.00" not in page
+    assert "−0.00" not in page
 
 
 def test_identification_without_load_on_a_joint_is_an_error() -> None:

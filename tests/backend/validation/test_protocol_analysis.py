@@ -18,7 +18,8 @@ def test_table_i_has_the_papers_24_tests_in_order() -> None:
     assert len(tests) == 24
     assert [t.number for t in tests] == list(range(1, 25))
     assert tests[0].test_id == "t01_q0-0_x_k500"
-    assert tests[6].axis is Axis.Y and tests[6].k_n_per_m == 500.0
+    assert tests[6].axis is Axis.Y
+    assert tests[6].k_n_per_m == 500.0
     assert tests[12].q0_rad == pytest.approx((math.radians(30), math.radians(30)))
     assert tests[23].test_id == "t24_q30-30_y_k3000"
     assert all(t.k_other_n_per_m == t.k_n_per_m for t in tests)
@@ -36,7 +37,8 @@ def test_stops_go_out_and_back_three_times() -> None:
     assert s_mm[45:48] == [-30, -28, -26]
     assert s_mm[60:62] == [0, 2]
     assert [s.index for s in stops] == list(range(len(stops)))
-    assert stops[15].branch == "out" and stops[16].branch == "back"
+    assert stops[15].branch == "out"
+    assert stops[16].branch == "back"
     assert TABLE_I.path_s_m() == pytest.approx(np.arange(-15, 16) * 0.002)
 
 

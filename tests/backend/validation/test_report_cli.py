@@ -31,12 +31,15 @@ def test_cli_run_stores_the_run_and_resumes(
     run_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     meta, tests = load_run(run_dir)
-    assert meta["status"] == "complete" and len(tests) == 3
+    assert meta["status"] == "complete"
+    assert len(tests) == 3
     assert meta["rig"]["description"] == "nonideal"
     assert meta["software"]["package"] == "0.1.0"
     assert main(["run", str(run_dir), "--no-progress"]) == 0  # resume: nothing left to do
     out = capsys.readouterr().out
-    assert "skipped 3 test(s)" in out and "wall time" in out and "simulated time" in out
+    assert "skipped 3 test(s)" in out
+    assert "wall time" in out
+    assert "simulated time" in out
 
 
 def test_report_is_self_contained_html_with_every_figure(
@@ -45,7 +48,9 @@ def test_report_is_self_contained_html_with_every_figure(
     assert main(["report", str(run_dir), "--map-step-deg", "4"]) == 0
     assert "index.html" in capsys.readouterr().out
     page = (run_dir / "report" / "index.html").read_text()
-    assert "<link" not in page and "<script" not in page and "http" not in page
+    assert "<link" not in page
+    assert "<script" not in page
+    assert "http" not in page
     images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
     # Figs. 9 and 13 (one pose, Y only), the workspace comparison, Figs. 2-5
     assert len(images) == 2 + 1 + 4
@@ -69,7 +74,8 @@ def test_report_states_each_methods_criterion_the_noise_model_and_the_fig5_note(
     assert "curvature against the sensor-noise model" in page
     assert re.search(r"a = -?[0-9.]+e-?[0-9]+ ± [0-9.]+e-?[0-9]+ \(t = -?[0-9]+;", page)
     assert "t of a" not in page
-    assert "Fig. 5 and the paper's text" in page and "θ1 ≈ 0" in page
+    assert "Fig. 5 and the paper's text" in page
+    assert "θ1 ≈ 0" in page
     assert "carriage displacement along the tested axis" in page
     assert "endpoint displacement" not in page
 
@@ -90,7 +96,8 @@ def test_a_deterministic_run_gets_no_significance_statistic_and_no_negative_zero
     assert "(t = " not in page
     # an ideal spring's loops are ~1e-6 mJ either way: shown as 0.00, never -0.00
     cells = re.findall(r"<td>(-?[0-9]+\.[0-9]{2})</td><td class=l>\+ within", page)
-    assert cells and all(c == "0.00" for c in cells)
+    assert cells
+    assert all(c == "0.00" for c in cells)
     assert ">yes<" in page  # the ideal rig meets paper's criterion
 
 

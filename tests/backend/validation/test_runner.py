@@ -82,7 +82,8 @@ def test_ideal_paper_plus_side_matches_designated_or_the_mappers_prediction(
             assert measured == pytest.approx(k, rel=0.02), t.spec.test_id
         else:
             # (30°, 30°) along Y: the paper's mapping itself is ~4.6 % stiff on the + side
-            assert t.spec.q0_rad == POSES[1] and t.spec.axis is Axis.Y
+            assert t.spec.q0_rad == POSES[1]
+            assert t.spec.axis is Axis.Y
             assert predicted / k == pytest.approx(1.046, abs=0.01)
         # a straight line, up to the mapping's own curvature (R² 0.998 at (30°, 30°) along Y)
         assert t.analysis.plus.r2 > 0.995
@@ -122,7 +123,8 @@ def test_nonideal_rig_shows_hysteresis_softening_and_curvature() -> None:
     k_exp = []
     for t in result.tests:
         assert t.analysis is not None
-        assert t.analysis.hysteresis_plus_j > 0 and t.analysis.hysteresis_minus_j > 0
+        assert t.analysis.hysteresis_plus_j > 0
+        assert t.analysis.hysteresis_minus_j > 0
         assert t.analysis.plus.slope < t.spec.k_n_per_m
         assert t.analysis.minus.slope < t.spec.k_n_per_m
         k_exp.append(t.analysis.plus.slope)
@@ -142,13 +144,15 @@ def test_raw_samples_and_stop_averages_are_stored_and_reloaded(tmp_path: Path) -
     )
     result = _run(SimPreset.IDEAL, p, run_dir=tmp_path, metadata={"software": "test"})
     meta, tests = load_run(tmp_path)
-    assert meta["status"] == "complete" and meta["software"] == {"software": "test"}
+    assert meta["status"] == "complete"
+    assert meta["software"] == {"software": "test"}
     assert meta["rig"]["description"] == "ideal"
     assert meta["rig"]["config"]["plant"]["pin_stiffness_n_per_m"] == 2e6
     (t,) = tests
     assert t.status is TestStatus.COMPLETE
     assert t.stop_s_m.size == len(p.stops())
-    assert t.analysis is not None and result.tests[0].analysis is not None
+    assert t.analysis is not None
+    assert result.tests[0].analysis is not None
     assert t.analysis.plus.slope == result.tests[0].analysis.plus.slope
     with np.load(tmp_path / "tests" / f"{t.spec.test_id}.npz") as npz:
         assert tuple(npz["columns"]) == RAW_COLUMNS
@@ -205,15 +209,18 @@ def test_cancel_goes_to_the_safe_state_keeps_results_and_resumes(
     assert not rig.actuator.moving
     assert load_run(tmp_path)[0]["status"] == "cancelled"
     events = rec.events
-    assert events[0].stops_total == 2 * n_stops and events[-1].test_position == 2
-    assert events[-1].rig_time_s > 0 and events[-1].wall_time_s > 0
+    assert events[0].stops_total == 2 * n_stops
+    assert events[-1].test_position == 2
+    assert events[-1].rig_time_s > 0
+    assert events[-1].wall_time_s > 0
 
     second = run_protocol(TINY, rig, run_dir=tmp_path)
     assert second.status is RunStatus.COMPLETE
     assert second.skipped == (TINY.tests()[0].test_id,)
     assert [t.status for t in second.tests] == [TestStatus.COMPLETE] * 2
     third = run_protocol(TINY, rig, run_dir=tmp_path)
-    assert len(third.skipped) == 2 and third.rig_time_s == 0.0
+    assert len(third.skipped) == 2
+    assert third.rig_time_s == 0.0
 
 
 def test_resume_refuses_another_protocol(tmp_path: Path, rig: SimRig) -> None:
@@ -240,7 +247,8 @@ def test_infeasible_prescriptions_are_recorded_not_run(rig: SimRig) -> None:
     t0 = rig.now_s()
     result = run_protocol(p, rig)
     (t,) = result.tests
-    assert t.status is TestStatus.INFEASIBLE and "negative" in t.message
+    assert t.status is TestStatus.INFEASIBLE
+    assert "negative" in t.message
     assert result.status is RunStatus.INCOMPLETE
     assert rig.now_s() == t0
 

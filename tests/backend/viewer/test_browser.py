@@ -56,7 +56,8 @@ async def _shoot(running: Running, path: Path, legend_text: str = "Requested (bl
             page = await browser.new_page(viewport=VIEWPORT)  # type: ignore[arg-type]
             # Unauthenticated: the page itself is refused.
             response = await page.goto(f"http://127.0.0.1:{running.port}/viewer/view")
-            assert response is not None and response.status == 401
+            assert response is not None
+            assert response.status == 401
             await page.goto(f"http://127.0.0.1:{running.port}/login")
             await page.wait_for_selector("canvas", timeout=30_000)
             await page.get_by_text(legend_text).first.wait_for(timeout=30_000)

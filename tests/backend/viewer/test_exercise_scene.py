@@ -84,7 +84,8 @@ def test_drawn_targets_and_paths_equal_the_exercise_geometry(spec: ExerciseSpec)
     assert drawing is not None
     np.testing.assert_array_equal(drawing.targets_m, np.array(geo["targets_m"]))
     expected_paths = geo["paths_m"]
-    assert isinstance(expected_paths, list) and len(drawing.paths_m) == len(expected_paths)
+    assert isinstance(expected_paths, list)
+    assert len(drawing.paths_m) == len(expected_paths)
     for drawn, expected in zip(drawing.paths_m, expected_paths, strict=True):
         np.testing.assert_array_equal(drawn, np.array(expected))
     # Each ring lies at the target radius about its target; radius = the reach tolerance.
@@ -98,13 +99,15 @@ def test_drawn_targets_and_paths_equal_the_exercise_geometry(spec: ExerciseSpec)
 def test_reference_and_cue_equal_the_status() -> None:
     status = _status()
     drawing = build_scene(G, _state(ExerciseGeometryCache().view(status))).exercise
-    assert drawing is not None and drawing.cue_m is not None
+    assert drawing is not None
+    assert drawing.cue_m is not None
     np.testing.assert_array_equal(drawing.reference_m, status.p_ref_m)
     np.testing.assert_array_equal(drawing.cue_m, status.p_cue_m)
     # The cue sits on target 1 (0.10, 0.36): that one is highlighted.
     assert drawing.cue_index == 1
     between = build_scene(G, _state(ExerciseGeometryCache().view(_status(p_cue_m=None))))
-    assert between.exercise is not None and between.exercise.cue_m is None
+    assert between.exercise is not None
+    assert between.exercise.cue_m is None
     assert between.exercise.cue_index is None
 
 
@@ -116,13 +119,15 @@ def test_banner_and_legend_say_the_progress() -> None:
         assert "stiffness 80 %" in text
         assert "assisted now" in text
     assert "virtual patient" in scene.legend_md
-    assert "level 0.70" in scene.legend_md and "mean 0.85" in scene.legend_md
+    assert "level 0.70" in scene.legend_md
+    assert "mean 0.85" in scene.legend_md
     done = ExerciseGeometryCache().view(
         _status(finished=True, trial_index=None, trials_ended=8, trials_succeeded=6, assisted=False)
     )
     assert done is not None
     text = exercise_progress_text(done)
-    assert "finished: 6 of 8 trials succeeded" in text and "assisted now" not in text
+    assert "finished: 6 of 8 trials succeeded" in text
+    assert "assisted now" not in text
     assert build_scene(G, _state(done)).exercise.cue_m is None  # type: ignore[union-attr]
     assert "Exercise" not in build_scene(G, _state(None)).legend_md
 
@@ -137,7 +142,8 @@ def test_geometry_is_built_once_per_spec() -> None:
 def test_a_non_finite_status_is_not_drawn() -> None:
     view = ExerciseGeometryCache().view(_status())
     assert view is not None
-    assert view.kind is ExerciseKind.REACH and view.mode is ExerciseMode.ASSIST_AS_NEEDED
+    assert view.kind is ExerciseKind.REACH
+    assert view.mode is ExerciseMode.ASSIST_AS_NEEDED
     # the frame goes on without the exercise (the view must never freeze on a bad value)
     assert ExerciseGeometryCache().view(_status(p_ref_m=(math.nan, 0.3))) is None
     assert ExerciseGeometryCache().view(_status(k_scale=math.inf)) is None

@@ -39,7 +39,8 @@ def test_http_needs_login(running: Running) -> None:
         index = client.get(
             f"{base}/", headers={"Cookie": running.therapist_cookie}, follow_redirects=False
         )
-        assert index.status_code == 307 and index.headers["location"] == "view"
+        assert index.status_code == 307
+        assert index.headers["location"] == "view"
 
 
 @pytest.mark.parametrize(

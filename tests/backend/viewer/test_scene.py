@@ -56,7 +56,8 @@ def test_arm_positions_equal_forward_kinematics(t1: float, t2: float) -> None:
     rel = math.atan2(cross, float(link2 @ crank))
     assert rel == pytest.approx(math.pi + G.fourbar_offset_rad - 2 * math.pi, abs=1e-9)
     links = arm.links_m()
-    assert links.shape == (2, 2, 2) and arm.fourbar_m().shape == (3, 2, 2)
+    assert links.shape == (2, 2, 2)
+    assert arm.fourbar_m().shape == (3, 2, 2)
 
 
 def test_zero_pose_input_link_is_18_degrees_from_minus_y() -> None:
@@ -79,7 +80,9 @@ def test_ellipses_equal_the_mappers_numbers(method: Method) -> None:
         d_m=d,
     )
     scene = build_scene(G, state)
-    assert scene.reference_m is not None and scene.requested and scene.achieved
+    assert scene.reference_m is not None
+    assert scene.requested
+    assert scene.achieved
     np.testing.assert_allclose(scene.reference_m, result.p0_m)
     for drawing, expected in (
         (scene.requested, result.requested_ellipse),
@@ -106,9 +109,11 @@ def test_ellipses_equal_the_mappers_numbers(method: Method) -> None:
 
 def test_off_scale_and_indefinite_ellipses_are_flagged_not_hidden() -> None:
     big = ellipse_drawing(np.diag([1e5, 500.0]), np.zeros(2))
-    assert big.off_scale and np.linalg.norm(big.semi_axes_m[0]) == ELLIPSE_MAX_RADIUS_M
+    assert big.off_scale
+    assert np.linalg.norm(big.semi_axes_m[0]) == ELLIPSE_MAX_RADIUS_M
     bad = ellipse_drawing(np.array([[1000.0, 0.0], [0.0, -200.0]]), np.zeros(2))
-    assert bad.indefinite and bad.ellipse == ellipse_of(np.array([[1000.0, 0], [0, -200.0]]))
+    assert bad.indefinite
+    assert bad.ellipse == ellipse_of(np.array([[1000.0, 0], [0, -200.0]]))
 
 
 def test_force_arrow_scale_and_label() -> None:
@@ -117,7 +122,8 @@ def test_force_arrow_scale_and_label() -> None:
     assert scene.force is not None
     np.testing.assert_allclose(scene.force.end_m - scene.force.start_m, FORCE_M_PER_N * f)
     np.testing.assert_allclose(scene.force.start_m, forward_kinematics(G, Q0))
-    assert "measured" in scene.force.label and "11.2 N" in scene.force.label
+    assert "measured" in scene.force.label
+    assert "11.2 N" in scene.force.label
     assert build_scene(G, _state(force_n=np.zeros(2))).force is None
 
 
@@ -143,7 +149,8 @@ def test_workspace_outline_lies_in_the_reachable_limited_region() -> None:
     np.testing.assert_allclose(np.linalg.norm(ws.annulus_m[1], axis=1), G.r_max_m)
     pts = np.concatenate(ws.limit_region_m)
     r = np.linalg.norm(pts, axis=1)
-    assert np.all(r <= G.r_max_m + 1e-12) and np.all(r >= G.r_min_m - 1e-12)
+    assert np.all(r <= G.r_max_m + 1e-12)
+    assert np.all(r >= G.r_min_m - 1e-12)
     # Sampled grid inside the limits: every FK point is within the outline's bounding box.
     g = np.stack(np.meshgrid(np.linspace(*G.q_min_rad, 30), np.linspace(*G.q_max_rad, 30)), -1)
     q = g.reshape(-1, 2)
@@ -187,7 +194,8 @@ def test_preview_uses_the_mapper() -> None:
     assert preview.achieved.ellipse == result.achieved_ellipse
     assert preview.feasible == result.feasible
     singular = preview_prescription(G, np.radians([90.0, 0.0]), req)
-    assert singular.achieved is None and "cannot map" in singular.text_md
+    assert singular.achieved is None
+    assert "cannot map" in singular.text_md
 
 
 def test_plot_history() -> None:
@@ -205,10 +213,13 @@ def test_plot_history() -> None:
             ),
         )
     t, fa, fx, _ = h.time_series()
-    assert t[-1] == 0.0 and t[0] >= -1.0 and np.all(np.diff(t) > 0)
+    assert t[-1] == 0.0
+    assert t[0] >= -1.0
+    assert np.all(np.diff(t) > 0)
     np.testing.assert_allclose(fa, fx)
     s_mm, ideal, live = h.force_displacement(1000.0)
-    assert np.all(np.diff(s_mm) >= 0) and np.all(np.isfinite(live))
+    assert np.all(np.diff(s_mm) >= 0)
+    assert np.all(np.isfinite(live))
     np.testing.assert_allclose(ideal, 1000.0 * s_mm / 1e3)
 
 

@@ -45,9 +45,11 @@ def test_move_runs_in_the_background_at_the_set_speed() -> None:
     assert peer.lines_received[-1] == "MOVE 800"
     clock.t += 0.1
     status = act.status()
-    assert status.moving and status.position_m == pytest.approx(0.001)
+    assert status.moving
+    assert status.position_m == pytest.approx(0.001)
     clock.t += 0.15
-    assert not act.moving and act.position_m == pytest.approx(0.002)
+    assert not act.moving
+    assert act.position_m == pytest.approx(0.002)
 
 
 def test_negative_moves_stop_and_zero() -> None:

@@ -315,7 +315,8 @@ def recording_metadata(
     row = session_for(ctx, db, p, session_id)
     rx = db.get(Prescription, row.prescription_id)
     patient = db.get(Patient, row.patient_id)
-    assert rx is not None and patient is not None
+    assert rx is not None
+    assert patient is not None
     evs = db.scalars(
         select(SessionEvent).where(SessionEvent.session_id == row.id).order_by(SessionEvent.id)
     )

@@ -65,12 +65,14 @@ def test_each_transition_sends_its_command_and_the_session_follows(
     sid = seed_session(db, S.CREATED).id
     assert go(manager, sid, "calibrate") is S.CALIBRATED
     assert robot.sent == ["Heartbeat", "SetLimits", "ConfirmCalibration"]
-    assert manager.holds_lease(HOLDER) and not manager.holds_lease("cred-2")
+    assert manager.holds_lease(HOLDER)
+    assert not manager.holds_lease("cred-2")
     assert go(manager, sid, "arm", "start", "pause", "resume") is S.RUNNING
     assert robot.sent[3:] == ["Arm", "SetPrescription", "Hold", "SetPrescription"]
     assert go(manager, sid, "end") is S.ENDED
     assert robot.sent[-1] == "Disarm"
-    assert manager.control() is None and manager.last_holder() == sid
+    assert manager.control() is None
+    assert manager.last_holder() == sid
     assert stored(db, sid).state is S.ENDED
 
 
@@ -88,7 +90,8 @@ def test_a_refused_command_is_a_409_with_its_reason_and_changes_nothing(
     )
     assert stored(db, sid).state is S.CALIBRATED
     view = manager.control()
-    assert view is not None and view.state is S.CALIBRATED
+    assert view is not None
+    assert view.state is S.CALIBRATED
     del robot.refuse["Arm"]
     assert go(manager, sid, "arm") is S.ARMED
 
@@ -115,14 +118,17 @@ def test_the_pump_heartbeats_while_the_lease_runs_and_aborts_when_it_ran_out(
     c.last_heartbeat_s = 0.0
     manager.machine.tick()
     manager.machine.tick()  # the period has not passed: no second heartbeat
-    assert robot.sent[-1] == "Heartbeat" and robot.sent.count("Heartbeat") == 2
+    assert robot.sent[-1] == "Heartbeat"
+    assert robot.sent.count("Heartbeat") == 2
     c.lease_expires_s = time.monotonic() - 0.01
     manager.machine.tick()
     assert robot.sent[-1] == "Disarm"
     row = stored(db, sid)
-    assert row.state is S.ABORTED and row.abort_reason is not None
+    assert row.state is S.ABORTED
+    assert row.abort_reason is not None
     assert row.abort_reason.startswith("control lease lost")
-    assert manager.control() is None and manager.last_holder() == sid
+    assert manager.control() is None
+    assert manager.last_holder() == sid
 
 
 def test_a_fault_of_the_control_process_aborts_the_armed_session(
@@ -144,7 +150,8 @@ def test_a_fault_of_the_control_process_aborts_the_armed_session(
                 SessionEvent.session_id == sid, SessionEvent.source == "control"
             )
         ).all()
-    assert "fault" in kinds and "armed" in kinds  # the control process's events, recorded
+    assert "fault" in kinds  # the control process's events, recorded
+    assert "armed" in kinds
 
 
 def test_the_estop_aborts_the_session_once_the_control_process_reports_it(
@@ -183,6 +190,8 @@ def test_a_running_sessions_prescription_is_written_once_the_control_process_too
         assert len(s.scalars(select(Prescription)).all()) == 1  # nothing written
     del robot.refuse["SetPrescription"]
     new = change()
-    assert new.version == 2 and stored(db, sid).prescription_id == new.id
+    assert new.version == 2
+    assert stored(db, sid).prescription_id == new.id
     view = manager.control()
-    assert view is not None and view.prescription_id == new.id
+    assert view is not None
+    assert view.prescription_id == new.id

@@ -34,7 +34,9 @@ def test_chunks_count_samples_and_gaps() -> None:
     b = rec.chunk(sid, rows(10, 5))  # contiguous
     c = rec.chunk(sid, rows(20, 5))  # cycles 15..19 lost
     assert rec.chunk(sid, rows(0, 0)) is None
-    assert a is not None and b is not None and c is not None
+    assert a is not None
+    assert b is not None
+    assert c is not None
     assert [x.seq for x in (a, b, c)] == [0, 1, 2]
     assert [x.first_cycle for x in (a, b, c)] == [0, 10, 20]
     assert (rec.samples, rec.chunks, rec.dropped_gaps, rec.last_cycle) == (20, 3, 1, 24)
@@ -65,7 +67,8 @@ def test_the_black_box_is_chunked_per_period_and_flushed_at_the_end(db: Database
         assert recording_stats(s, sid) == (len(chunks), 7 * 25)
     cycles = np.concatenate([decode_chunk(ch.data, ch.n_samples)["cycle"] for ch in chunks])
     assert cycles.tolist() == list(range(3 * 25, 10 * 25))
-    assert len(chunks) == 2 and rec.dropped_gaps == 0
+    assert len(chunks) == 2
+    assert rec.dropped_gaps == 0
     writer.stop()
 
 

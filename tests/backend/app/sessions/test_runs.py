@@ -37,7 +37,8 @@ def test_a_run_is_closed_with_the_newest_status_never_an_older_snapshot() -> Non
     note(c, snap(12.0, 4))
     note(c, snap(11.5, 3))  # the pump's older look, arriving late
     note(c, snap(13.0, None))  # the exercise is gone: its last status stays
-    assert c.exercise_status is not None and c.exercise_status.trials_ended == 4
+    assert c.exercise_status is not None
+    assert c.exercise_status.trials_ended == 4
     assert c.exercise_status_t_s == 12.0
 
 
@@ -68,7 +69,8 @@ def test_exactly_one_closer_takes_the_open_run_and_a_failed_one_gives_it_back(
     rid = uuid.uuid4()
     runs.opened(run, rid, 5.0)
     assert (run.exercise_id, run.exercise_t0_s, run.exercise_status_t_s) == (rid, 5.0, 5.0)
-    assert runs.take(run) == rid and runs.take(run) is None
+    assert runs.take(run) == rid
+    assert runs.take(run) is None
     runs.restore(run, rid)
     assert run.exercise_id == rid
     other = uuid.uuid4()
@@ -118,7 +120,8 @@ def test_a_run_the_control_process_ended_is_closed_with_its_last_counts(db: Data
     writer.stop()
     with db.reader() as s:
         closed = s.get(ExerciseRun, row.id)
-        assert closed is not None and closed.ended_at is not None
+        assert closed is not None
+        assert closed.ended_at is not None
         assert (closed.end_reason, closed.trials_ended, closed.trials_succeeded) == (
             "finished",
             4,
@@ -133,5 +136,6 @@ def test_runs_left_open_by_a_crash_are_closed_at_start_up(db: Database) -> None:
     ExerciseRuns(db, Writer(db)).close_stale()
     with db.reader() as s:
         closed = s.get(ExerciseRun, row.id)
-        assert closed is not None and closed.ended_at is not None
+        assert closed is not None
+        assert closed.ended_at is not None
         assert closed.end_reason == "interrupted: the service stopped during the exercise"

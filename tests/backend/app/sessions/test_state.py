@@ -61,10 +61,14 @@ def test_the_session_cycle_through_the_table() -> None:
 
 def test_the_lease_is_held_by_its_holder_until_it_runs_out() -> None:
     c = holding(lease_expires_s=10.0)
-    assert c.holds("cred-1", 10.0) and not c.holds("cred-2", 5.0)
-    assert not c.holds("cred-1", 10.001) and c.lease_lost(10.001) and not c.lease_lost(10.0)
+    assert c.holds("cred-1", 10.0)
+    assert not c.holds("cred-2", 5.0)
+    assert not c.holds("cred-1", 10.001)
+    assert c.lease_lost(10.001)
+    assert not c.lease_lost(10.0)
     c.renew(1.5, now_s=20.0)
-    assert c.lease_expires_s == 21.5 and c.holds("cred-1", 21.0)
+    assert c.lease_expires_s == 21.5
+    assert c.holds("cred-1", 21.0)
 
 
 def test_a_heartbeat_is_due_once_per_period() -> None:
