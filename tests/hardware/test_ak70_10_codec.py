@@ -82,9 +82,9 @@ def test_unit_torque_range_is_configurable() -> None:
 
 
 def test_range_rejects_bad_bounds() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="min_value < max_value"):
         Range(1.0, 1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="range bounds must be finite"):
         Range(0.0, math.inf)
 
 
@@ -196,7 +196,9 @@ def test_non_finite_is_rejected(bad: float, field: int) -> None:
     values[field] = bad
     with pytest.raises(NonFiniteValueError):
         _cmd(AK70, *values)
-    with pytest.raises(ValueError):  # NonFiniteValueError is a ValueError
+    with pytest.raises(
+        ValueError, match="non-finite command field"
+    ):  # NonFiniteValueError is a ValueError
         _cmd(AK70, *values)
 
 
@@ -206,7 +208,7 @@ def test_float_to_uint_refuses_out_of_range_and_nan() -> None:
         float_to_uint(1.5, rng, 12)
     with pytest.raises(NonFiniteValueError):
         float_to_uint(math.nan, rng, 12)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="does not fit in 12 bits"):
         uint_to_float(4096, rng, 12)
 
 
@@ -260,9 +262,9 @@ def test_encode_reply_golden_and_arguments() -> None:
     )  # fmt: skip
     assert data == bytes.fromhex("02 FF FF 00 0F FF 1E 02")
     assert len(encode_reply(AK70, motor_id=1, p_rad=0.0, v_rad_per_s=0.0, tau_nm=0.0)) == 6
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="give both temperature_c and error_code"):
         encode_reply(AK70, motor_id=1, p_rad=0, v_rad_per_s=0, tau_nm=0, temperature_c=20.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="motor_id must fit in a byte"):
         encode_reply(AK70, motor_id=300, p_rad=0, v_rad_per_s=0, tau_nm=0)
 
 

@@ -325,11 +325,11 @@ def test_open_failure_is_wrapped() -> None:
 
 
 def test_config_validation() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="motor_id must be in 1"):
         MotorConfig(0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="unknown codec variant"):
         MotorConfig(1, codec="mit_v9")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="miss_threshold must be"):
         DriverSettings(miss_threshold=0)
     with pytest.raises(ValueError, match="unique"):
         MotorBus(NoAckBus(channel="dup"), [MotorConfig(1), MotorConfig(1)])

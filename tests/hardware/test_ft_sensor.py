@@ -19,7 +19,7 @@ def test_sensor_reads_the_force_of_the_arm_on_the_sensor() -> None:
     wrench = FtSensor(NOISELESS).measure([2.0, -1.0])
     assert wrench.force_n.tolist() == [-2.0, 1.0, 0.0]
     assert wrench.torque_nm.tolist() == [0.0, 0.0, 0.0]
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         wrench.force_n[0] = 1.0
 
 
@@ -72,24 +72,24 @@ def test_sensor_reads_the_rig_pin_force_from_the_plant() -> None:
 
 
 @pytest.mark.parametrize(
-    "changes",
+    ("changes", "message"),
     [
-        {"force_noise_std_n": (-0.1, 0.0, 0.0)},
-        {"torque_bias_nm": (math.nan, 0.0, 0.0)},
-        {"force_bias_n": (0.0, 0.0)},
-        {"mount_yaw_rad": math.inf},
+        ({"force_noise_std_n": (-0.1, 0.0, 0.0)}, "force_noise_std_n must be non-negative"),
+        ({"torque_bias_nm": (math.nan, 0.0, 0.0)}, "torque_bias_nm must be three finite"),
+        ({"force_bias_n": (0.0, 0.0)}, "force_bias_n must be three finite"),
+        ({"mount_yaw_rad": math.inf}, "mount_yaw_rad must be finite"),
     ],
 )
-def test_params_reject_bad_values(changes: dict[str, object]) -> None:
-    with pytest.raises(ValueError):
+def test_params_reject_bad_values(changes: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
         dataclasses.replace(FtSensorParams(), **changes)  # type: ignore[arg-type]
 
 
 def test_measure_rejects_bad_forces() -> None:
     sensor = FtSensor()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="force_on_arm_n must be finite with shape"):
         sensor.measure([1.0, 2.0, 3.0])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="force_on_arm_n must be finite with shape"):
         sensor.measure([math.nan, 0.0])
 
 
@@ -104,5 +104,5 @@ def test_planar_reading_is_the_full_readings_force() -> None:
     for f in [(1.0, 2.0), (-3.5, 0.25), (0.0, 0.0)]:
         w = full.measure(f)
         assert planar.measure_planar_n(f) == (w.force_n[0], w.force_n[1])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="force_on_arm_n must be finite with shape"):
         planar.measure_planar_n((math.inf, 0.0))

@@ -312,7 +312,7 @@ def test_plant_is_deterministic_and_sub_steps_are_exact() -> None:
 def test_state_snapshot_is_read_only_and_consistent() -> None:
     plant = ArmPlant(q_rad=(0.3, 0.1), qd_rad_per_s=(0.2, -0.1))
     state = plant.state
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         state.q_rad[0] = 1.0
     with pytest.raises(dataclasses.FrozenInstanceError):
         state.time_s = 3.0  # type: ignore[misc]
@@ -325,31 +325,34 @@ def test_state_snapshot_is_read_only_and_consistent() -> None:
 
 
 @pytest.mark.parametrize(
-    "changes",
+    ("changes", "message"),
     [
-        {"link1_mass_kg": -0.1},
-        {"link2_com_m": math.nan},
-        {"viscous_nm_s_per_rad": (0.1, -0.1)},
-        {"rotor_inertia_kg_m2": (0.0, 5e-5)},
-        {"substep_s": 0.0},
-        {"backlash_rad": (0.01,)},
-        {"pin_stiffness_n_per_m": math.inf},
-        {"backlash_rad": (0.01, 0.0), "gear_stiffness_nm_per_rad": (math.inf, math.inf)},
-        {"integrator": "euler"},
+        ({"link1_mass_kg": -0.1}, "link1_mass_kg must be non-negative"),
+        ({"link2_com_m": math.nan}, "link2_com_m must be non-negative and not NaN"),
+        ({"viscous_nm_s_per_rad": (0.1, -0.1)}, "viscous_nm_s_per_rad must be non-negative"),
+        ({"rotor_inertia_kg_m2": (0.0, 5e-5)}, "rotor_inertia_kg_m2 must be positive"),
+        ({"substep_s": 0.0}, "substep_s must be positive"),
+        ({"backlash_rad": (0.01,)}, "backlash_rad must be a pair"),
+        ({"pin_stiffness_n_per_m": math.inf}, "pin_stiffness_n_per_m must be finite"),
+        (
+            {"backlash_rad": (0.01, 0.0), "gear_stiffness_nm_per_rad": (math.inf, math.inf)},
+            "needs a finite gear or link stiffness",
+        ),
+        ({"integrator": "euler"}, "integrator must be 'rk4' or 'semi_implicit_euler'"),
     ],
 )
-def test_params_reject_bad_values(changes: dict[str, object]) -> None:
-    with pytest.raises(ValueError):
+def test_params_reject_bad_values(changes: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
         dataclasses.replace(PlantParams(), **changes)  # type: ignore[arg-type]
 
 
 def test_step_rejects_bad_arguments() -> None:
     plant = ArmPlant()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="dt_s must be positive and finite"):
         plant.step((0.0, 0.0), 0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="tau_nm must be finite"):
         plant.step((0.0, math.nan), 0.01)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="tau_nm must have shape"):
         plant.step((0.0, 0.0, 0.0), 0.01)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="rigid transmission has no separate motor state"):
         plant.reset((0.0, 0.0), q_motor_rad=(0.1, 0.0))  # rigid: no motor state

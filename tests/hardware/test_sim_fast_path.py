@@ -98,9 +98,9 @@ def test_advance_zero_steps_and_bad_arguments() -> None:
     plant = ArmPlant(q_rad=(0.1, 0.2))
     assert plant.advance(_law, steps=0, dt_s=1e-4) == (0.1, 0.2, 0.0, 0.0)
     assert plant.time_s == 0.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="dt_s must be positive and finite"):
         plant.advance(_law, steps=1, dt_s=0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="steps must be non-negative"):
         plant.advance(_law, steps=-1, dt_s=1e-4)
 
 

@@ -129,5 +129,5 @@ def test_trace_laps_and_bad_arguments() -> None:
             trace(line, workspace_ok=everywhere, **bad)
     with pytest.raises(ExerciseError):
         free_exploration(duration_s=math.nan)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="must be distinct"):
         polyline_path([(0, 0), (0, 0)])

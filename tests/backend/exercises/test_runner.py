@@ -176,9 +176,13 @@ def test_limits_and_inputs_are_enforced() -> None:
         runner.step(1.1, (math.nan, 0.4))
     with pytest.raises(ExerciseError):
         runner.step(0.5, CENTRE)
-    for bad in ({"k_scale_max": 1.5}, {"k_scale_min": 0.9, "k_scale_max": 0.5},
-                {"lag_tolerance_m": -1.0}, {"success_assisted_share": 2.0}):  # fmt: skip
-        with pytest.raises(ValueError):
+    for bad, message in (
+        ({"k_scale_max": 1.5}, "k_scale_max <= 1"),
+        ({"k_scale_min": 0.9, "k_scale_max": 0.5}, "k_scale_min <= k_scale_initial"),
+        ({"lag_tolerance_m": -1.0}, "lag_tolerance_m must be"),
+        ({"success_assisted_share": 2.0}, "success_assisted_share must be"),
+    ):
+        with pytest.raises(ValueError, match=message):
             Prescription(mode=ExerciseMode.PASSIVE, **bad)
 
 

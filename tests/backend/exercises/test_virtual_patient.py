@@ -80,8 +80,12 @@ def test_noise_is_seeded() -> None:
 
 
 def test_bad_parameters_are_refused() -> None:
-    for bad in ({"weakness": 1.5}, {"reaction_time_s": -0.1}, {"mean_speed_m_per_s": 0.0}):
-        with pytest.raises(ValueError):
+    for bad, message in (
+        ({"weakness": 1.5}, "weakness must be within"),
+        ({"reaction_time_s": -0.1}, "reaction_time_s must be finite and non-negative"),
+        ({"mean_speed_m_per_s": 0.0}, "mean_speed_m_per_s must be finite and positive"),
+    ):
+        with pytest.raises(ValueError, match=message):
             VirtualPatientParams(**bad)  # type: ignore[arg-type]
 
 

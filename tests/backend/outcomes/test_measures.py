@@ -158,15 +158,15 @@ def test_a_trial_without_movement_is_skipped() -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    ("kwargs", "message"),
     [
-        {"onset_speed_m_per_s": 0.01, "offset_speed_m_per_s": 0.02},
-        {"onset_speed_m_per_s": 0.0, "offset_speed_m_per_s": 0.0},
-        {"onset_speed_m_per_s": math.nan, "offset_speed_m_per_s": 0.0},
-        {"version": ""},
+        ({"onset_speed_m_per_s": 0.01, "offset_speed_m_per_s": 0.02}, "must not exceed onset"),
+        ({"onset_speed_m_per_s": 0.0, "offset_speed_m_per_s": 0.0}, "onset speed must be positive"),
+        ({"onset_speed_m_per_s": math.nan, "offset_speed_m_per_s": 0.0}, "must be finite"),
+        ({"version": ""}, "need a version"),
     ],
 )
-def test_bad_segmentation_params_are_refused(kwargs: dict[str, object]) -> None:
+def test_bad_segmentation_params_are_refused(kwargs: dict[str, object], message: str) -> None:
     base: dict[str, object] = {
         "version": "x",
         "onset_speed_m_per_s": 0.02,
@@ -174,19 +174,19 @@ def test_bad_segmentation_params_are_refused(kwargs: dict[str, object]) -> None:
         "min_duration_s": 0.1,
         "min_peak_speed_m_per_s": 0.05,
     }
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=message):
         SegmentationParams(**(base | kwargs))  # type: ignore[arg-type]
 
 
 def test_bad_measure_params_and_trajectories_are_refused() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="must be finite and positive"):
         MeasureParams(version="2", peak_prominence_m_per_s=0.0, initial_direction_time_s=0.1,
                       initial_direction_distance_m=0.02)  # fmt: skip
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="strictly increasing"):
         EndpointTrajectory.from_arrays([0.0, 0.0, 1.0], np.zeros((3, 2)))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="NaN or infinite"):
         EndpointTrajectory.from_arrays([0.0, 1.0], [[0.0, 0.0], [np.nan, 0.0]])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="p_m must have shape"):
         EndpointTrajectory.from_arrays([0.0, 1.0], np.zeros((2, 3)))
 
 

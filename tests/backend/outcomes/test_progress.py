@@ -153,14 +153,14 @@ def test_every_measure_has_a_ucum_unit_and_unique_code() -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    ("kwargs", "message"),
     [
-        {"patient_id": "Jane Doe"},
-        {"effective": datetime(2025, 1, 1, 9, 0)},  # naive
-        {"session_id": ""},
+        ({"patient_id": "Jane Doe"}, "not a valid FHIR id"),
+        ({"effective": datetime(2025, 1, 1, 9, 0)}, "must be timezone-aware"),  # naive
+        ({"session_id": ""}, "session_id must not be empty"),
     ],
 )
-def test_bad_summaries_are_refused(kwargs: dict[str, Any]) -> None:
+def test_bad_summaries_are_refused(kwargs: dict[str, Any], message: str) -> None:
     base: dict[str, Any] = {"session_id": "s", "patient_id": "p-1", "effective": START}
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=message):
         SessionSummary(**(base | kwargs))

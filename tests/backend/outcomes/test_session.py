@@ -109,7 +109,7 @@ def test_session_of_two_reaches() -> None:
     assert mt.n == 2
     assert values[Measure.MOVEMENT_TIME] == pytest.approx(mt.mean)
     assert Measure.MEAN_FORCE not in values  # no force recorded
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="session-level measure"):
         session.aggregate(Measure.WORKSPACE_AREA)
     untargeted = session_measures(traj)
     assert len(untargeted.movements) == 2

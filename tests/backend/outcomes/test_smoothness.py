@@ -46,16 +46,23 @@ def test_jerk_free_profile_has_infinite_ldlj() -> None:
     assert ldlj(np.full(50, 0.2), fs_hz=FS_HZ) == math.inf
 
 
-@pytest.mark.parametrize("bad", [np.zeros(10), np.array([1.0, np.nan, 1.0]), np.ones((3, 2))])
-def test_bad_profiles_are_refused(bad: np.ndarray) -> None:
-    with pytest.raises(ValueError):
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [
+        (np.zeros(10), "identically zero"),
+        (np.array([1.0, np.nan, 1.0]), "NaN or infinite"),
+        (np.ones((3, 2)), "1-D profile"),
+    ],
+)
+def test_bad_profiles_are_refused(bad: np.ndarray, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
         sparc(bad, fs_hz=FS_HZ)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=message):
         ldlj(bad, fs_hz=FS_HZ)
 
 
 def test_bad_rate_is_refused() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="fs_hz must be finite and positive"):
         ldlj(np.ones(5), fs_hz=0.0)
 
 

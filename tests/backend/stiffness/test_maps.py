@@ -31,7 +31,7 @@ def test_grid_covers_the_joint_limits() -> None:
     assert t1[-1] == pytest.approx(G.q_max_rad[0])
     assert t1.size == 121
     assert t2.size == 121
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="grid step must be a positive"):
         grid_over_limits(G, 0.0)
 
 

@@ -53,18 +53,18 @@ def test_protocol_and_spec_roundtrip_through_json() -> None:
 
 
 @pytest.mark.parametrize(
-    "changes",
+    ("changes", "message"),
     [
-        {"stiffnesses_n_per_m": ()},
-        {"stiffnesses_n_per_m": (-1.0,)},
-        {"step_m": 0.007},
-        {"cycles": 0},
-        {"sample_s": 0.001},
-        {"predicted_displacement_m": 0.0},
+        ({"stiffnesses_n_per_m": ()}, "at least one pose, axis and stiffness"),
+        ({"stiffnesses_n_per_m": (-1.0,)}, "stiffnesses must be positive"),
+        ({"step_m": 0.007}, "whole number of steps"),
+        ({"cycles": 0}, "cycles must be at least 1"),
+        ({"sample_s": 0.001}, "at least one control period"),
+        ({"predicted_displacement_m": 0.0}, "non-zero distance"),
     ],
 )
-def test_bad_protocols_are_refused(changes: dict[str, object]) -> None:
-    with pytest.raises(ValueError):
+def test_bad_protocols_are_refused(changes: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
         ValidationProtocol(**changes)  # type: ignore[arg-type]
 
 

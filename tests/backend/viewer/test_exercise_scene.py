@@ -147,7 +147,7 @@ def test_a_non_finite_status_is_not_drawn() -> None:
     # the frame goes on without the exercise (the view must never freeze on a bad value)
     assert ExerciseGeometryCache().view(_status(p_ref_m=(math.nan, 0.3))) is None
     assert ExerciseGeometryCache().view(_status(k_scale=math.inf)) is None
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="p_ref_m must hold two finite numbers"):
         dataclasses.replace(view, p_ref_m=np.array([math.nan, 0.0]))
 
 

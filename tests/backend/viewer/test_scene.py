@@ -161,9 +161,9 @@ def test_workspace_outline_lies_in_the_reachable_limited_region() -> None:
 
 
 def test_state_rejects_non_finite_values() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="q_rad must hold two finite numbers"):
         _state(q_rad=np.array([math.nan, 0.0]))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="k_target_n_per_m must be a finite 2x2 matrix"):
         _state(k_target_n_per_m=np.full((2, 2), math.inf))
 
 

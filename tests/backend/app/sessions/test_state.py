@@ -42,7 +42,7 @@ def test_a_refused_transition_says_where_it_is_allowed_from() -> None:
     with pytest.raises(SessionConflictError) as e:
         check_transition("start", S.CALIBRATED)
     assert str(e.value) == "cannot start a session that is calibrated (allowed from: armed)"
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="not a valid Transition"):
         check_transition("jump", S.CREATED)
 
 
