@@ -106,7 +106,7 @@ async def _status(reader: asyncio.StreamReader, timeout_s: float = 30.0) -> int:
     return int(head[9:12])
 
 
-async def _flood(job: FloodJob) -> dict[str, collections.Counter[str]]:
+async def _flood(job: FloodJob) -> dict[str, collections.Counter[str]]:  # noqa: C901 - benchmark script, read top to bottom
     counts: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
     t_end = time.monotonic() + job.seconds
     sent = [0]
@@ -219,7 +219,7 @@ async def _flood(job: FloodJob) -> dict[str, collections.Counter[str]]:
                 counts[kind]["open (never reads)"] += 1
                 while more():
                     await asyncio.sleep(0.5)
-        except Exception as exc:  # refused (403 on the handshake) or closed
+        except Exception as exc:  # noqa: BLE001 - refused (403 on the handshake) or closed
             counts[kind][type(exc).__name__] += 1
             await asyncio.sleep(0.2)
 
@@ -252,7 +252,7 @@ def flood_main(job: FloodJob, results: Any) -> None:
     """Entry point of the flood's process."""
     try:
         out: Any = {k: dict(v) for k, v in asyncio.run(_flood(job)).items()}
-    except Exception as exc:  # reported, not hidden
+    except Exception as exc:  # noqa: BLE001 - reported, not hidden
         out = {"flood failed": {repr(exc): 1}}
     results.put(out)
 

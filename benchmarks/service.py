@@ -419,7 +419,7 @@ def rest_clients_main(job: RestJob, go: Any, results: Any) -> None:
     try:
         lat, errors, busy_s = asyncio.run(_rest_clients(job))
         failure = ""
-    except Exception as exc:  # reported to the parent, which stops the benchmark
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which stops the benchmark
         lat, errors, busy_s, failure = {}, 0, 0.0, repr(exc)
     t1 = os.times()
     cpu = (t1.user + t1.system) - (t.user + t.system)

@@ -47,7 +47,7 @@ class _LoopWorker:
                     continue
                 try:
                     result = call()
-                except BaseException as exc:  # handed to the caller, who re-raises it
+                except BaseException as exc:  # noqa: BLE001 - handed to the caller, who re-raises it
                     fut.set_exception(exc)
                 else:
                     fut.set_result(result)

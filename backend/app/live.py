@@ -128,7 +128,7 @@ class LiveHub:
             next_due += self._period_s
             try:
                 self._tick()
-            except Exception:
+            except Exception:  # noqa: BLE001 - periodic producer: log the failed tick and go on
                 _log.exception("live producer tick failed (continuing)")
             delay = next_due - loop.time()
             if delay < -self._period_s:

@@ -85,7 +85,7 @@ def _worker(
         finally:
             rig.close()
         progress_q.put({"kind": "done", "status": str(result.status)})
-    except Exception as exc:  # reported to the service, which shows it
+    except Exception as exc:  # noqa: BLE001 - reported to the service, which shows it
         progress_q.put(
             {"kind": "done", "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
         )

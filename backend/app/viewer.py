@@ -384,7 +384,7 @@ class ServiceViewer:
         """
         try:
             self._start(ctx)
-        except Exception:
+        except Exception:  # noqa: BLE001 - the view is optional: any start failure is logged
             _log.exception("the 3D view did not start; the service runs without it")
             self.service = None
             if self.hand is not None:

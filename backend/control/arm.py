@@ -320,7 +320,7 @@ class CanArm:
         """Zero command, then exit motor mode (``MotorBus.safe_state``). Never raises."""
         try:
             return self._reading(self._bus.safe_state())
-        except Exception as exc:  # the one path to safety must not raise
+        except Exception as exc:  # noqa: BLE001 - the one path to safety must not raise
             _log.exception("safe_state failed")
             return self._failed_reading(f"safe_state raised {exc!r}")
 
@@ -370,7 +370,7 @@ class CanArm:
         if self._force_sensor is not None:
             try:
                 force = self._force_sensor()
-            except Exception as exc:  # a sensor error is a fault value, not a crash
+            except Exception as exc:  # noqa: BLE001 - a sensor error is a fault value, not a crash
                 faults.append(
                     ArmFault(
                         ArmFaultKind.SIMULATOR_ERROR, None, time.monotonic(), f"sensor: {exc!r}"

@@ -145,7 +145,7 @@ class SafetyLimits:
         _positive("endpoint_speed_max_m_per_s", self.endpoint_speed_max_m_per_s)
         _positive("force_max_n", self.force_max_n)
 
-    def tightened(self, patient: PatientLimits) -> SafetyLimits:
+    def tightened(self, patient: PatientLimits) -> SafetyLimits:  # noqa: C901 - one flat check per limit, read together
         """These limits with a patient's tighter values applied.
 
         Raises:

@@ -129,7 +129,7 @@ class ControlClient:
 
         try:
             run_control(self.config, self._channels, on_loop=keep)
-        except BaseException as exc:
+        except BaseException as exc:  # noqa: BLE001 - loop thread: record the error for the owner
             self._thread_error = exc
             _log.exception("in-process control loop stopped by an error")
 

@@ -216,7 +216,7 @@ class ControlLoop:
             decision = self.supervisor.step(
                 state, self._reading.faults, commands, CycleTiming(overran, gap), start_s
             )
-        except Exception as exc:  # a bug must still end in the safe state
+        except Exception as exc:  # noqa: BLE001 - a bug must still end in the safe state
             _log.exception("supervisor raised")
             self.supervisor.latch_internal(f"supervisor raised {exc!r}", start_s)
             decision = Decision(Action.SAFE_STATE, JointCommand.zero(), LimitFlag.NONE)
@@ -239,7 +239,7 @@ class ControlLoop:
             if decision.action is Action.SAFE_STATE:
                 return self.arm.safe_state()
             return self.arm.cycle(decision.command)
-        except Exception as exc:  # never leave the motors commanded after a crash here
+        except Exception as exc:  # noqa: BLE001 - never leave the motors commanded after a crash here
             _log.exception("arm exchange raised")
             self.supervisor.latch_internal(f"arm exchange raised {exc!r}", self._clock())
             return self.arm.safe_state()
@@ -251,7 +251,7 @@ class ControlLoop:
         finally:
             try:
                 self.arm.close()
-            except Exception:
+            except Exception:  # noqa: BLE001 - shutdown path: log and finish closing
                 _log.exception("closing the arm failed")
 
     # ------------------------------------------------------------------ commands

@@ -186,7 +186,7 @@ class SimulatedArm(CanArm):
             self._sample_t_s = self._last_advance_s
         try:
             self.twins.poll(time.monotonic())
-        except Exception as exc:  # a simulator error is a fault value (no reply), not a crash
+        except Exception as exc:  # noqa: BLE001 - a simulator error is a fault value (no reply), not a crash
             self._sim_errors.append(f"firmware twin: {exc!r}")
 
     def _advance(self) -> None:
@@ -199,7 +199,7 @@ class SimulatedArm(CanArm):
         if steps > 0:
             try:
                 self.twins.advance(steps * _PHYSICS_DT_S, now_s=now)
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - a simulator error is a fault value, not a crash
                 self._sim_errors.append(f"plant: {exc!r}")
             self._last_advance_s -= dt - steps * _PHYSICS_DT_S  # keep the remainder
 
@@ -223,7 +223,7 @@ class SimulatedArm(CanArm):
         """The simulation's inputs of this exchange (:meth:`ArmSimulation.before_exchange`)."""
         try:
             self._simulation.before_exchange()
-        except Exception as exc:  # a simulator error is a fault value, not a crash
+        except Exception as exc:  # noqa: BLE001 - a simulator error is a fault value, not a crash
             self._sim_errors.append(f"simulation inputs: {exc!r}")
 
     def cycle(self, command: JointCommand) -> ArmReading:
@@ -245,7 +245,7 @@ class SimulatedArm(CanArm):
         reading = super().safe_state()
         try:
             return self._after(reading)
-        except Exception:
+        except Exception:  # noqa: BLE001 - safe_state never raises: log, return the reading
             _log.exception("simulator step failed in safe_state")
             return reading
 

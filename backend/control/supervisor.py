@@ -523,7 +523,7 @@ class Supervisor:
             and (cmd.session_token == self._lease.token)
         )
 
-    def _handle(self, cmd: Command, state: ArmState, now_s: float) -> None:
+    def _handle(self, cmd: Command, state: ArmState, now_s: float) -> None:  # noqa: C901 - flat dispatch over the command types; safety code left as is
         if isinstance(cmd, Heartbeat):
             self._heartbeat(cmd, now_s)
             return

@@ -93,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _protocol(args: argparse.Namespace) -> ValidationProtocol:
+def _protocol(args: argparse.Namespace) -> ValidationProtocol:  # noqa: C901 - one flat branch per command-line option
     changes: dict[str, Any] = {}
     if args.method:
         changes["method"] = parse_method(args.method)
@@ -158,7 +158,7 @@ def _software() -> dict[str, Any]:
     return info
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace) -> int:  # noqa: C901 - linear wiring of the run's command-line options
     protocol = _protocol(args)
     transmission: Transmission | None = None
     if args.transmission is not None:

@@ -193,7 +193,7 @@ class ValidationProtocol:
     cooldown_above_c: float = 55.0
     cooldown_to_c: float = 40.0
 
-    def __post_init__(self) -> None:
+    def __post_init__(self) -> None:  # noqa: C901 - one flat check per field
         if not self.cooldown_to_c <= self.cooldown_above_c:
             raise ValueError("cooldown_to_c must not exceed cooldown_above_c")
         if not self.poses_rad or not self.axes or not self.stiffnesses_n_per_m:

@@ -408,7 +408,7 @@ class _Loop:
             )
 
 
-def _run_test(
+def _run_test(  # noqa: C901 - one linear test sequence; its safety path kept in one place
     rig: Rig,
     protocol: ValidationProtocol,
     spec: TestSpec,
@@ -479,7 +479,7 @@ def _run_test(
         status, message = TestStatus.CANCELLED, "interrupted (Ctrl-C)"
     except _AbortError as exc:
         status, message = TestStatus.FAULT, str(exc)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - any test failure ends as FAULT, rig made safe
         _log.exception("test %s failed", spec.test_id)
         status, message = TestStatus.FAULT, f"{type(exc).__name__}: {exc}"
     finally:
@@ -516,11 +516,11 @@ def _safe(rig: Rig) -> None:
     """The safe state: zero gains and feed-forward, motor mode off; stop the carriage."""
     try:
         rig.arm.safe_state()
-    except Exception:  # safe_state never raises by contract; log if an arm breaks it
+    except Exception:  # noqa: BLE001 - safe_state never raises by contract; log if an arm breaks it
         _log.exception("safe_state raised")
     try:
         rig.actuator.stop()
-    except Exception:
+    except Exception:  # noqa: BLE001 - safe path: log and go on
         _log.exception("stopping the carriage failed")
 
 
@@ -553,7 +553,7 @@ def _result(
     )
 
 
-def run_protocol(
+def run_protocol(  # noqa: C901 - one linear protocol loop; its safety path kept in one place
     protocol: ValidationProtocol,
     rig: Rig,
     *,

@@ -160,7 +160,7 @@ class ViewerProxy:
             result = self._authenticate(conn)
             if inspect.isawaitable(result):
                 result = await result
-        except Exception:
+        except Exception:  # noqa: BLE001 - injected callback: any failure means unauthenticated
             _log.exception("viewer proxy: authenticate failed; treating as unauthenticated")
             return None
         return result
@@ -238,7 +238,7 @@ class ViewerProxy:
             self.registry.close(token)
             self.connections -= 1
 
-    async def _relay(
+    async def _relay(  # noqa: C901 - one relay with its error handling in one place
         self, websocket: WebSocket, subprotocol: str | None, port: int, token: str
     ) -> None:
         try:

@@ -329,7 +329,7 @@ class _ClientPanel:
         request = values.request(self.service.limits)
         try:
             result = self.service.run_callback(self.service.apply_prescription, principal, request)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - injected callback: shown to the user, logged
             _log.exception("viewer: apply_prescription failed")
             self.preview_md.content = f"**Not applied:** {html.escape(str(exc))}"
             return
@@ -479,7 +479,7 @@ class _SharedScene:
         if self._changed(key + ".position", pos):
             handle.position = pos
 
-    def apply(self, scene: Scene) -> None:
+    def apply(self, scene: Scene) -> None:  # noqa: C901 - one flat update per scene element
         arm = scene.arm
         links = segments_3d(arm.links_m())
         if self._changed("links", links):
@@ -808,7 +808,7 @@ class ViewerService:
             return
         try:
             self.run_callback(self.estop, principal)
-        except Exception:
+        except Exception:  # noqa: BLE001 - injected callback: the user is told it failed
             _log.exception("viewer: the e-stop callback failed")
             if event.client is not None:
                 event.client.add_notification(
@@ -831,7 +831,7 @@ class ViewerService:
     def holds_control_safe(self, principal: object) -> bool:
         try:
             return bool(self.holds_control(principal))
-        except Exception:
+        except Exception:  # noqa: BLE001 - injected callback: failure means view-only
             _log.exception("viewer: holds_control failed; treating as view-only")
             return False
 
@@ -855,7 +855,7 @@ class ViewerService:
             return
         try:
             self.run_callback(self.set_hand_target, principal, p)
-        except Exception:
+        except Exception:  # noqa: BLE001 - injected callback: log and go on
             _log.exception("viewer: set_hand_target failed")
 
     def run_callback(self, fn: Callable[..., T | Awaitable[T]], *args: object) -> T:
@@ -874,7 +874,7 @@ class ViewerService:
         return result
 
     # -- render loop -------------------------------------------------------------------------
-    def _render_loop(self) -> None:
+    def _render_loop(self) -> None:  # noqa: C901 - one loop, one guarded step per periodic job
         next_due = time.monotonic()
         next_plot = next_due
         next_refresh = next_due
@@ -883,7 +883,7 @@ class ViewerService:
             now = time.monotonic()
             try:
                 state = self.get_state()
-            except Exception:
+            except Exception:  # noqa: BLE001 - render thread: log and go on
                 _log.exception("viewer: get_state failed")
                 state = None
             # A failed frame is logged and the next one is drawn: the render thread must never
@@ -896,13 +896,13 @@ class ViewerService:
                         self._history.clear()
                         last_axis = axis
                     self._history.add(self.geometry, state)
-                except Exception:
+                except Exception:  # noqa: BLE001 - render thread: log and go on
                     self.stats.failed_frames += 1
                     _log.exception("viewer: drawing a frame failed (continuing)")
             if now >= next_plot:
                 try:
                     self._update_plots()
-                except Exception:
+                except Exception:  # noqa: BLE001 - render thread: log and go on
                     self.stats.failed_frames += 1
                     _log.exception("viewer: updating the plots failed (continuing)")
                 next_plot += self.plot_period_s
@@ -913,7 +913,7 @@ class ViewerService:
                 for panel in panels:
                     try:
                         panel.refresh(self._latest)
-                    except Exception:
+                    except Exception:  # noqa: BLE001 - render thread: log and go on
                         _log.exception("viewer: refreshing a client's controls failed")
                 next_refresh = now + _CONTROL_REFRESH_S
             next_due += self.frame_period_s

@@ -653,7 +653,7 @@ class FirmwareTwinGroup:
                         self._dispatch(frame, now)
                         frame = self._port.recv(0.0)
                 self.flush_replies(self._clock())
-        except BaseException as exc:  # never die silently: record it for the test / owner
+        except BaseException as exc:  # noqa: BLE001 - never die silently: record it for the test / owner
             self.thread_error = exc
             _log.exception("firmware twin thread stopped by an error")
 

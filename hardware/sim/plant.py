@@ -177,7 +177,7 @@ class PlantParams:
     substep_s: float = 1.0e-4
     integrator: Integrator = "rk4"
 
-    def __post_init__(self) -> None:
+    def __post_init__(self) -> None:  # noqa: C901 - one flat check per field
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.name in ("geometry", "integrator"):

@@ -88,7 +88,7 @@ class SessionManager:
             next_due += period
             try:
                 self.machine.tick()
-            except Exception:
+            except Exception:  # noqa: BLE001 - session pump thread: log and go on
                 _log.exception("session pump failed (continuing)")
             delay = next_due - time.monotonic()
             if delay < -period:

@@ -64,5 +64,5 @@ class OutcomesWorker:
             try:
                 self._writer.flush(30.0)
                 store_outcome(self._db, item)
-            except Exception:
+            except Exception:  # noqa: BLE001 - outcomes worker thread: log and go on
                 _log.exception("session %s: outcome measures could not be stored", item)

@@ -196,5 +196,5 @@ class PrescriptionChange:
                 rx = None if row is None else s.get(Prescription, row.prescription_id)
             if rx is not None:
                 self._bridge.robot.set_prescription(c.token, robot_prescription(rx))
-        except Exception:
+        except Exception:  # noqa: BLE001 - best effort, logged: the session runs on
             _log.exception("could not restore the stored prescription of session %s", c.session_id)

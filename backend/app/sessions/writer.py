@@ -95,11 +95,11 @@ class Writer:
                 for j in jobs:
                     j(s)
             self.done += len(jobs)
-        except Exception:
+        except Exception:  # noqa: BLE001 - writer thread: log, retry one by one
             _log.exception("recording write failed; retrying the jobs one by one")
             for j in jobs:
                 try:
                     with self._db.writer() as s:
                         j(s)
-                except Exception:
+                except Exception:  # noqa: BLE001 - writer thread: drop this one write, go on
                     _log.exception("dropped one recording write")

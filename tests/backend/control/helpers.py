@@ -153,7 +153,7 @@ class Heartbeats:
         while not self._stop.is_set():
             try:
                 self._client.send(m.Heartbeat(session_token=self._token))
-            except Exception:
+            except Exception:  # noqa: BLE001 - test helper thread: stop once the client is gone
                 return
             self._stop.wait(0.05)
 
