@@ -5,7 +5,6 @@ a token without the read scope and caps connections per user; any API token may 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
 
 import pytest
 from websockets.exceptions import InvalidStatus
@@ -23,7 +22,7 @@ pytestmark = pytest.mark.timeout(180)
 
 
 @pytest.fixture(scope="module")
-def running(served: Served) -> Iterator[tuple[Served, str]]:  # noqa: F811
+def running(served: Served) -> tuple[Served, str]:  # noqa: F811
     s = served
     r = s.http.post(
         "/api/users",
