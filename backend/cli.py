@@ -81,9 +81,8 @@ def _print_table(result_json: dict[str, object], q_deg: Sequence[float]) -> None
     kt = r["k_theta_nm_per_rad"]
     dq = r["delta_q_rad"]
     prof = r["force_profile"]
-    assert isinstance(kt, list)
-    assert isinstance(dq, list)
-    assert isinstance(prof, dict)
+    if not (isinstance(kt, list) and isinstance(dq, list) and isinstance(prof, dict)):
+        raise TypeError("the mapping result lacks its joint stiffness, deflection or profile")
     lines = [
         f"method                {r['method']}",
         f"pose                  theta1 = {q_deg[0]:.2f} deg, theta2 = {q_deg[1]:.2f} deg",
@@ -97,7 +96,8 @@ def _print_table(result_json: dict[str, object], q_deg: Sequence[float]) -> None
         f"feasible              {'yes' if r['feasible'] else 'NO'}",
     ]
     violations = r["violations"]
-    assert isinstance(violations, list)
+    if not isinstance(violations, list):
+        raise TypeError("the mapping result's violations are not a list")
     lines += [f"  - {v['limit']}: {v['message']}" for v in violations]
     print("\n".join(lines))
 

@@ -77,7 +77,8 @@ def _principal_cache() -> PrincipalCache:
 def _secret_key(settings: Settings) -> str:
     if settings.secret_key is not None:
         return settings.secret_key.get_secret_value()
-    assert settings.robot is RobotMode.SIM  # the settings refuse anything else
+    if settings.robot is not RobotMode.SIM:  # the settings refuse this
+        raise RuntimeError("a real robot needs REHAB_SECRET_KEY")
     _log.warning(
         "no REHAB_SECRET_KEY: simulator mode uses an ephemeral random key; "
         "log-ins and cookies do not survive a restart (API tokens do)"

@@ -80,7 +80,8 @@ def _scalar(v: Any) -> bool:
 
 
 async def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, RequestValidationError)
+    if not isinstance(exc, RequestValidationError):
+        raise TypeError(f"registered for RequestValidationError, got {type(exc).__name__}")
     errors = exc.errors()
     detail = [_bounded(e) for e in errors[:MAX_ERRORS]]
     if len(errors) > MAX_ERRORS:
@@ -99,7 +100,8 @@ async def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
 
 
 async def _http_error(request: Request, exc: Exception) -> Response:
-    assert isinstance(exc, StarletteHTTPException)
+    if not isinstance(exc, StarletteHTTPException):
+        raise TypeError(f"registered for HTTPException, got {type(exc).__name__}")
     if exc.status_code == status.HTTP_400_BAD_REQUEST:
         # FastAPI answers an unparseable body with a bare 400; every route documents 422 for
         # invalid input, so say that.

@@ -122,7 +122,8 @@ class ControlClient:
         return self
 
     def _run_thread(self) -> None:
-        assert self._channels is not None  # set before the thread starts
+        if self._channels is None:  # set before the thread starts
+            raise RuntimeError("the control loop's channels are not set up")
 
         def keep(loop: ControlLoop) -> None:
             self.loop = loop

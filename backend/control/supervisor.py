@@ -756,7 +756,8 @@ class Supervisor:
     def _stop_exercise(self, state: ArmState, now_s: float) -> None:
         """End the exercise and glide back to the prescription's reference point."""
         exercise = self._modes.exercise
-        assert exercise is not None
+        if exercise is None:  # the caller checked
+            raise RuntimeError("no exercise to stop")
         self._end_exercise("stopped by the therapist", now_s)
         try:
             glide = glide_controller(

@@ -63,7 +63,8 @@ def draw_force_displacement(tests: Sequence[TestResult], title: str, path: Path)
     norm = Normalize(min(ks, default=0.0), max(ks, default=1.0) * 1.15)
     for t in done:
         a = t.analysis
-        assert a is not None
+        if a is None:  # `done` holds analysed tests only
+            raise RuntimeError(f"test {t.spec.test_id} has no analysis")
         colour = cmap(norm(t.spec.k_n_per_m))
         s_mm = a.s_m * 1e3
         for values, style in ((a.force_out_n, "-"), (a.force_back_n, "--")):

@@ -190,7 +190,8 @@ class DemoArm:
     def _exercise_view(self, t: float) -> ExerciseView:
         """The looping demo exercise at monotonic time ``t`` (the nominal trajectory)."""
         spec, ex = self.exercise_spec, self._exercise
-        assert spec is not None  # only called with an exercise
+        if spec is None:  # only called with an exercise
+            raise RuntimeError("the demo has no exercise to show")
         tau = (t - self._t0) % ex.t_total_s
         k = ex.leg_index(tau)
         leg = ex.legs[k]

@@ -40,8 +40,8 @@ def map_request(settings: Settings, body: MapRequest, caps: ClinicCaps) -> Mappi
                 body.ellipse.k_major_n_per_m, body.ellipse.k_minor_n_per_m, body.ellipse.angle_rad
             )
         else:
-            assert body.kx_n_per_m is not None
-            assert body.ky_n_per_m is not None
+            if body.kx_n_per_m is None or body.ky_n_per_m is None:  # MapRequest refuses this
+                raise RuntimeError("a map request without an ellipse needs kx and ky")
             k = stiffness_matrix(body.kx_n_per_m, body.ky_n_per_m, body.kxy_n_per_m)
         return map_stiffness(
             settings.geometry(),

@@ -175,7 +175,8 @@ def _reread(ctx: CtxDep, db: ReadDb, session_id: uuid.UUID) -> SessionPublic:
     """The session as the manager just wrote it (the read session's copy is dropped)."""
     db.expire_all()
     fresh = db.get(TherapySession, session_id)
-    assert fresh is not None
+    if fresh is None:
+        raise RuntimeError(f"session {session_id} vanished while it was being changed")
     return session_public(ctx, db, fresh)
 
 
@@ -315,8 +316,8 @@ def recording_metadata(
     row = session_for(ctx, db, p, session_id)
     rx = db.get(Prescription, row.prescription_id)
     patient = db.get(Patient, row.patient_id)
-    assert rx is not None
-    assert patient is not None
+    if rx is None or patient is None:  # foreign keys: both rows exist
+        raise RuntimeError(f"session {session_id} lacks its prescription or patient row")
     evs = db.scalars(
         select(SessionEvent).where(SessionEvent.session_id == row.id).order_by(SessionEvent.id)
     )
