@@ -122,14 +122,15 @@ class ControlClient:
         return self
 
     def _run_thread(self) -> None:
-        assert self._channels is not None  # set before the thread starts
+        if self._channels is None:  # set before the thread starts
+            raise RuntimeError("the control loop's channels are not set up")
 
         def keep(loop: ControlLoop) -> None:
             self.loop = loop
 
         try:
             run_control(self.config, self._channels, on_loop=keep)
-        except BaseException as exc:
+        except BaseException as exc:  # noqa: BLE001 - loop thread: record the error for the owner
             self._thread_error = exc
             _log.exception("in-process control loop stopped by an error")
 

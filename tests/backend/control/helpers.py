@@ -153,7 +153,7 @@ class Heartbeats:
         while not self._stop.is_set():
             try:
                 self._client.send(m.Heartbeat(session_token=self._token))
-            except Exception:
+            except Exception:  # noqa: BLE001 - test helper thread: stop once the client is gone
                 return
             self._stop.wait(0.05)
 
@@ -178,7 +178,8 @@ def arm_and_hold(client: ControlClient) -> StateSnapshot:
 @contextmanager
 def running(config: ControlConfig) -> Iterator[tuple[ControlClient, BusMonitor, Heartbeats]]:
     """An in-process control loop with a bus monitor and heartbeats."""
-    assert isinstance(config.arm, SimArmConfig) and config.arm.channel
+    assert isinstance(config.arm, SimArmConfig)
+    assert config.arm.channel
     monitor = BusMonitor(config.arm.channel)
     client = ControlClient(config, in_process=True).start()
     beats = Heartbeats(client)

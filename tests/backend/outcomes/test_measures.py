@@ -52,7 +52,8 @@ def test_straight_constant_speed_line() -> None:
     assert m.mean_path_deviation_m == pytest.approx(0.0, abs=1e-12)
     assert m.reaction_time_s == pytest.approx(0.0)
     assert m.ldlj > 20.0  # jerk-free up to rounding (exactly jerk-free gives +inf)
-    assert m.mean_force_n is None and m.assisted_share is None
+    assert m.mean_force_n is None
+    assert m.assisted_share is None
 
 
 def test_two_bump_speed_profile_has_two_peaks() -> None:
@@ -141,10 +142,12 @@ def test_trial_measures_reaction_time_and_endpoint_error() -> None:
     assert m.trial_index == 0
     onset = segment_movements(traj)[0].t_onset_s
     assert m.reaction_time_s == pytest.approx(onset - 0.3)
-    assert m.reaction_time_s is not None and 0.3 < m.reaction_time_s < 0.5
+    assert m.reaction_time_s is not None
+    assert 0.3 < m.reaction_time_s < 0.5
     assert m.endpoint_error_m == pytest.approx(0.005, abs=5e-4)
     assert m.n_speed_peaks == 1
-    assert m.segmentation_version == "1" and m.measures_version == "1"
+    assert m.segmentation_version == "1"
+    assert m.measures_version == "1"
     assert -2.0 < m.sparc < -1.3
 
 
@@ -155,15 +158,15 @@ def test_a_trial_without_movement_is_skipped() -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    ("kwargs", "message"),
     [
-        {"onset_speed_m_per_s": 0.01, "offset_speed_m_per_s": 0.02},
-        {"onset_speed_m_per_s": 0.0, "offset_speed_m_per_s": 0.0},
-        {"onset_speed_m_per_s": math.nan, "offset_speed_m_per_s": 0.0},
-        {"version": ""},
+        ({"onset_speed_m_per_s": 0.01, "offset_speed_m_per_s": 0.02}, "must not exceed onset"),
+        ({"onset_speed_m_per_s": 0.0, "offset_speed_m_per_s": 0.0}, "onset speed must be positive"),
+        ({"onset_speed_m_per_s": math.nan, "offset_speed_m_per_s": 0.0}, "must be finite"),
+        ({"version": ""}, "need a version"),
     ],
 )
-def test_bad_segmentation_params_are_refused(kwargs: dict[str, object]) -> None:
+def test_bad_segmentation_params_are_refused(kwargs: dict[str, object], message: str) -> None:
     base: dict[str, object] = {
         "version": "x",
         "onset_speed_m_per_s": 0.02,
@@ -171,19 +174,19 @@ def test_bad_segmentation_params_are_refused(kwargs: dict[str, object]) -> None:
         "min_duration_s": 0.1,
         "min_peak_speed_m_per_s": 0.05,
     }
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=message):
         SegmentationParams(**(base | kwargs))  # type: ignore[arg-type]
 
 
 def test_bad_measure_params_and_trajectories_are_refused() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="must be finite and positive"):
         MeasureParams(version="2", peak_prominence_m_per_s=0.0, initial_direction_time_s=0.1,
                       initial_direction_distance_m=0.02)  # fmt: skip
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="strictly increasing"):
         EndpointTrajectory.from_arrays([0.0, 0.0, 1.0], np.zeros((3, 2)))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="NaN or infinite"):
         EndpointTrajectory.from_arrays([0.0, 1.0], [[0.0, 0.0], [np.nan, 0.0]])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="p_m must have shape"):
         EndpointTrajectory.from_arrays([0.0, 1.0], np.zeros((2, 3)))
 
 
