@@ -12,7 +12,6 @@ import pytest
 
 from backend.app.robot import (
     CommandId,
-    ControlMode,
     EventKind,
     FaultCode,
     Refusal,
@@ -23,29 +22,9 @@ from backend.app.sessions import CommandRefusedError, SessionConflictError
 from backend.app.sessions import bridge as bridge_module
 from backend.app.sessions.bridge import ControlBridge
 from backend.control.messages import new_command_id
+from tests.backend.app.sessions import helpers
 
-STATE = RobotState(
-    t_monotonic_s=0.0,
-    cycle=0,
-    q_rad=(0.0, 0.0),
-    qd_rad_per_s=(0.0, 0.0),
-    tau_nm=(0.0, 0.0),
-    p_m=(0.0, 0.3),
-    force_n=(0.0, 0.0),
-    kp_nm_per_rad=(0.0, 0.0),
-    kd_nms_per_rad=(0.0, 0.0),
-    commanded_k_n_per_m=None,
-    mode=ControlMode.SAFE,
-    ramp_progress=0.0,
-    armed=False,
-    calibrated=True,
-    lease_held=True,
-    alarms=(),
-    simulated=True,
-    loop_rate_hz=500.0,
-    loop_overruns=0,
-    loop_cycles=0,
-)
+STATE = replace(helpers.STATE, q_rad=(0.0, 0.0), calibrated=True, lease_held=True, simulated=True)
 
 Answer = Callable[[str, CommandId], tuple[list[RobotEvent], RobotState | None]]
 
