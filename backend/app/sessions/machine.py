@@ -238,6 +238,9 @@ class SessionMachine:
         self._current = c
         try:
             t1 = time.monotonic()
+            # A heartbeat just before (the queue is ordered): a lease that ran out while the
+            # service was slow and the arm disarmed is taken again, not refused.
+            self._robot.heartbeat(token)
             sent = (self._robot.set_limits(token, limits), self._robot.confirm_calibration(token))
             self._bridge.await_state(
                 sent, t1, lambda st: st.calibrated, "calibration was not confirmed"
@@ -252,6 +255,11 @@ class SessionMachine:
         the session event keeps."""
         t = time.monotonic()
         r, wait = self._robot, self._bridge.await_state
+        if action is not T.END:
+            # As in _calibrate: renew the control lease ahead of the command (ordered queue).
+            # Only a disarmed arm can have lost it without a latched fault, so this never
+            # hides a lost heartbeat while armed.
+            r.heartbeat(c.token)
         if action is T.RECOVER:
             cid = r.recover(c.token)
             wait((cid,), t, lambda st: not st.alarms, "the faults were not acknowledged")
