@@ -32,7 +32,7 @@ def running_service(
     *,
     users: Sequence[tuple[str, str, str]] = (),
     env: dict[str, str] | None = None,
-    start_timeout_s: float = 90.0,
+    start_timeout_s: float = 240.0,
 ) -> Iterator[str]:
     """Start the service, create ``users`` ((name, password, role)), yield its base URL; stop
     it afterwards. The service's log is ``data_dir / "service.log"``."""

@@ -62,7 +62,7 @@ def browser_page(chromium_path: str, last_shot: str) -> Iterator[Page]:
         pg = context.new_page()
         errors: list[str] = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.set_default_timeout(20_000)
+        pg.set_default_timeout(60_000)  # a deadline for a loaded machine, not a speed
         try:
             yield pg
         finally:

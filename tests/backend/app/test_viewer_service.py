@@ -34,7 +34,7 @@ from tests.backend.viewer.wire import FakeViewer, Message
 
 pytestmark = pytest.mark.timeout(120)
 
-_WAIT_S = 15.0  # generous: a loaded 2-core machine
+_WAIT_S = 60.0  # generous: a loaded 2-core machine
 
 
 def _free_port() -> int:

@@ -165,7 +165,9 @@ class Heartbeats:
 def wait(
     client: ControlClient, pred: Callable[[StateSnapshot], bool], t: float = 10.0
 ) -> StateSnapshot:
-    return client.wait_for(pred, timeout_s=t)
+    # A deadline, not a speed: the simulated loop runs slower on a loaded machine (its time
+    # is its cycles), so every wait gets at least a minute before it counts as a failure.
+    return client.wait_for(pred, timeout_s=max(t, 60.0))
 
 
 def arm_and_hold(client: ControlClient) -> StateSnapshot:

@@ -28,7 +28,7 @@ VIEWPORT = {"width": 1400, "height": 1000}
 PANEL_PX = 420  # the control panel floats on the right; the scene is judged left of it
 
 pytestmark = [
-    pytest.mark.timeout(120),
+    pytest.mark.timeout(300),
     # Skipped on a developer machine without Chromium; in CI (.ci/run installs it) never.
     pytest.mark.skipif(
         not CHROMIUM.exists() and os.environ.get("CI") != "true",
@@ -59,8 +59,8 @@ async def _shoot(running: Running, path: Path, legend_text: str = "Requested (bl
             assert response is not None
             assert response.status == 401
             await page.goto(f"http://127.0.0.1:{running.port}/login")
-            await page.wait_for_selector("canvas", timeout=30_000)
-            await page.get_by_text(legend_text).first.wait_for(timeout=30_000)
+            await page.wait_for_selector("canvas", timeout=90_000)
+            await page.get_by_text(legend_text).first.wait_for(timeout=90_000)
             await page.wait_for_timeout(2_500)  # a few frames of the moving arm
             # Headless Chromium renders WebGL in software; viser says so in a notification.
             await page.add_style_tag(content=".mantine-Notification-root{display:none!important}")

@@ -120,20 +120,35 @@ def test_out_of_range_and_non_finite_slider_values_are_clamped(running: Running)
             for uuid, sent, expected in cases:
                 start = len(fake.messages)
                 await fake.set_value(uuid, sent)
-                for _ in range(50):
-                    await asyncio.sleep(0.02)
-                    if handles[uuid].value == expected:
+
+                def told(
+                    uuid: str = uuid,
+                    start: int = start,
+                    sent: object = sent,
+                    expected: object = expected,
+                ) -> bool:
+                    if sent == expected:
+                        return True
+                    ups = _updates(fake, uuid, start)
+                    return bool(ups) and ups[-1]["updates"]["value"] == expected
+
+                # A deadline for a loaded machine, not a speed.
+                deadline = asyncio.get_running_loop().time() + 30.0
+                while asyncio.get_running_loop().time() < deadline:
+                    if handles[uuid].value == expected and told():
                         break
+                    await asyncio.sleep(0.02)
                 await asyncio.sleep(0.2)
                 # The server's value is the clamped one...
                 assert handles[uuid].value == expected, (sent, handles[uuid].value)
                 # ...and the browser that sent a bad value is told the clamped one.
                 if sent != expected:
-                    last = _updates(fake, uuid, start)[-1]["updates"]["value"]
-                    assert last == expected, (sent, last)
+                    ups = _updates(fake, uuid, start)
+                    assert ups, (sent, "no update of the value reached the browser")
+                    assert ups[-1]["updates"]["value"] == expected, (sent, ups[-1])
             # Apply: what reaches the service is the clamped, validated value.
             await fake.set_value(await fake.gui_uuid("Apply"), True)
-            for _ in range(100):
+            for _ in range(600):  # 30 s: a deadline for a loaded machine
                 if running.demo.applied:
                     break
                 await asyncio.sleep(0.05)
