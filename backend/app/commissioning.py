@@ -9,6 +9,13 @@ robot, in radians and SI:
 - ``homing_reference_rad``: the homing reference pose (default: the zero pose);
 - ``limits``: the clinic's limits for the control process, every field of
   :class:`~backend.control.config.SafetyLimits` (nothing defaults on the real arm);
+- ``device_estop`` (optional): the e-stop button on the robot, a normally-closed contact on a
+  GPIO line of the Pi: ``pin_bcm`` (the GPIO number, BCM numbering), ``wiring``
+  (``nc_to_ground``, the default, with a pull-up, or ``nc_to_3v3`` with a pull-down),
+  ``internal_pull`` (the Pi's own pull resistor, default true) and ``debounce_s`` (how long a
+  release must hold, default 0.02 s; a press acts at once). Absent: there is no such button
+  (the robot state says so). The pins the PiCAN2 Duo or the HAT EEPROM use are refused;
+  see :class:`~backend.control.config.DeviceEStopConfig`;
 - ``_comment``: free text, ignored.
 
 :func:`read_commissioning` reads and checks it once, at start-up (the settings call it); any
@@ -33,8 +40,10 @@ from pydantic import (
 from pydantic_core import ErrorDetails
 
 __all__ = [
+    "RESERVED_PINS_BCM",
     "Commissioning",
     "CommissioningError",
+    "DeviceEStopCommissioning",
     "JointCommissioning",
     "LimitsCommissioning",
     "read_commissioning",
@@ -85,6 +94,54 @@ class LimitsCommissioning(_Strict):
         return self
 
 
+RESERVED_PINS_BCM: dict[int, str] = {
+    0: "reserved for the HAT's identification EEPROM (ID_SD)",
+    1: "reserved for the HAT's identification EEPROM (ID_SC)",
+    7: "SPI0 CE1: the PiCAN2 Duo's second CAN controller",
+    8: "SPI0 CE0: the PiCAN2 Duo's first CAN controller",
+    9: "SPI0 MISO: the PiCAN2 Duo's CAN controllers",
+    10: "SPI0 MOSI: the PiCAN2 Duo's CAN controllers",
+    11: "SPI0 SCLK: the PiCAN2 Duo's CAN controllers",
+    24: "the PiCAN2 Duo's interrupt line of can1 (config.txt: interrupt=24)",
+    25: "the PiCAN2 Duo's interrupt line of can0 (config.txt: interrupt=25)",
+}
+"""GPIO lines (BCM) the robot's Pi already uses: never an e-stop input."""
+
+_FIXED_PULL_UP_BCM = frozenset({2, 3})
+"""GPIO 2 and 3 carry the Pi's fixed 1.8 kΩ pull-ups (I²C): they read high unless pulled low."""
+
+
+class DeviceEStopCommissioning(_Strict):
+    """The e-stop button on the robot: a normally-closed contact on a GPIO line
+    (:class:`~backend.control.config.DeviceEStopConfig`)."""
+
+    pin_bcm: Annotated[int, Field(strict=True)]
+    wiring: Literal["nc_to_ground", "nc_to_3v3"] = "nc_to_ground"
+    internal_pull: Annotated[bool, Field(strict=True)] = True
+    debounce_s: Annotated[float, Field(ge=0.0, le=0.1, allow_inf_nan=False)] = 0.02
+
+    @field_validator("pin_bcm")
+    @classmethod
+    def _free_gpio(cls, pin: int) -> int:
+        if not 0 <= pin <= 27:
+            raise ValueError(
+                f"GPIO {pin} is not on the Pi's 40-pin header (GPIO 2…27, BCM numbering)"
+            )
+        used = RESERVED_PINS_BCM.get(pin)
+        if used is not None:
+            raise ValueError(f"GPIO {pin} is taken ({used}): wire the button to another, e.g. 17")
+        return pin
+
+    @model_validator(mode="after")
+    def _pull_fits_the_pin(self) -> Self:
+        if self.pin_bcm in _FIXED_PULL_UP_BCM and self.wiring == "nc_to_3v3":
+            raise ValueError(
+                f"GPIO {self.pin_bcm} has a fixed pull-up on the Pi, so a contact to 3.3 V "
+                "could never read open: use wiring nc_to_ground, or another GPIO"
+            )
+        return self
+
+
 class Commissioning(_Strict):
     """The commissioning file's content (see the module docstring)."""
 
@@ -92,6 +149,7 @@ class Commissioning(_Strict):
     calibration: tuple[JointCommissioning, JointCommissioning]
     homing_reference_rad: FinitePair = (0.0, 0.0)
     limits: LimitsCommissioning
+    device_estop: DeviceEStopCommissioning | None = None
 
     @field_validator("calibration")
     @classmethod

@@ -85,6 +85,7 @@ def state_message(
         "alarms": [{"code": a.code, "message": a.message} for a in st.alarms],
         "simulated": st.simulated,
         "loop_rate_hz": st.loop_rate_hz,
+        "device_estop": st.device_estop,
     }
     return json.dumps(base)
 

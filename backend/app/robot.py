@@ -28,7 +28,14 @@ from numpy.typing import NDArray
 from backend.app.robot_config import control_config as _control_config
 from backend.app.settings import RobotMode, Settings
 from backend.control.controllers import ControlMode
-from backend.control.messages import CommandId, EventKind, ExercisePhase, FaultCode, Refusal
+from backend.control.messages import (
+    CommandId,
+    DeviceEStopState,
+    EventKind,
+    ExercisePhase,
+    FaultCode,
+    Refusal,
+)
 from backend.exercises import ExerciseSpec, VirtualPatientParams
 
 if TYPE_CHECKING:
@@ -39,6 +46,7 @@ __all__ = [
     "CommandId",
     "ControlMode",
     "ControlRobot",
+    "DeviceEStopState",
     "DisabledRobot",
     "EventKind",
     "ExercisePhase",
@@ -120,6 +128,8 @@ class RobotState:
     loop_cycles: int
     exercise: ExerciseStatus | None = None
     """The running exercise (the control process's own status value), or None."""
+    device_estop: DeviceEStopState = DeviceEStopState.NOT_CONFIGURED
+    """The e-stop button on the robot (none configured, released, pressed or unreadable)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -402,6 +412,7 @@ class ControlRobot:
             loop_overruns=int(s.stats.overruns),
             loop_cycles=int(s.stats.cycles),
             exercise=s.exercise,
+            device_estop=DeviceEStopState(s.device_estop),
         )
 
     def drain_events(self) -> list[RobotEvent]:

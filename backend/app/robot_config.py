@@ -16,14 +16,16 @@ from backend.control.config import (
     ArmCalibration,
     CanArmConfig,
     ControlConfig,
+    DeviceEStopConfig,
     JointCalibration,
     LoopConfig,
     SafetyLimits,
     SimArmConfig,
     SupervisorConfig,
 )
+from hardware.gpio_estop import Wiring
 
-__all__ = ["arm_calibration", "control_config", "safety_limits"]
+__all__ = ["arm_calibration", "control_config", "device_estop", "safety_limits"]
 
 
 def control_config(settings: Settings) -> ControlConfig:
@@ -80,6 +82,20 @@ def control_config(settings: Settings) -> ControlConfig:
         limits=safety_limits(commissioning),
         supervisor=supervisor,
         loop=loop,
+        device_estop=device_estop(commissioning),
+    )
+
+
+def device_estop(commissioning: Commissioning) -> DeviceEStopConfig | None:
+    """The e-stop button on the robot the file describes (None: it has none)."""
+    button = commissioning.device_estop
+    if button is None:
+        return None
+    return DeviceEStopConfig(
+        pin_bcm=button.pin_bcm,
+        wiring=Wiring(button.wiring),
+        internal_pull=button.internal_pull,
+        debounce_s=button.debounce_s,
     )
 
 

@@ -23,6 +23,7 @@ from typing import Literal
 
 from backend.control.errors import LimitsError
 from hardware.arm import DEFAULT_GEOMETRY, ArmGeometry
+from hardware.gpio_estop import Wiring
 
 __all__ = [
     "ArmCalibration",
@@ -30,6 +31,7 @@ __all__ = [
     "CanArmConfig",
     "ControlConfig",
     "ControllerConfig",
+    "DeviceEStopConfig",
     "JointCalibration",
     "LoopConfig",
     "Pair",
@@ -406,6 +408,40 @@ class SimArmConfig:
 ArmConfig = CanArmConfig | SimArmConfig
 
 
+MAX_DEVICE_ESTOP_DEBOUNCE_S = 0.1
+"""The longest release debounce accepted, s (a press never waits for it)."""
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceEStopConfig:
+    """The device's own e-stop button: a normally-closed contact on a GPIO line of the Pi
+    (SAFETY.md rule 7; :mod:`hardware.gpio_estop`, :mod:`backend.control.device_estop`).
+
+    Attributes:
+        pin_bcm: the GPIO number, BCM numbering (GPIO17 is 17).
+        wiring: the contact to ground with a pull-up (default) or to 3.3 V with a pull-down.
+        internal_pull: the Pi's own pull resistor (default) or one fitted on the board.
+        debounce_s: a release counts once the circuit has stayed closed this long, s (a press,
+            or a broken wire, acts at the next cycle whatever this is).
+    """
+
+    pin_bcm: int
+    wiring: Wiring = Wiring.NC_TO_GROUND
+    internal_pull: bool = True
+    debounce_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.pin_bcm <= 27:
+            raise ValueError(
+                f"pin_bcm must be a GPIO of the Pi's header (0…27), got {self.pin_bcm}"
+            )
+        _finite("debounce_s", self.debounce_s)
+        if not 0.0 <= self.debounce_s <= MAX_DEVICE_ESTOP_DEBOUNCE_S:
+            raise ValueError(
+                f"debounce_s must be in [0, {MAX_DEVICE_ESTOP_DEBOUNCE_S}] s, got {self.debounce_s}"
+            )
+
+
 @dataclass(frozen=True, slots=True)
 class ControlConfig:
     """Everything the control process needs, passed to it at start."""
@@ -416,6 +452,8 @@ class ControlConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    device_estop: DeviceEStopConfig | None = None
+    """The device's e-stop button; None: there is none (the simulator's default)."""
 
     def replace(self, **changes: object) -> ControlConfig:
         """A copy with some fields replaced (``dataclasses.replace``)."""

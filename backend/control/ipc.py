@@ -29,7 +29,7 @@ import numpy as np
 from backend.control.config import ControlConfig
 from backend.control.errors import ControlProcessError
 from backend.control.loop import Channels, ControlLoop, process_main, run_control
-from backend.control.messages import Command, EStop, Event, StateSnapshot
+from backend.control.messages import Command, EStop, Event, EventKind, StateSnapshot
 
 __all__ = ["ControlClient"]
 
@@ -88,7 +88,9 @@ class ControlClient:
         """Start the loop and wait until it runs.
 
         Raises:
-            ControlProcessError: it did not start within ``start_timeout_s`` or died.
+            ControlProcessError: it could not start (the message says why: e.g. a configured
+                device e-stop input that cannot be opened), did not start within
+                ``start_timeout_s``, or died.
         """
         if self._channels is not None:
             raise ControlProcessError("already started")
@@ -101,6 +103,7 @@ class ControlClient:
             ready=ctx.Event(),
             stop=ctx.Event(),
             estop=ctx.Event(),
+            failed=ctx.Event(),
         )
         self._channels = ch
         if self.in_process:
@@ -113,13 +116,31 @@ class ControlClient:
             self._process.start()
         self._drainer = threading.Thread(target=self._drain, name="control-drain", daemon=True)
         self._drainer.start()
-        if not ch.ready.wait(self._start_timeout_s) or not self.alive:
+        ready = ch.ready.wait(self._start_timeout_s)
+        if ready and ch.failed.is_set():
+            why = self._start_failure()
+            self.stop()
+            raise ControlProcessError(
+                "the control process could not start: "
+                + ("; ".join(why) or "no reason given (see its log)")
+            )
+        if not ready or not self.alive:
             self.stop()
             raise ControlProcessError(
                 f"the control loop did not start within {self._start_timeout_s:.0f} s"
                 + (f": {self._thread_error!r}" if self._thread_error else "")
             )
         return self
+
+    def _start_failure(self) -> list[str]:
+        """Why the loop could not start: its STOPPED event, put just before it set the
+        ``failed`` flag (waited for a while: the queue's feeder may still be sending it)."""
+        deadline = time.monotonic() + 5.0
+        why: list[str] = []
+        while not why and time.monotonic() < deadline:
+            why = [e.message for e in self.drain_events() if e.kind is EventKind.STOPPED]
+            time.sleep(0.01)
+        return why
 
     def _run_thread(self) -> None:
         if self._channels is None:  # set before the thread starts

@@ -7,9 +7,12 @@ sleeps with ``time.sleep`` until ``spin_s`` before the deadline, then spins on
 when a whole period was missed the schedule skips forward (counted) instead of bursting.
 
 Each cycle: take the replies of the previous exchange → estimate the state (q, q̇, p, ṗ, force)
-→ drain the commands → supervisor (watchdogs, limits, commands) → active controller → one
-exchange on the bus (command out, both replies in) → black box, snapshot, statistics.
-An e-stop drained at the start of a cycle makes that cycle's exchange the safe state.
+→ drain the commands → read the device's e-stop button (when configured; never blocks:
+:mod:`backend.control.device_estop`) → supervisor (watchdogs, limits, commands) → active
+controller → one exchange on the bus (command out, both replies in) → black box, snapshot,
+statistics.
+An e-stop drained at the start of a cycle, or a press of the device's button read then, makes
+that cycle's exchange the safe state.
 
 The loop knows the arm only as the :class:`~backend.control.arm.Arm` protocol; the cycle is the
 same code for the real and the simulated arm. Simulation commands (an external force, the rig's
@@ -40,12 +43,14 @@ import numpy as np
 
 from backend.control.arm import Arm, ArmReading, JointCommand, make_arm
 from backend.control.blackbox import NO_EXERCISE_ROW, BlackBoxBatcher
-from backend.control.config import ControlConfig, LoopConfig
+from backend.control.config import CanArmConfig, ControlConfig, LoopConfig
 from backend.control.controllers import ControlMode, ModeManager
+from backend.control.device_estop import DeviceEStopMonitor, open_device_estop
 from backend.control.estimator import ArmState, estimate_state
 from backend.control.messages import (
     ESTOP_FLAG_SOURCE,
     Command,
+    DeviceEStopState,
     EStop,
     Event,
     EventKind,
@@ -95,6 +100,9 @@ class Channels:
     """A shared flag set by :meth:`ControlClient.send` with every ``EStop`` (beside the queued
     command, which carries the source): the loop checks it at every cycle start, so an e-stop
     never waits behind the command queue's pickling and feeder thread."""
+    failed: Any = None
+    """A shared flag the control process sets (before ``ready``) when it cannot start: its
+    STOPPED event says why."""
 
 
 class _Outbox:
@@ -135,6 +143,8 @@ class ControlLoop:
             ``simulation``, the exercises' virtual patients push through it.
         channels: the IPC queues.
         clock: monotonic clock, s.
+        device_estop: the device's e-stop button, read every cycle (owned: closed by
+            :meth:`shutdown`); None: there is none.
     """
 
     def __init__(
@@ -144,9 +154,11 @@ class ControlLoop:
         channels: Channels,
         *,
         clock: Callable[[], float] = time.monotonic,
+        device_estop: DeviceEStopMonitor | None = None,
     ) -> None:
         self.config = config
         self.arm = arm
+        self.device_estop = device_estop
         self._ch = channels
         self._clock = clock
         self._out = _Outbox(channels)
@@ -184,11 +196,16 @@ class ControlLoop:
         period = self.config.loop.period_s
         spin = self.config.loop.spin_s
         tol = self.config.loop.tolerance_s
+        button = (
+            "no e-stop button on the robot"
+            if self.device_estop is None
+            else f"e-stop button on {self.device_estop.describe}"
+        )
         self.supervisor.emit(
             EventKind.STARTED,
             f"control loop started at {self.config.loop.rate_hz:.0f} Hz "
-            f"({'simulated arm' if self.simulated else 'CAN arm'}; {self.scheduling}); "
-            "motors disarmed",
+            f"({'simulated arm' if self.simulated else 'CAN arm'}; {self.scheduling}; "
+            f"{button}); motors disarmed",
             self._clock(),
         )
         next_due = self._clock() + period
@@ -210,11 +227,21 @@ class ControlLoop:
         gap = 0.0 if self._last_start_s is None else start_s - self._last_start_s
         self._last_start_s = start_s
         commands = self._drain_commands(start_s)
+        button = (
+            DeviceEStopState.NOT_CONFIGURED
+            if self.device_estop is None
+            else self.device_estop.update(start_s)
+        )
         state = estimate_state(self.config.geometry, self._reading)
         self.state = state
         try:
             decision = self.supervisor.step(
-                state, self._reading.faults, commands, CycleTiming(overran, gap), start_s
+                state,
+                self._reading.faults,
+                commands,
+                CycleTiming(overran, gap),
+                start_s,
+                device_estop=button,
             )
         except Exception as exc:  # noqa: BLE001 - a bug must still end in the safe state
             _log.exception("supervisor raised")
@@ -245,7 +272,7 @@ class ControlLoop:
             return self.arm.safe_state()
 
     def shutdown(self) -> None:
-        """Safe state, then close the arm (never raises)."""
+        """Safe state, then close the arm and the e-stop input (never raises)."""
         try:
             self.arm.safe_state()
         finally:
@@ -253,6 +280,8 @@ class ControlLoop:
                 self.arm.close()
             except Exception:  # noqa: BLE001 - shutdown path: log and finish closing
                 _log.exception("closing the arm failed")
+            if self.device_estop is not None:
+                self.device_estop.close()
 
     # ------------------------------------------------------------------ commands
 
@@ -409,6 +438,7 @@ class ControlLoop:
             simulated=self.simulated,
             stats=self.stats(now_s),
             exercise=self._exercise_status(),
+            device_estop=sup.device_estop,
         )
 
     def _exercise_status(self) -> ExerciseStatus | None:
@@ -455,7 +485,9 @@ def run_control(
     """Build the arm and run the loop until ``channels.stop`` is set; then safe state.
 
     ``on_loop`` receives the loop object before it runs (in-process clients keep it, e.g. to
-    reach ``loop.arm``). Errors while building the arm are reported as an event and re-raised.
+    reach ``loop.arm``). Errors while opening the device's e-stop input (configured but not
+    working: the process must not run without it) or building the arm are reported as a
+    STOPPED event, ``channels.failed`` is set, and they are re-raised.
     ``freeze_heap`` (the spawned control process): once built, move every object alive into
     the garbage collector's permanent generation (``gc.freeze``), so a full collection during
     the loop scans only what the loop made since. The loop makes few tracked objects (16 young
@@ -463,19 +495,25 @@ def run_control(
     a full collection of the ~40 000 objects the start-up leaves takes ~20 ms on the 2-vCPU
     target, ten missed cycles at 500 Hz.
     """
+    button: DeviceEStopMonitor | None = None
+    if config.device_estop is not None:
+        try:
+            button = open_device_estop(
+                config.device_estop, real_arm=isinstance(config.arm, CanArmConfig)
+            )
+        except Exception as exc:
+            _start_failed(channels, f"cannot start the device e-stop input: {exc}")
+            raise
     try:
         arm = make_arm(config.arm, config.geometry)
     except Exception as exc:
-        _log.exception("cannot start the arm")
-        with contextlib.suppress(queue.Full):
-            channels.events.put_nowait(
-                Event(0, time.monotonic(), EventKind.STOPPED, f"cannot start the arm: {exc}")
-            )
-        channels.ready.set()
+        if button is not None:
+            button.close()
+        _start_failed(channels, f"cannot start the arm: {exc}")
         raise
     loop: ControlLoop | None = None
     try:
-        loop = ControlLoop(config, arm, channels)
+        loop = ControlLoop(config, arm, channels, device_estop=button)
         loop.scheduling = scheduling
         if on_loop is not None:
             on_loop(loop)
@@ -493,7 +531,19 @@ def run_control(
         else:
             arm.safe_state()
             arm.close()
+            if button is not None:
+                button.close()
         channels.ready.set()
+
+
+def _start_failed(channels: Channels, why: str) -> None:
+    """The control process cannot start: say why (a STOPPED event), then let the client go."""
+    _log.exception("%s", why)
+    with contextlib.suppress(queue.Full):
+        channels.events.put_nowait(Event(0, time.monotonic(), EventKind.STOPPED, why))
+    if channels.failed is not None:
+        channels.failed.set()
+    channels.ready.set()
 
 
 def stop_when_parent_dies(stop: StopFlag) -> threading.Thread | None:
@@ -563,10 +613,16 @@ def process_main(config: ControlConfig, channels: Channels) -> None:
     logging.basicConfig(
         level=logging.WARNING, format="%(asctime)s control %(levelname)s %(message)s"
     )
-    for q in (channels.snapshots, channels.events, channels.blackbox):
+    for q in (channels.snapshots, channels.blackbox):
         q.cancel_join_thread()  # never hang at exit on a consumer that stopped reading
     stop_when_parent_dies(channels.stop)
     scheduling = apply_scheduling(config.loop)
     if scheduling.refused:
         _log.warning("control process scheduling: %s", scheduling.words)
-    run_control(config, channels, scheduling=scheduling.words, freeze_heap=True)
+
+    def started(_loop: ControlLoop) -> None:
+        # Until now the client is waiting for us and reads the events: a failed start's
+        # STOPPED event (why) is flushed before the process ends. From now on, never hang.
+        channels.events.cancel_join_thread()
+
+    run_control(config, channels, on_loop=started, scheduling=scheduling.words, freeze_heap=True)

@@ -40,6 +40,7 @@ __all__ = [
     "Command",
     "CommandId",
     "ConfirmCalibration",
+    "DeviceEStopState",
     "Disarm",
     "EStop",
     "Event",
@@ -145,6 +146,9 @@ class EStop(_CommandBase):
         source, has not arrived yet)."""
         return self.source == ESTOP_FLAG_SOURCE
 
+
+DEVICE_ESTOP_SOURCE = "the e-stop button on the robot"
+"""The source of the e-stop the device's own button makes (``DeviceEStopConfig``)."""
 
 ESTOP_FLAG_SOURCE = "a client (its command still queued)"
 """The source of the e-stop the loop makes from the shared flag alone, when the queued
@@ -299,6 +303,28 @@ class EventKind(enum.StrEnum):
     COMMANDS_DISCARDED = "commands_discarded"
     SIMULATION = "simulation"
     EXERCISE = "exercise"
+    DEVICE_ESTOP = "device_estop"
+    """The device's e-stop button changed: pressed (or its wire broke), released, unreadable."""
+
+
+class DeviceEStopState(enum.StrEnum):
+    """The device's own e-stop button (a normally-closed contact on a GPIO line), as the
+    control process reads it each cycle."""
+
+    NOT_CONFIGURED = "not_configured"
+    """No device e-stop in the commissioning file (the simulator)."""
+    RELEASED = "released"
+    """The circuit is closed (and has stayed closed for the debounce time)."""
+    PRESSED = "pressed"
+    """The circuit is open: the button is pressed or a wire is broken (one contact cannot
+    tell them apart)."""
+    INPUT_FAULT = "input_fault"
+    """The line cannot be read: treated as pressed."""
+
+    @property
+    def asserted(self) -> bool:
+        """The arm must stop and may not be armed."""
+        return self in (DeviceEStopState.PRESSED, DeviceEStopState.INPUT_FAULT)
 
 
 class Refusal(enum.StrEnum):
@@ -331,6 +357,9 @@ class Refusal(enum.StrEnum):
     INVALID_LIMITS = "invalid_limits"
     LIMITS_VIOLATE_PRESCRIPTION = "limits_violate_prescription"
     INVALID_SIMULATION_INPUT = "invalid_simulation_input"
+    DEVICE_ESTOP_PRESSED = "device_estop_pressed"
+    """The device's e-stop button is pressed (or its wire is broken): no arming, no
+    acknowledging until it is released."""
     UNKNOWN_COMMAND = "unknown_command"
 
 
@@ -478,3 +507,4 @@ class StateSnapshot:
     simulated: bool
     stats: LoopStats
     exercise: ExerciseStatus | None = None
+    device_estop: DeviceEStopState = DeviceEStopState.NOT_CONFIGURED

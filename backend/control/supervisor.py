@@ -28,7 +28,11 @@ Rules as implemented:
    (N consecutive, a share over a window, or one gap longer than ``max_cycle_gap_s``) while
    the motors are in motor mode (out of it a late cycle renders no torque).
 7. **E-stop** — processed before any other command of the cycle, the same cycle's exchange is
-   the safe state.
+   the safe state. The device's own button (``device_estop``, read by the loop at the cycle's
+   start: :mod:`backend.control.device_estop`) takes the same path: a new press is an
+   ``EStop`` from :data:`~backend.control.messages.DEVICE_ESTOP_SOURCE`; while it stays
+   pressed (or unreadable) ARM and RECOVER are refused, so after its release the latch still
+   needs the normal acknowledgement.
 8. **One controller** — a lease token: the first heartbeat on a free lease takes it; only the
    holder may arm, recover, confirm calibration, set prescriptions or limits.
 9. **Faults latch** — with an event (monotonic time, kind, message) until RECOVER.
@@ -61,10 +65,12 @@ from backend.control.exercise import (
     workspace_check,
 )
 from backend.control.messages import (
+    DEVICE_ESTOP_SOURCE,
     Arm,
     Command,
     CommandId,
     ConfirmCalibration,
+    DeviceEStopState,
     Disarm,
     EStop,
     Event,
@@ -94,6 +100,14 @@ __all__ = ["Action", "CycleTiming", "Decision", "LimitFlag", "Supervisor"]
 
 #: Faults after which the motors may have been power-cycled: calibration must be re-confirmed.
 _REVOKES_CALIBRATION = frozenset({FaultCode.MISSED_REPLIES, FaultCode.BUS_OFF})
+
+_DEVICE_ESTOP_WORDS = {
+    DeviceEStopState.NOT_CONFIGURED: "no e-stop button on the robot is configured",
+    DeviceEStopState.RELEASED: "the e-stop button on the robot is released",
+    DeviceEStopState.PRESSED: "the e-stop button on the robot is pressed (or its wire is broken)",
+    DeviceEStopState.INPUT_FAULT: "the e-stop button on the robot cannot be read: treated as "
+    "pressed",
+}
 
 
 class Action(enum.Enum):
@@ -188,6 +202,8 @@ class Supervisor:
         self._flag_estop_unnamed = False
         """The latched e-stop came from the shared flag; its command (its source) is due."""
         self._simulated = simulated
+        self.device_estop = DeviceEStopState.NOT_CONFIGURED
+        """The device's e-stop button as of the latest cycle."""
         if self._sup.auto_confirm_calibration:
             if simulated:
                 self.calibrated = True
@@ -223,13 +239,20 @@ class Supervisor:
         commands: Sequence[Command],
         timing: CycleTiming,
         now_s: float,
+        *,
+        device_estop: DeviceEStopState = DeviceEStopState.NOT_CONFIGURED,
     ) -> Decision:
-        """One cycle of supervision; returns what to send. Never raises for bad input."""
+        """One cycle of supervision; returns what to send. Never raises for bad input.
+
+        ``device_estop`` is the device's e-stop button as the loop read it at this cycle's
+        start (NOT_CONFIGURED: there is none).
+        """
         self._pending_action = None
         for f in arm_faults:
             code = FaultCode(f.kind.value)
             self._latch(code, f.message, now_s)
         self._watch_loop(timing, now_s)
+        commands = self._watch_device_estop(device_estop, commands, now_s)
         self._handle_commands(commands, state, now_s)
         self._watch_heartbeat(now_s)
         flags = LimitFlag.NONE
@@ -340,6 +363,34 @@ class Supervisor:
                 f"{self._overrun_count} overruns in the last {len(self._overrun_window)} cycles",
                 now_s,
             )
+
+    def _watch_device_estop(
+        self, level: DeviceEStopState, commands: Sequence[Command], now_s: float
+    ) -> Sequence[Command]:
+        """Record the button's state (an event on every change); a new press (or a line that
+        stops answering) joins this cycle's commands as an e-stop, ahead of them."""
+        previous = self.device_estop
+        self.device_estop = level
+        if level is previous:
+            return commands
+        self._emit(EventKind.DEVICE_ESTOP, _DEVICE_ESTOP_WORDS[level], now_s)
+        if not level.asserted or previous.asserted:
+            return commands
+        why = (
+            "pressed, or its wire is broken"
+            if level is DeviceEStopState.PRESSED
+            else "its input cannot be read"
+        )
+        stop = EStop(source=f"{DEVICE_ESTOP_SOURCE} ({why})", issued_monotonic_s=now_s)
+        return [stop, *commands]
+
+    def _device_estop_refusal(self) -> str | None:
+        """Why the button forbids arming or acknowledging now (None: it does not)."""
+        if self.device_estop is DeviceEStopState.PRESSED:
+            return "the device e-stop is pressed — release it first"
+        if self.device_estop is DeviceEStopState.INPUT_FAULT:
+            return "the device e-stop cannot be read — check its wiring, then release it"
+        return None
 
     def _watch_heartbeat(self, now_s: float) -> None:
         lease = self._lease
@@ -560,7 +611,7 @@ class Supervisor:
             else:
                 self._stop_exercise(state, now_s)
         elif isinstance(cmd, Recover):
-            self._recover(now_s)
+            self._recover(cmd, now_s)
         elif isinstance(cmd, ConfirmCalibration):
             off_reference = self._off_calibration_reference(state)
             if self.armed:
@@ -609,7 +660,10 @@ class Supervisor:
 
     def _arm(self, cmd: Arm, state: ArmState, now_s: float) -> None:
         refusal: tuple[Refusal, str] | None = None
-        if self.latched:
+        pressed = self._device_estop_refusal()
+        if pressed is not None:
+            refusal = (Refusal.DEVICE_ESTOP_PRESSED, pressed)
+        elif self.latched:
             refusal = (
                 Refusal.FAULTS_LATCHED,
                 "faults are latched: acknowledge (RECOVER) first",
@@ -634,7 +688,11 @@ class Supervisor:
         self._modes.start_hold(state, now_s)
         self._emit(EventKind.ARMED, "armed: motors enabled, ramping into HOLD", now_s)
 
-    def _recover(self, now_s: float) -> None:
+    def _recover(self, cmd: Recover, now_s: float) -> None:
+        pressed = self._device_estop_refusal()
+        if pressed is not None:
+            self._reject(cmd, Refusal.DEVICE_ESTOP_PRESSED, pressed, now_s)
+            return
         if not self.latched:
             return
         codes = ", ".join(str(f.code) for f in self.latched)

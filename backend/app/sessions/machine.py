@@ -35,6 +35,7 @@ from backend.app.recording import Chunker
 from backend.app.robot import (
     STIFFNESS_MODES,
     ControlMode,
+    DeviceEStopState,
     RobotEvent,
     RobotLimits,
     RobotUnavailableError,
@@ -258,6 +259,12 @@ class SessionMachine:
             return "faults acknowledged"
         if action is T.ARM:
             st = r.latest()
+            if st is not None and st.device_estop.asserted:
+                raise SessionConflictError(
+                    "the device e-stop is pressed — release it first"
+                    if st.device_estop is DeviceEStopState.PRESSED
+                    else "the device e-stop cannot be read — check its wiring, then release it"
+                )
             if st is not None and st.alarms:
                 raise SessionConflictError(
                     "faults are latched: "
