@@ -55,7 +55,8 @@ class DeviceEStopMonitor:
         self, config: DeviceEStopConfig, source: DeviceEStopInput, *, describe: str = ""
     ) -> None:
         self.config = config
-        self._source = source
+        self.source = source
+        """The input read each cycle."""
         self.describe = describe or f"GPIO {config.pin_bcm} ({config.wiring})"
         self.state: DeviceEStopState | None = None
         """The latest state (None before the first update)."""
@@ -66,8 +67,8 @@ class DeviceEStopMonitor:
     def update(self, now_s: float) -> DeviceEStopState:
         """Read the input and return its state at ``now_s`` (cycle time, s). Never raises."""
         try:
-            opened = self._source.take_opening()
-            open_now = self._source.circuit_open()
+            opened = self.source.take_opening()
+            open_now = self.source.circuit_open()
         except Exception as exc:  # noqa: BLE001 - an unreadable e-stop stops the arm, never the loop
             if self.state is not DeviceEStopState.INPUT_FAULT:
                 _log.error("device e-stop unreadable: %s", exc)
@@ -92,7 +93,7 @@ class DeviceEStopMonitor:
     def close(self) -> None:
         """Release the input (never raises)."""
         try:
-            self._source.close()
+            self.source.close()
         except Exception:  # noqa: BLE001 - shutdown path: log and go on
             _log.exception("closing the device e-stop input failed")
 
