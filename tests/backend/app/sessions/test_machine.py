@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ from sqlalchemy import select
 
 from backend.app.db import Database
 from backend.app.db.models import Prescription, SessionEvent, SessionState, TherapySession
-from backend.app.robot import FaultCode, Refusal
+from backend.app.robot import DeviceEStopState, FaultCode, Refusal
 from backend.app.sessions import CommandRefusedError, SessionConflictError, SessionManager
 from backend.app.settings import Settings
 from tests.backend.app.conftest import make_settings
@@ -105,6 +106,21 @@ def test_latched_faults_refuse_arming_before_anything_is_sent(
     with pytest.raises(SessionConflictError, match="missed_replies: motor 2 stopped answering"):
         go(manager, sid, "arm")
     assert "Arm" not in robot.sent
+    assert go(manager, sid, "recover", "arm") is S.ARMED
+
+
+def test_a_pressed_device_estop_refuses_arming_with_its_reason_before_anything_is_sent(
+    manager: SessionManager, db: Database, robot: ScriptedControl
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, "calibrate")
+    robot.latch(FaultCode.ESTOP, "e-stop from the e-stop button on the robot")
+    robot.state = replace(robot.state, device_estop=DeviceEStopState.PRESSED)
+    with pytest.raises(SessionConflictError) as e:
+        go(manager, sid, "arm")
+    assert str(e.value) == "the device e-stop is pressed — release it first"
+    assert "Arm" not in robot.sent
+    robot.state = replace(robot.state, device_estop=DeviceEStopState.RELEASED)
     assert go(manager, sid, "recover", "arm") is S.ARMED
 
 
