@@ -25,6 +25,13 @@ const MODE_TEXT = {
   stiffness_kp: "Stiffness control (joint gains)",
   stiffness_hybrid: "Stiffness control (hybrid, every direction)",
 };
+// The e-stop button on the robot itself (a normally-closed contact: a broken wire reads as pressed).
+const DEVICE_ESTOP_TEXT = {
+  not_configured: "none on this robot",
+  released: "released",
+  pressed: "PRESSED (or its wire is broken): release it, then acknowledge the alarm",
+  input_fault: "cannot be read: treated as pressed; check its wiring",
+};
 
 let active = null; // the page's timers and socket, torn down when the page changes
 
@@ -210,6 +217,7 @@ export async function renderSession(root, id, { canControl }) {
       setHtml($("ss-live"), html`
         <dt>connection</dt><dd>${state.connected ? "live" : "reconnecting…"}</dd>
         <dt>motors</dt><dd id="ss-armed">${r.armed ? "armed" : "not armed"}; ${r.calibrated ? "calibrated" : "not calibrated"}</dd>
+        <dt>e-stop button</dt><dd id="ss-device-estop" class="device-estop" data-state="${r.device_estop}">${DEVICE_ESTOP_TEXT[r.device_estop] || "unknown"}</dd>
         <dt>joint angles</dt><dd id="ss-q">${fmt(radToDeg(r.q_rad[0]), 2)}° / ${fmt(radToDeg(r.q_rad[1]), 2)}°</dd>
         <dt>endpoint</dt><dd id="ss-p">x ${fmt(mToMm(r.p_m[0]), 1)} mm, y ${fmt(mToMm(r.p_m[1]), 1)} mm</dd>
         <dt>force</dt><dd id="ss-f">${fmt(r.force_n[0], 2)} N, ${fmt(r.force_n[1], 2)} N</dd>

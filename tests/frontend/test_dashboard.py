@@ -83,6 +83,7 @@ def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> 
         expect(page.locator("#ss-state")).to_have_text(state)
     expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "stiffness_hybrid")
     expect(page.locator("#ss-lease")).to_contain_text("holds control")
+    expect(page.locator("#ss-device-estop")).to_have_text("none on this robot")  # simulator
 
     # live values change while the simulated patient hand pushes along +Y with 15 N
     expect(page.locator("#ss-p")).to_be_visible()
