@@ -444,6 +444,11 @@ class ControlRobot:
             "loop_rate_hz": f"{cfg.loop.rate_hz:g}",
             "firmware": "AK70-10 firmware twin" if self.simulated else "AK70-10 (MIT mode)",
             "safe_state": str(cfg.supervisor.safe_state),
+            "device_estop": "none"
+            if cfg.device_estop is None
+            else f"GPIO {cfg.device_estop.pin_bcm}, {cfg.device_estop.wiring}, "
+            f"{'internal' if cfg.device_estop.internal_pull else 'external'} pull, "
+            f"release debounce {cfg.device_estop.debounce_s:g} s",
         }
 
 

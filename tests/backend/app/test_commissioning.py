@@ -14,6 +14,7 @@ import pytest
 from pydantic import ValidationError
 
 from backend.app.commissioning import CommissioningError, read_commissioning
+from backend.app.robot import ControlRobot
 from backend.app.robot_config import control_config
 from backend.app.settings import RobotMode, Settings
 from backend.control import CanArmConfig
@@ -160,6 +161,10 @@ def test_the_checked_file_reaches_the_control_process_as_typed_configs(tmp_path:
     assert config.device_estop == DeviceEStopConfig(
         pin_bcm=17, wiring=Wiring.NC_TO_GROUND, internal_pull=True, debounce_s=0.02
     )
+    # every session's recording names it among the versions
+    assert ControlRobot(settings).versions()["device_estop"] == (
+        "GPIO 17, nc_to_ground, internal pull, release debounce 0.02 s"
+    )
 
 
 def test_the_device_estop_fields_have_defaults_and_absent_means_none(tmp_path: Path) -> None:
@@ -188,3 +193,4 @@ def test_the_simulator_does_not_read_a_commissioning_file(tmp_path: Path) -> Non
     assert settings.commissioning is None
     assert control_config(settings).limits.force_max_n == settings.clinic_force_max_n
     assert control_config(settings).device_estop is None  # the simulator has no button
+    assert ControlRobot(settings).versions()["device_estop"] == "none"
