@@ -174,6 +174,7 @@ def mark_interrupted(db: Database) -> int:
         SessionState.ARMED,
         SessionState.RUNNING,
         SessionState.PAUSED,
+        SessionState.STOPPED,
     )
     with db.writer() as s:
         rows = s.scalars(select(TherapySession).where(TherapySession.state.in_(active))).all()

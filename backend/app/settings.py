@@ -73,6 +73,8 @@ class Settings(BaseSettings):
     Refused with robot=can."""
     control_heartbeat_period_s: PositiveFloat = 0.1
     lease_timeout_s: Annotated[float, Field(gt=0.5, le=60, allow_inf_nan=False)] = 5.0
+    created_session_timeout_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1800.0
+    """A session nobody calibrated for this long is ended (so none is left ``created``)."""
     live_rate_hz: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
     chunk_period_s: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] = 1.0
     worker_threads: Annotated[int, Field(ge=4, le=40)] = 16

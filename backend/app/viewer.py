@@ -570,7 +570,7 @@ class ServiceViewer:
         if ctx is None or not isinstance(principal, Principal):
             raise RuntimeError("the viewer is not running")
         ctl = ctx.sessions.control()
-        aborted = ctx.sessions.estop(None, actor=principal.username, user_id=principal.user_id)
+        stopped = ctx.sessions.estop(None, actor=principal.username, user_id=principal.user_id)
         audit.record_now(
             ctx.db,
             principal,
@@ -578,7 +578,7 @@ class ServiceViewer:
             target="3d view",
             to_value={
                 "session": None if ctl is None else str(ctl.session_id),
-                "session_aborted": aborted,
+                "session_stopped": stopped,
             },
         )
 

@@ -36,6 +36,7 @@ from backend.control.estimator import ForceSource
 from backend.exercises import ExerciseKind, ExerciseMode, ExerciseSpec, VirtualPatientParams
 
 __all__ = [
+    "REVOKES_CALIBRATION",
     "Arm",
     "Command",
     "CommandId",
@@ -261,6 +262,22 @@ class FaultCode(enum.StrEnum):
     def bit(self) -> int:
         """This code's bit in the black box's ``fault_bits``."""
         return 1 << list(FaultCode).index(self)
+
+
+REVOKES_CALIBRATION = frozenset(
+    {
+        FaultCode.MISSED_REPLIES,
+        FaultCode.BUS_OFF,
+        FaultCode.ENABLE_FAILED,
+        FaultCode.MOTOR_ERROR,
+        FaultCode.DECODE_ERROR,
+    }
+)
+"""Faults after which the joints' zero can no longer be trusted, so calibration must be
+confirmed again: a motor that may have reset or lost power (missed replies, bus off, a
+failed enable), one that reported an error (encoder fault, under-voltage, …), or a position
+reply that could not be decoded. The supervisor revokes calibration on these; a stopped
+session then calibrates again before it arms (backend.app.sessions.state)."""
 
 
 @dataclass(frozen=True, slots=True)

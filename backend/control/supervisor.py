@@ -61,6 +61,7 @@ from backend.control.exercise import (
     workspace_check,
 )
 from backend.control.messages import (
+    REVOKES_CALIBRATION,
     Arm,
     Command,
     CommandId,
@@ -92,8 +93,8 @@ from backend.stiffness.runtime_limits import (
 
 __all__ = ["Action", "CycleTiming", "Decision", "LimitFlag", "Supervisor"]
 
-#: Faults after which the motors may have been power-cycled: calibration must be re-confirmed.
-_REVOKES_CALIBRATION = frozenset({FaultCode.MISSED_REPLIES, FaultCode.BUS_OFF})
+#: Faults after which the joints' zero is in doubt: calibration must be re-confirmed.
+_REVOKES_CALIBRATION = REVOKES_CALIBRATION
 
 
 class Action(enum.Enum):

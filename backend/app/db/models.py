@@ -97,6 +97,9 @@ class SessionState(enum.StrEnum):
     ARMED = "armed"
     RUNNING = "running"
     PAUSED = "paused"
+    STOPPED = "stopped"
+    """Motion ended by an e-stop or a fault; the session still holds the robot and records:
+    acknowledge, arm, resume (see backend.app.sessions.state.STOP_OR_ABORT)."""
     ENDED = "ended"
     ABORTED = "aborted"
 
@@ -204,6 +207,14 @@ class TherapySession(Base):
     state: Mapped[SessionState] = mapped_column(_enum(SessionState), index=True)
     interrupted: Mapped[bool] = mapped_column(Boolean, default=False)
     abort_reason: Mapped[str | None] = mapped_column(String(500))
+    stop_reason: Mapped[str | None] = mapped_column(String(500))
+    """Why motion last stopped (the alarm in words); kept after the session resumed."""
+    stops: Mapped[int] = mapped_column(Integer, default=0)
+    """How many times an e-stop or a fault stopped the session."""
+    needs_calibration: Mapped[bool] = mapped_column(Boolean, default=False)
+    """The fault that stopped it may have moved the joints' zero: calibrate before arming."""
+    end_reason: Mapped[str | None] = mapped_column(String(500))
+    """Why the service ended a session nobody started (replaced, idle, restart)."""
     versions: Mapped[dict[str, Any]] = mapped_column(JSON)
     limits: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)

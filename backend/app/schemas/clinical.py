@@ -154,6 +154,21 @@ class SessionPublic(BaseModel):
     lease_remaining_s: float | None
     recording_chunks: int
     recording_samples: int
+    has_recording: bool = Field(
+        description="whether any control cycle was recorded (CSV, plot, measures and FHIR need one)"
+    )
+    stop_reason: str | None = Field(
+        default=None, description="why motion last stopped (an e-stop or a fault), in words"
+    )
+    stops: int = Field(default=0, description="how many times an e-stop or a fault stopped it")
+    needs_calibration: bool = Field(
+        default=False,
+        description="stopped by a fault that may have moved the joints' zero: calibrate "
+        "again before arming",
+    )
+    end_reason: str | None = Field(
+        default=None, description="why the service ended a session nobody started"
+    )
     created_at: dt.datetime
     started_at: dt.datetime | None
     ended_at: dt.datetime | None

@@ -1,7 +1,9 @@
 """Therapy sessions on the robot (layer: backend app).
 
-States: created → calibrated → armed → running ⇄ paused → ended; any active state → aborted on
-a fault, an e-stop, or the loss of the control lease. Illegal transitions are
+States: created → calibrated → armed → running ⇄ paused → ended; an e-stop or a fault
+stops an active session (``stopped``: acknowledge, arm, resume, the same session and
+recording); the loss of the control lease or of the control process, or the service stopping,
+aborts it (:data:`.state.STOP_OR_ABORT`). Illegal transitions are
 :class:`SessionConflictError` (409). One session at a time holds the robot: from *calibrate* on,
 the client (the therapist's login or token) that calibrated holds the **control lease**,
 renewed by ``POST /sessions/{id}/heartbeat``; the service then sends the control process a
@@ -34,7 +36,7 @@ from backend.app.sessions.bridge import CommandRefusedError
 from backend.app.sessions.errors import SessionConflictError
 from backend.app.sessions.manager import SessionManager
 from backend.app.sessions.prescription import robot_prescription
-from backend.app.sessions.recorder import recording_stats
+from backend.app.sessions.recorder import recording_stats, require_recording
 from backend.app.sessions.state import ACTIONS, ACTIVE, ARMED_STATES, ControlView, Transition
 
 __all__ = [
@@ -47,5 +49,6 @@ __all__ = [
     "SessionManager",
     "Transition",
     "recording_stats",
+    "require_recording",
     "robot_prescription",
 ]

@@ -4,7 +4,8 @@
 the event loop before anything else, so a busy service does not delay it; the control process
 acts at its next cycle start (a shared flag beside the queued command). :meth:`EStops.abort`
 then waits a moment for the control process to report the safe state and its e-stop fault,
-and aborts the session that held the robot.
+and stops the session that holds the robot (``stopped``: it resumes in place once the alarm
+is acknowledged and the arm armed again; :data:`.state.STOP_OR_ABORT`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import TYPE_CHECKING
 
 from backend.app.robot import EventKind, FaultCode
 from backend.app.sessions.bridge import ControlBridge
+from backend.app.sessions.state import Interruption
 
 if TYPE_CHECKING:
     from backend.app.sessions.machine import SessionMachine
@@ -58,7 +60,9 @@ class EStops:
         with m.lock:
             c = m.current
             if c is not None and (session_id is None or c.session_id == session_id):
-                m.abort_locked(c, f"e-stop by {actor}", actor=actor, actor_id=user_id)
+                m.interrupt_locked(
+                    c, Interruption.ESTOP, f"e-stop by {actor}", actor=actor, actor_id=user_id
+                )
                 return True
         return False
 

@@ -1,8 +1,11 @@
 """The session state machine run against the database and the control process: the
 transitions, the control lease and its watchdog (layer: backend app).
 
-States: created → calibrated → armed → running ⇄ paused → ended; any active state → aborted on
-a fault, an e-stop, or the loss of the control lease (:mod:`.state` holds the table). One
+States: created → calibrated → armed → running ⇄ paused → ended. An e-stop or a fault ends
+motion, not the session: it goes to *stopped* (still holding the robot and recording) and the
+therapist acknowledges, arms and resumes it; what cannot be resumed aborts it (the lease lost,
+the control process gone, the service stopping): :data:`.state.STOP_OR_ABORT`. :mod:`.state`
+holds the tables. One
 session at a time holds the robot: from *calibrate* on, the client that calibrated holds the
 **control lease**, renewed by its heartbeats; :meth:`SessionMachine.tick` (the pump, every
 ``pump_period_s``) sends the control process a heartbeat every ``control_heartbeat_period_s``
@@ -35,6 +38,7 @@ from backend.app.recording import Chunker
 from backend.app.robot import (
     STIFFNESS_MODES,
     ControlMode,
+    RobotAlarm,
     RobotEvent,
     RobotLimits,
     RobotUnavailableError,
@@ -48,10 +52,15 @@ from backend.app.sessions.state import (
     ACTIVE,
     ARMED_STATES,
     ENDS_EXERCISE,
+    REVOKES_CALIBRATION,
+    STOP_OR_ABORT,
     ControlView,
     Holding,
+    Interruption,
+    Outcome,
     Transition,
     check_transition,
+    interruption_of,
 )
 from backend.app.settings import Settings
 
@@ -59,12 +68,21 @@ if TYPE_CHECKING:
     from backend.app.sessions.outcomes import OutcomesWorker
     from backend.app.sessions.writer import Writer
 
-__all__ = ["SessionMachine"]
+__all__ = ["SessionMachine", "alarm_words"]
 
 _log = logging.getLogger(__name__)
 
 S = SessionState
 T = Transition
+
+
+def alarm_words(alarms: tuple[RobotAlarm, ...] | list[RobotAlarm]) -> str:
+    """The latched alarms as one line for people (their messages, each once)."""
+    seen: list[str] = []
+    for a in alarms:
+        if a.message not in seen:
+            seen.append(a.message)
+    return "; ".join(seen) or "the arm went to its safe state"
 
 
 class SessionMachine:
@@ -156,24 +174,25 @@ class SessionMachine:
                 if row is None:
                     raise SessionConflictError("the session no longer exists")
                 state = row.state
+                started = row.started_at is not None
                 patient = s.get(Patient, row.patient_id)
                 rx = s.get(Prescription, row.prescription_id)
             target = check_transition(move, state)
-            c: Holding | None
-            note = ""
-            if move is T.CALIBRATE:
-                if patient is None:
-                    raise SessionConflictError("the session's patient no longer exists")
-                c = self._calibrate(session_id, patient, holder=holder, user_id=user_id)
-                c.prescription_id = None if rx is None else rx.id
-            elif move is T.END and state is S.CREATED:
-                c = None
-            else:
-                c = self.holder_control(session_id, holder)
-                note = self._act_ending_exercise(c, move, rx, actor)
-            self._commit(session_id, state, target, actor, user_id, move.value, note)
+            c, note, fresh = self._run_move(
+                session_id, move, state, patient, rx, started, holder, user_id, actor
+            )
+            try:
+                self._commit(session_id, state, target, actor, user_id, move.value, note)
+            except BaseException:
+                if fresh and c is not None:  # ended meanwhile: the robot is not kept
+                    with Quiet():
+                        self._robot.disarm(c.token)
+                    self.release_locked(c)
+                raise
             if c is not None:
                 c.state = target
+                if move is T.CALIBRATE:
+                    c.needs_calibration = False
                 if target is S.ENDED:
                     self.release_locked(c)
         if target is S.ENDED:
@@ -182,6 +201,50 @@ class SessionMachine:
             self._writer.flush()
             self._outcomes.put(session_id)
         return target
+
+    def _run_move(
+        self,
+        session_id: uuid.UUID,
+        move: Transition,
+        state: SessionState,
+        patient: Patient | None,
+        rx: Prescription | None,
+        started: bool,
+        holder: str,
+        user_id: uuid.UUID,
+        actor: str,
+    ) -> tuple[Holding | None, str, bool]:
+        """Do what ``move`` needs before it is committed: (the holding, the event's note,
+        whether the holding is new)."""
+        if move is T.CALIBRATE and state is S.CREATED:
+            if patient is None:
+                raise SessionConflictError("the session's patient no longer exists")
+            c = self._calibrate(session_id, patient, holder=holder, user_id=user_id)
+            c.prescription_id = None if rx is None else rx.id
+            return c, "", True
+        if move is T.END and state is S.CREATED:
+            return None, "", False
+        c = self.holder_control(session_id, holder)
+        self._check_resumable(c, move, state, started=started)
+        return c, self._act_ending_exercise(c, move, rx, actor), False
+
+    @staticmethod
+    def _check_resumable(
+        c: Holding, move: Transition, state: SessionState, *, started: bool
+    ) -> None:
+        """The checks of the way back from a stop that the transition table cannot say."""
+        if c.needs_calibration and move is T.RECOVER:
+            raise SessionConflictError(
+                "the fault that stopped the session may have moved the joints' zero: "
+                "calibrate again (this also acknowledges the alarm), then arm"
+            )
+        if c.needs_calibration and move is T.ARM:
+            raise SessionConflictError(
+                "the fault that stopped the session may have moved the joints' zero: "
+                "calibrate again before arming"
+            )
+        if move is T.RESUME and state is S.ARMED and not started:
+            raise SessionConflictError("this session has not started yet: start it")
 
     def _act_ending_exercise(
         self, c: Holding, action: Transition, rx: Prescription | None, actor: str
@@ -256,6 +319,15 @@ class SessionMachine:
             cid = r.recover(c.token)
             wait((cid,), t, lambda st: not st.alarms, "the faults were not acknowledged")
             return "faults acknowledged"
+        if action is T.CALIBRATE:  # again, in a session that holds the robot
+            st = r.latest()
+            if st is not None and st.alarms:
+                cid = r.recover(c.token)
+                wait((cid,), t, lambda st: not st.alarms, "the faults were not acknowledged")
+                t = time.monotonic()
+            cid = r.confirm_calibration(c.token)
+            wait((cid,), t, lambda st: st.calibrated, "calibration was not confirmed")
+            return "faults acknowledged, calibration confirmed again"
         if action is T.ARM:
             st = r.latest()
             if st is not None and st.alarms:
@@ -303,11 +375,13 @@ class SessionMachine:
         with self._db.writer() as s:
             row = s.get(TherapySession, session_id)
             if row is None or row.state is not from_state:
-                raise SessionConflictError("the session changed meanwhile (aborted?)")
+                raise SessionConflictError("the session changed meanwhile (stopped or aborted?)")
             row.state = to_state
             now = utcnow()
             if to_state is S.RUNNING and row.started_at is None:
                 row.started_at = now
+            if action == T.CALIBRATE:
+                row.needs_calibration = False
             if to_state in (S.ENDED, S.ABORTED):
                 row.ended_at = now
             s.add(
@@ -315,6 +389,7 @@ class SessionMachine:
                     session_id=session_id,
                     source="service",
                     kind=action,
+                    t_monotonic_s=time.monotonic(),
                     message=f"{from_state} → {to_state} by {actor}" + (f": {note}" if note else ""),
                 )
             )
@@ -328,6 +403,87 @@ class SessionMachine:
                 from_value={"state": str(from_state)},
                 to_value={"state": str(to_state)},
             )
+
+    def interrupt_locked(
+        self,
+        c: Holding,
+        cause: Interruption,
+        reason: str,
+        *,
+        actor: str = "system",
+        actor_id: uuid.UUID | None = None,
+    ) -> Outcome:
+        """Stop or abort the session for ``cause`` (:data:`STOP_OR_ABORT`; the caller holds
+        :attr:`lock`); returns which."""
+        outcome = STOP_OR_ABORT[cause]
+        if outcome is Outcome.ABORT:
+            self.abort_locked(c, reason, actor=actor, actor_id=actor_id)
+        else:
+            self.stop_locked(c, reason, actor=actor, actor_id=actor_id)
+        return outcome
+
+    def stop_locked(
+        self,
+        c: Holding,
+        reason: str,
+        *,
+        actor: str = "system",
+        actor_id: uuid.UUID | None = None,
+    ) -> None:
+        """Motion ended (the arm is safe): the session goes to ``stopped`` and keeps the robot,
+        its lease and its recording (the caller holds :attr:`lock`). The open exercise run
+        closes; the stop is an event with its monotonic time, so the stretch without motion
+        shows in the recording between it and the resume. Whether calibration holds follows
+        :data:`REVOKES_CALIBRATION` and the control process's own flag."""
+        if self._current is not c or c.state not in ACTIVE or c.state is S.STOPPED:
+            return
+        from_state = c.state
+        t_stop_s = time.monotonic()
+        run_id = self._runs.take(c.run)
+        st = self._robot.latest()
+        if run_id is not None:
+            note_status(c.run, st)
+        codes = set() if st is None else {a.code for a in st.alarms}
+        needs_calibration = bool(codes & REVOKES_CALIBRATION) or (
+            st is not None and not st.calibrated
+        )
+        with self._db.writer() as s:
+            if run_id is not None:
+                end_run(s, run_id, f"session stopped: {reason}", c.run.exercise_status)
+            row = s.get(TherapySession, c.session_id)
+            if row is None or row.state not in ACTIVE:
+                return
+            row.state = S.STOPPED
+            row.stop_reason = reason[:500]
+            row.stops = (row.stops or 0) + 1
+            row.needs_calibration = needs_calibration
+            then = (
+                "calibrate again (the fault may have moved the joints' zero), then arm"
+                if needs_calibration
+                else "acknowledge the alarm, then arm"
+            )
+            s.add(
+                SessionEvent(
+                    session_id=c.session_id,
+                    source="service",
+                    kind="stopped",
+                    t_monotonic_s=t_stop_s,
+                    message=f"{from_state} → stopped: {reason}; {then} to continue",
+                )
+            )
+            audit.record(
+                s,
+                actor_id=actor_id,
+                actor=actor,
+                action="session.stop",
+                patient_id=row.patient_id,
+                target=f"session {c.session_id}",
+                from_value={"state": str(from_state)},
+                to_value={"state": str(S.STOPPED), "reason": reason[:200]},
+            )
+        c.state = S.STOPPED
+        c.needs_calibration = needs_calibration
+        _log.warning("session %s stopped: %s", c.session_id, reason)
 
     def abort_locked(
         self,
@@ -417,8 +573,9 @@ class SessionMachine:
                 if self._current is c:
                     with Quiet():
                         self._robot.disarm(c.token)
-                    self.abort_locked(
+                    self.interrupt_locked(
                         c,
+                        Interruption.LEASE_LOST,
                         "control lease lost: no heartbeat from the controlling client for "
                         f"{self._settings.lease_timeout_s:.1f} s; the arm went to the safe state",
                     )
@@ -427,22 +584,29 @@ class SessionMachine:
             with Quiet():
                 self._robot.heartbeat(c.token)
             c.last_heartbeat_s = now
-        if c.state in ARMED_STATES:
-            self._watch_armed(c)
+        if c.state in ARMED_STATES or c.state is S.STOPPED:
+            self._watch(c)
 
-    def _watch_armed(self, c: Holding) -> None:
+    def _watch(self, c: Holding) -> None:
+        """Stop or abort the session when the arm left the armed state under it (armed
+        states), or when the control process is gone (armed and stopped)."""
         st = self._robot.latest()
-        self._runs.track(c.run, st)
-        problem = None
+        if c.state in ARMED_STATES:
+            self._runs.track(c.run, st)
+        problem: tuple[Interruption, str] | None = None
         if not self._robot.available:
-            problem = "the control process stopped"
+            problem = (Interruption.CONTROL_PROCESS_LOST, "the control process stopped")
+        elif c.state is S.STOPPED:
+            return
         elif st is not None and st.alarms:
-            problem = "fault: " + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
+            cause = interruption_of({a.code for a in st.alarms})
+            problem = (cause, alarm_words(st.alarms))
         elif st is not None and not st.armed:
-            problem = "the control process disarmed (safe state)"
+            problem = (Interruption.SAFE_STATE, "the control process disarmed (safe state)")
         if problem and self.lock.acquire(blocking=False):
             try:
-                if self._current is c and c.state in ARMED_STATES:
-                    self.abort_locked(c, problem)
+                watched = ARMED_STATES | {S.STOPPED}
+                if self._current is c and c.state in watched:
+                    self.interrupt_locked(c, *problem)
             finally:
                 self.lock.release()

@@ -7,18 +7,22 @@ the viewer use.
 
 from __future__ import annotations
 
+import datetime as dt
 import logging
 import threading
 import time
 import uuid
 from typing import Any
 
+from sqlalchemy.orm import Session
+
 from backend.app.db import Database
-from backend.app.db.models import ExerciseRun, Prescription, SessionState
+from backend.app.db.models import ExerciseRun, Prescription, SessionState, utcnow
 from backend.app.robot import RobotPort
 from backend.app.sessions.bridge import ControlBridge
 from backend.app.sessions.estop import EStops
 from backend.app.sessions.exercises import Exercises
+from backend.app.sessions.idle import end_created, end_idle_created
 from backend.app.sessions.machine import SessionMachine
 from backend.app.sessions.outcomes import OutcomesWorker
 from backend.app.sessions.prescription import PrescriptionChange
@@ -55,8 +59,11 @@ class SessionManager:
         self.exercises = Exercises(db, self.machine, self.bridge, self.runs)
         self.prescriptions = PrescriptionChange(db, self.machine, self.bridge)
         self.estops = EStops(self.machine, self.bridge)
+        self._settings = settings
+        self._db = db
         self._stop = threading.Event()
         self._pump_thread: threading.Thread | None = None
+        self._next_idle_check_s = 0.0
 
     @property
     def pump_period_s(self) -> float:
@@ -67,6 +74,9 @@ class SessionManager:
 
     def start(self) -> None:
         self.runs.close_stale()
+        end_idle_created(
+            self._db, reason="the service restarted before it was calibrated", idle_s=None
+        )
         self.writer.start()
         self._pump_thread = threading.Thread(target=self._pump, name="session-pump", daemon=True)
         self._pump_thread.start()
@@ -88,6 +98,7 @@ class SessionManager:
             next_due += period
             try:
                 self.machine.tick()
+                self._end_idle_created()
             except Exception:  # noqa: BLE001 - session pump thread: log and go on
                 _log.exception("session pump failed (continuing)")
             delay = next_due - time.monotonic()
@@ -98,6 +109,46 @@ class SessionManager:
                 next_due = time.monotonic()
             elif delay > 0:
                 self._stop.wait(delay)
+
+    _IDLE_CHECK_PERIOD_S = 10.0
+
+    def _end_idle_created(self) -> None:
+        """Now and then, queue the end of the sessions nobody calibrated in time."""
+        now = time.monotonic()
+        if now < self._next_idle_check_s:
+            return
+        self._next_idle_check_s = now + self._IDLE_CHECK_PERIOD_S
+        timeout_s = self._settings.created_session_timeout_s
+        c = self.machine.current
+        keep = frozenset() if c is None else frozenset({c.session_id})
+        before = utcnow() - dt.timedelta(seconds=timeout_s)
+        reason = f"not calibrated within {timeout_s / 60:.0f} min of its creation"
+
+        def job(s: Session) -> None:
+            end_created(s, reason=reason, created_before=before, keep=keep)
+
+        self.writer.put(job)
+
+    def end_created_for(
+        self,
+        s: Session,
+        patient_id: uuid.UUID,
+        *,
+        new_id: uuid.UUID,
+        actor: str,
+        actor_id: uuid.UUID,
+    ) -> list[uuid.UUID]:
+        """In ``s`` (the new session's transaction): end the patient's other ``created``
+        sessions, replaced by ``new_id`` (never the one being calibrated now)."""
+        c = self.machine.current
+        return end_created(
+            s,
+            reason=f"replaced by the new session {new_id}",
+            patient_id=patient_id,
+            keep=frozenset({new_id} if c is None else {new_id, c.session_id}),
+            actor=actor,
+            actor_id=actor_id,
+        )
 
     # ------------------------------------------------------------------ queries
 
@@ -256,7 +307,8 @@ class SessionManager:
         sent_at_s: float | None = None,
     ) -> bool:
         """Software e-stop from anyone allowed to see the session: the control process goes
-        safe within a cycle; an active session is aborted. Returns whether one was aborted.
+        safe within a cycle; the session holding the robot is stopped (it resumes in place
+        after acknowledge and arm). Returns whether one was stopped.
         ``sent_at_s``: :meth:`estop_now` already sent it then; this does the rest.
 
         Raises:

@@ -22,9 +22,10 @@ from sqlalchemy.orm import Session
 from backend.app.db.models import RecordingChunk, SessionEvent
 from backend.app.recording import CODEC_ID, Chunker, encode_chunk
 from backend.app.robot import RobotEvent
+from backend.app.sessions.errors import SessionConflictError
 from backend.app.sessions.writer import Writer
 
-__all__ = ["Recorder", "Recording", "recording_stats"]
+__all__ = ["NO_RECORDING", "Recorder", "Recording", "recording_stats", "require_recording"]
 
 
 @dataclass
@@ -118,3 +119,16 @@ def recording_stats(db: Session, session_id: uuid.UUID) -> tuple[int, int]:
         )
     ).one()
     return int(n), int(total)
+
+
+NO_RECORDING = (
+    "no recording yet: this session has no recorded samples (the arm records once the "
+    "session is calibrated)"
+)
+"""The answer to an export of a session without samples."""
+
+
+def require_recording(db: Session, session_id: uuid.UUID) -> None:
+    """Raises :class:`SessionConflictError` (409) when the session has no recorded sample."""
+    if recording_stats(db, session_id)[1] == 0:
+        raise SessionConflictError(NO_RECORDING)

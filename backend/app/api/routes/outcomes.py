@@ -31,6 +31,7 @@ from backend.app.outcome_measures import (
 )
 from backend.app.schemas.common import errors
 from backend.app.schemas.exercises import ProgressOut, SessionMeasuresOut
+from backend.app.sessions import require_recording
 from backend.exercises import ExerciseError
 from backend.outcomes import SessionSummary, fhir_bundle, progress, sessions_csv
 
@@ -82,8 +83,9 @@ def session_measures(
 ) -> SessionMeasuresOut:
     """Computed from the session's recording during its exercises (one movement per trial);
     stored once the session has ended (``cached``). 409 while the recording has no exercise
-    movement."""
+    movement, and a 409 "no recording yet" without a recorded sample."""
     row = session_for(ctx, db, p, session_id)
+    require_recording(db, row.id)
     outcome, cached = outcome_for(ctx.db, row)
     return SessionMeasuresOut.model_validate(measures_json(outcome, cached=cached))
 
@@ -148,6 +150,7 @@ def session_fhir(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) ->
     patient = db.get(Patient, row.patient_id)
     if patient is None:
         raise not_found("session")
+    require_recording(db, row.id)
     outcome, _cached = outcome_for(ctx.db, row)
     bundle = fhir_bundle(session_summary(outcome, row, patient, _exercise_names(db, row.id)))
     audit.record_now(

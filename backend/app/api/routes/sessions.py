@@ -55,7 +55,7 @@ from backend.app.schemas.clinical import (
 )
 from backend.app.schemas.common import errors
 from backend.app.services.prescriptions import change_session_prescription
-from backend.app.sessions import ACTIONS, Transition
+from backend.app.sessions import ACTIONS, Transition, require_recording
 
 router = APIRouter(tags=["sessions"])
 
@@ -98,6 +98,10 @@ def create_session(
             SessionEvent(
                 session_id=row.id, source="service", kind="created", message=f"by {p.username}"
             )
+        )
+        # the patient's sessions nobody started are replaced by this one (none left behind)
+        ctx.sessions.end_created_for(
+            s, patient.id, new_id=row.id, actor=p.username, actor_id=p.user_id
         )
         audit.record_by(
             s,
@@ -271,10 +275,12 @@ def _transition_route(action: Transition) -> Callable[..., SessionPublic]:
 
 
 _TRANSITIONS_DOC = """created →calibrate→ calibrated →arm→ armed →start→ running ⇄(pause/resume)
-paused; end from any of them; ``recover`` acknowledges latched faults (calibrated only). An
-illegal transition is a 409 that says which states allow it. Only the client that calibrated
-the session holds its control lease. Arming needs a password log-in (scripts with API tokens
-can run an armed session, never arm it)."""
+paused; end from any of them; ``recover`` acknowledges latched faults. An e-stop or a fault
+stops the session (``stopped``, with ``stop_reason``): ``recover`` (or ``calibrate`` when
+``needs_calibration``) →arm→ armed →resume→ running continues the same session and
+recording. An illegal transition is a 409 that says which states allow it. Only the client
+that calibrated the session holds its control lease. Arming needs a password log-in (scripts
+with API tokens can run an armed session, never arm it)."""
 
 for _action, (_allowed, _target) in ACTIONS.items():
     router.add_api_route(
@@ -338,13 +344,15 @@ def recording_metadata(
     response_class=StreamingResponse,
     responses={
         200: {"content": {"text/csv": {}}, "description": "every recorded control cycle"},
-        **errors(401, 403, 404, 422),
+        **errors(401, 403, 404, 409, 422),
     },
     summary="The black-box recording as CSV (streamed)",
 )
 def recording_csv(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> StreamingResponse:
-    """Streamed from a generator with its own database session, one chunk at a time."""
+    """Streamed from a generator with its own database session, one chunk at a time. A
+    session without recorded samples is a 409 ("no recording yet")."""
     row = session_for(ctx, db, p, session_id)
+    require_recording(db, row.id)
     audit.record_now(
         ctx.db,
         p,

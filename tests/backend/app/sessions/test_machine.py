@@ -131,7 +131,7 @@ def test_the_pump_heartbeats_while_the_lease_runs_and_aborts_when_it_ran_out(
     assert manager.last_holder() == sid
 
 
-def test_a_fault_of_the_control_process_aborts_the_armed_session(
+def test_a_fault_of_the_control_process_stops_the_session_and_it_resumes_in_place(
     manager: SessionManager, db: Database, robot: ScriptedControl
 ) -> None:
     sid = seed_session(db, S.CREATED).id
@@ -139,29 +139,113 @@ def test_a_fault_of_the_control_process_aborts_the_armed_session(
     robot.latch(FaultCode.FORCE_LIMIT, "interaction force 61.0 N exceeds 60.0 N")
     manager.machine.tick()
     row = stored(db, sid)
-    assert (row.state, row.abort_reason) == (
-        S.ABORTED,
-        "fault: force_limit: interaction force 61.0 N exceeds 60.0 N",
+    assert (row.state, row.stop_reason, row.stops) == (
+        S.STOPPED,
+        "interaction force 61.0 N exceeds 60.0 N",
+        1,
     )
+    assert row.abort_reason is None and not row.needs_calibration
+    view = manager.control()
+    assert view is not None and view.session_id == sid  # still holds the robot
+    assert go(manager, sid, "recover", "arm", "resume") is S.RUNNING
+    assert robot.sent[-3:] == ["Recover", "Arm", "SetPrescription"]
+    assert stored(db, sid).state is S.RUNNING
     manager.flush_writes()
     with db.reader() as s:
-        kinds = s.scalars(
-            select(SessionEvent.kind).where(
-                SessionEvent.session_id == sid, SessionEvent.source == "control"
-            )
+        events = s.scalars(
+            select(SessionEvent).where(SessionEvent.session_id == sid).order_by(SessionEvent.id)
         ).all()
-    assert "fault" in kinds  # the control process's events, recorded
-    assert "armed" in kinds
+    kinds = [(e.source, e.kind) for e in events]
+    assert ("control", "fault") in kinds  # the control process's events, recorded
+    assert ("control", "armed") in kinds
+    service = [e.kind for e in events if e.source == "service"]
+    assert service[-4:] == ["stopped", "recover", "arm", "resume"]
+    stop = next(e for e in events if e.kind == "stopped")
+    resume = next(e for e in events if e.kind == "resume")
+    assert stop.t_monotonic_s is not None and resume.t_monotonic_s is not None
+    assert stop.t_monotonic_s < resume.t_monotonic_s  # the stretch without motion
 
 
-def test_the_estop_aborts_the_session_once_the_control_process_reports_it(
+def test_a_fault_that_puts_the_zero_in_doubt_needs_calibrate_before_arming(
+    manager: SessionManager, db: Database, robot: ScriptedControl
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, "calibrate", "arm", "start")
+    robot.latch(FaultCode.MOTOR_ERROR, "shoulder: error code 5 (encoder fault)")
+    manager.machine.tick()
+    row = stored(db, sid)
+    assert (row.state, row.needs_calibration) == (S.STOPPED, True)
+    with pytest.raises(SessionConflictError, match="calibrate again"):
+        go(manager, sid, "recover")
+    assert stored(db, sid).state is S.STOPPED
+    n_sent = len(robot.sent)
+    assert go(manager, sid, "calibrate") is S.CALIBRATED
+    assert robot.sent[n_sent:] == ["Recover", "ConfirmCalibration"]
+    assert not stored(db, sid).needs_calibration
+    assert go(manager, sid, "arm", "resume") is S.RUNNING
+
+
+def test_an_estop_before_arming_stops_the_session_and_calibration_holds(
+    manager: SessionManager, db: Database, robot: ScriptedControl
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, "calibrate")
+    robot.estop("", "the device's e-stop input")
+    assert manager.estop(sid, actor="ther", user_id=uuid.uuid4()) is True
+    row = stored(db, sid)
+    assert (row.state, row.needs_calibration) == (S.STOPPED, False)
+    with pytest.raises(SessionConflictError, match="cannot arm a session that is stopped"):
+        go(manager, sid, "arm")
+    assert go(manager, sid, "recover", "arm", "start") is S.RUNNING
+
+
+def test_the_control_processs_lost_heartbeat_aborts_the_session(
+    manager: SessionManager, db: Database, robot: ScriptedControl
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, "calibrate", "arm", "start")
+    robot.latch(FaultCode.HEARTBEAT_LOST, "no heartbeat from the service for 0.5 s")
+    manager.machine.tick()
+    assert stored(db, sid).state is S.ABORTED
+    assert manager.control() is None
+
+
+def test_the_control_process_dying_aborts_a_stopped_session(
+    manager: SessionManager, db: Database, robot: ScriptedControl
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, "calibrate", "arm")
+    robot.latch(FaultCode.ESTOP, "e-stop from the device")
+    manager.machine.tick()
+    assert stored(db, sid).state is S.STOPPED
+    robot.available = False
+    manager.machine.tick()
+    row = stored(db, sid)
+    assert (row.state, row.abort_reason) == (S.ABORTED, "the control process stopped")
+
+
+def test_resume_from_armed_is_for_a_session_that_had_started(
+    manager: SessionManager, db: Database, robot: ScriptedControl
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, "calibrate", "arm")
+    with pytest.raises(SessionConflictError, match="has not started yet: start it"):
+        go(manager, sid, "resume")
+    assert go(manager, sid, "start") is S.RUNNING
+
+
+def test_the_estop_stops_the_session_once_the_control_process_reports_it(
     manager: SessionManager, db: Database, robot: ScriptedControl
 ) -> None:
     sid = seed_session(db, S.CREATED).id
     go(manager, sid, "calibrate", "arm")
     assert manager.estop(None, actor="res", user_id=uuid.uuid4()) is True
     assert robot.sent[-1] == "EStop"
-    assert stored(db, sid).abort_reason == "e-stop by res"
+    row = stored(db, sid)
+    assert (row.state, row.stop_reason, row.abort_reason) == (S.STOPPED, "e-stop by res", None)
+    assert manager.estop(None, actor="res", user_id=uuid.uuid4()) is True  # still holds it
+    assert stored(db, sid).stops == 1  # a second press while stopped is no second stop
+    go(manager, sid, "end")
     assert manager.estop(None, actor="res", user_id=uuid.uuid4()) is False  # none holds it
 
 

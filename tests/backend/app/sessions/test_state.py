@@ -82,3 +82,47 @@ def test_the_view_of_the_holding_session() -> None:
     v = c.view()
     assert (v.session_id, v.state, v.holder_user) == (c.session_id, c.state, c.holder_user)
     assert v.lease_remaining_s == 0.0  # never negative
+
+
+def test_every_interruption_either_stops_or_aborts_and_abort_is_for_what_cannot_resume() -> None:
+    from backend.app.sessions.state import STOP_OR_ABORT, Interruption, Outcome
+
+    assert set(STOP_OR_ABORT) == set(Interruption)
+    stops = {i for i, o in STOP_OR_ABORT.items() if o is Outcome.STOP}
+    assert stops == {Interruption.ESTOP, Interruption.FAULT, Interruption.SAFE_STATE}
+
+
+def test_the_latched_codes_say_which_interruption_it_was() -> None:
+    from backend.app.robot import FaultCode
+    from backend.app.sessions.state import Interruption, interruption_of
+
+    assert interruption_of({FaultCode.ESTOP, FaultCode.FORCE_LIMIT}) is Interruption.ESTOP
+    assert interruption_of({FaultCode.MOTOR_ERROR}) is Interruption.FAULT
+    assert interruption_of({FaultCode.ESTOP, FaultCode.HEARTBEAT_LOST}) is (
+        Interruption.HEARTBEAT_LOST
+    )
+    assert interruption_of(set()) is Interruption.SAFE_STATE
+
+
+def test_the_way_back_from_a_stop_through_the_table() -> None:
+    for way in (("recover", "arm", "resume"), ("calibrate", "arm", "resume")):
+        state = S.STOPPED
+        for action in way:
+            state = check_transition(action, state)
+        assert state is S.RUNNING
+    for action in ("arm", "start", "resume", "pause"):
+        with pytest.raises(SessionConflictError):
+            check_transition(action, S.STOPPED)
+    assert check_transition("end", S.STOPPED) is S.ENDED
+
+
+def test_calibration_is_revoked_by_the_faults_that_put_the_joints_zero_in_doubt() -> None:
+    from backend.app.robot import FaultCode
+    from backend.app.sessions.state import REVOKES_CALIBRATION
+
+    assert {FaultCode.MISSED_REPLIES, FaultCode.BUS_OFF, FaultCode.MOTOR_ERROR} <= (
+        REVOKES_CALIBRATION
+    )
+    assert not {FaultCode.ESTOP, FaultCode.FORCE_LIMIT, FaultCode.LOOP_OVERRUN} & (
+        REVOKES_CALIBRATION
+    )
