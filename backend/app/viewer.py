@@ -205,7 +205,7 @@ def _view_session_state(st: RobotState, state: SessionState | None) -> ViewSessi
         return ViewSessionState.FAULT
     if state in (SessionState.ARMED, SessionState.RUNNING, SessionState.PAUSED):
         return ViewSessionState.ARMED
-    if state is SessionState.CALIBRATED:
+    if state in (SessionState.CALIBRATED, SessionState.STOPPED):
         return ViewSessionState.IDLE
     return ViewSessionState.NO_SESSION
 

@@ -13,7 +13,7 @@ function duration(s) {
   return (end - new Date(s.started_at)) / 1000;
 }
 
-const BADGE = { ended: "ok", aborted: "bad", running: "warn", paused: "warn" };
+const BADGE = { ended: "ok", aborted: "bad", running: "warn", paused: "warn", stopped: "bad" };
 
 export async function renderHistory(root, patientId) {
   setHtml(root, html`<p>Loading…</p>`);
@@ -42,12 +42,13 @@ export async function renderHistory(root, patientId) {
       <td><span class="badge ${BADGE[s.state] || ""}">${s.state}</span>${s.interrupted && html` <span class="badge bad">interrupted</span>`}</td>
       <td class="num">${duration(s) === null ? "—" : fmt(duration(s), 0, "s")}</td>
       <td class="num">${s.recording_samples}</td>
-      <td>${s.abort_reason || ""}</td>
-      <td><div class="row-actions">
+      <td>${s.abort_reason || s.end_reason || (s.stops ? `stopped ${s.stops}× (last: ${s.stop_reason})` : "")}</td>
+      <td><div class="row-actions">${s.has_recording ? html`
         <a class="button" href="/api/sessions/${s.id}/recording.csv" download data-csv="${s.id}" title="every recorded control cycle">CSV</a>
         <button class="secondary" type="button" data-plot="${s.id}">Plot</button>
         <button class="secondary" type="button" data-measures="${s.id}">Measures</button>
-        <a class="button" href="/api/sessions/${s.id}/fhir" download="session-${s.id}-fhir.json" data-fhir="${s.id}" title="the session's measures as a FHIR R4 bundle">FHIR</a>
+        <a class="button" href="/api/sessions/${s.id}/fhir" download="session-${s.id}-fhir.json" data-fhir="${s.id}" title="the session's measures as a FHIR R4 bundle">FHIR</a>`
+        : html`<span class="muted" data-no-recording="${s.id}">No recording yet: the arm records once the session is calibrated.</span>`}
         <a class="button" href="#/sessions/${s.id}">Open</a></div></td></tr>`)
       : html`<tr><td colspan="6" class="muted">No sessions yet.</td></tr>`}</tbody></table>
   </section>

@@ -19,6 +19,28 @@ const ACTIONS = {
 };
 const LABELS = { calibrate: "Calibrate", arm: "Arm motors", start: "Start therapy", pause: "Pause",
   resume: "Resume", end: "End session", recover: "Acknowledge alarms" };
+const STATE_TEXT = { created: "created", calibrated: "calibrated", armed: "armed", running: "running",
+  paused: "paused", stopped: "stopped (motion ended)", ended: "ended", aborted: "aborted" };
+
+// The way back after an e-stop or a fault, in order: each step's button is enabled only when it
+// is the next one (a stopped session that must calibrate again shows Calibrate first).
+function recoverySteps(s) {
+  const first = s.needs_calibration ? "calibrate" : "recover";
+  const go = s.started_at ? "resume" : "start";
+  const next = { stopped: first, calibrated: "arm", armed: go }[s.state];
+  return [first, "arm", go].map((a) => ({ action: a, enabled: a === next }));
+}
+function inRecovery(s) { return s.stops > 0 && ["stopped", "calibrated", "armed"].includes(s.state); }
+function recoveryHint(s) {
+  const why = s.stop_reason || "the arm went to its safe state";
+  if (s.state === "stopped") {
+    return s.needs_calibration
+      ? `Stopped — ${why}. The fault may have moved the joints' zero: calibrate again (this also acknowledges the alarm), then arm to continue.`
+      : `Stopped — ${why}. Acknowledge the alarm, then arm to continue.`;
+  }
+  if (s.state === "calibrated") return `Stopped — ${why}. Alarm acknowledged: arm to continue.`;
+  return `Stopped — ${why}. Armed: ${s.started_at ? "resume" : "start"} to continue the session.`;
+}
 const MODE_TEXT = {
   safe: "Safe state: motors limp (all gains and torques zero)",
   hold: "Holding the arm still",
@@ -121,12 +143,21 @@ export async function renderSession(root, id, { canControl }) {
   function drawActions() {
     if (active !== mine) return;
     const s = state.session;
-    $("ss-state").textContent = s.state;
+    $("ss-state").textContent = STATE_TEXT[s.state] || s.state;
+    const steps = inRecovery(s) ? recoverySteps(s) : null;
     const allowed = canControl ? ACTIONS[s.state] || [] : [];
-    const redrawn = setHtmlIfChanged($("ss-actions"), allowed.length
-      ? html`${allowed.map((a) => html`<button type="button" data-action="${a}" class="${a === "end" ? "secondary" : ""}">${LABELS[a]}</button>`)}`
-      : html`<span class="muted">${s.state === "ended" || s.state === "aborted" ? html`This session is ${s.state}${s.abort_reason && html`: ${s.abort_reason}`}.` : "View only."}</span>`);
-    if (redrawn) $("ss-actions").querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
+    const why = s.abort_reason || s.end_reason;
+    const redrawn = setHtmlIfChanged($("ss-actions"), canControl && steps
+      ? html`<p class="warning" id="ss-stopped" role="status">${recoveryHint(s)}</p>
+        ${steps.map((st) => html`<button type="button" data-action="${st.action}" data-next="${st.enabled ? "yes" : "no"}">${LABELS[st.action]}</button>`)}
+        <button type="button" data-action="end" class="secondary">${LABELS.end}</button>`
+      : allowed.length
+        ? html`${allowed.map((a) => html`<button type="button" data-action="${a}" class="${a === "end" ? "secondary" : ""}">${LABELS[a]}</button>`)}`
+        : html`<span class="muted">${s.state === "ended" || s.state === "aborted" ? html`This session is ${s.state}${why && html`: ${why}`}.` : s.state === "stopped" ? html`Stopped — ${s.stop_reason || "the arm went to its safe state"}. View only.` : "View only."}</span>`);
+    if (redrawn) {
+      $("ss-actions").querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
+      $("ss-actions").querySelectorAll("[data-next='no']").forEach((b) => { b.disabled = true; });
+    }
     $("ss-lease").textContent = s.holds_robot
       ? "This page holds control of the robot (kept alive by its heartbeat)."
       : (s.state === "ended" || s.state === "aborted" ? "" : "This page does not hold the robot: it only views.");
@@ -217,7 +248,7 @@ export async function renderSession(root, id, { canControl }) {
         <dt>loop</dt><dd>${fmt(r.loop_rate_hz, 0)} Hz</dd>`);
       const alarms = r.alarms || [];
       const alarmsRedrawn = setHtmlIfChanged($("ss-alarms"), html`${alarms.map((a) => html`<div class="alarm" role="alert"><span><strong>${a.code}</strong>: ${a.message}</span>
-        ${canControl && state.session.state === "calibrated" ? html`<button type="button" data-ack>Acknowledge</button>` : html`<span>${state.session.state === "aborted" || state.session.state === "ended" ? "Latched: check the patient, then start a new session, calibrate it and acknowledge the alarm there." : "Acknowledge once the session is calibrated."}</span>`}</div>`)}`);
+        ${canControl && (state.session.state === "calibrated" || (state.session.state === "stopped" && !state.session.needs_calibration)) ? html`<button type="button" data-ack>Acknowledge</button>` : html`<span>${state.session.state === "aborted" || state.session.state === "ended" ? "Latched: check the patient, then start a new session, calibrate it and acknowledge the alarm there." : state.session.state === "stopped" ? "Calibrate again to acknowledge it." : "Acknowledge once the session is calibrated."}</span>`}</div>`)}`);
       if (alarmsRedrawn) $("ss-alarms").querySelectorAll("[data-ack]").forEach((b) => b.addEventListener("click", () => act("recover")));
     }
     const h = state.hist;

@@ -96,20 +96,48 @@ def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> 
     assert y_after - y_before == pytest.approx(10.0, abs=2.0)
     shot(page, "05-session-running")
 
-    # e-stop from the keyboard: the arm is in the safe state and the page says so
+    # e-stop from the keyboard: the arm is in the safe state, the session stopped, and the page
+    # says what to do, with the way back's buttons enabled one at a time, in order
     page.keyboard.press("Escape")
-    expect(page.locator("#ss-state")).to_have_text("aborted")
+    expect(page.locator("#ss-state")).to_have_text("stopped (motion ended)")
     expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "safe", timeout=30_000)
     expect(page.locator("#ss-mode")).to_contain_text("Safe state")
     expect(page.locator("#ss-armed")).to_contain_text("not armed")
-    expect(page.locator("#ss-actions")).to_contain_text("e-stop")
+    expect(page.locator("#ss-stopped")).to_have_text(
+        f"Stopped — e-stop by {user}. Acknowledge the alarm, then arm to continue."
+    )
+    ack, arm, resume = (
+        page.locator(f"#ss-actions [data-action={a}]") for a in ("recover", "arm", "resume")
+    )
+    expect(ack).to_be_enabled()
+    expect(arm).to_be_disabled()
+    expect(resume).to_be_disabled()
     shot(page, "06-session-estopped")
+    ack.click()
+    expect(page.locator("#ss-state")).to_have_text("calibrated", timeout=30_000)
+    expect(page.locator("#ss-stopped")).to_contain_text("Alarm acknowledged: arm to continue.")
+    expect(ack).to_be_disabled()
+    expect(arm).to_be_enabled()
+    expect(resume).to_be_disabled()
+    arm.click()
+    expect(page.locator("#ss-state")).to_have_text("armed", timeout=30_000)
+    expect(resume).to_be_enabled()
+    expect(arm).to_be_disabled()
+    resume.click()
+    expect(page.locator("#ss-state")).to_have_text("running", timeout=30_000)
+    expect(page.locator("#ss-mode")).to_have_attribute(
+        "data-mode", "stiffness_hybrid", timeout=30_000
+    )
+    expect(page.locator("#ss-stopped")).to_have_count(0)
+    page.click("[data-action=end]")
+    expect(page.locator("#ss-state")).to_have_text("ended", timeout=30_000)
 
     # the session is in the history, with a downloadable CSV
     page.click("text=History")
     expect(page.locator("h1")).to_have_text(f"History of {code}")
     row = page.locator("#hs-rows tr").first
-    expect(row).to_contain_text("aborted")
+    expect(row).to_contain_text("ended")
+    expect(row).to_contain_text(f"stopped 1× (last: e-stop by {user})")
     with page.expect_download() as dl:
         row.locator("a[data-csv]").click()
     text = open(dl.value.path(), encoding="utf-8").read()  # noqa: SIM115

@@ -42,6 +42,7 @@ class EStops:
         c = self._machine.current
         t_sent = time.monotonic()
         self._robot.estop(c.token if c else "", f"service: {actor}")
+        self._machine.estop_sent_s = t_sent
         return t_sent
 
     def abort(
@@ -60,10 +61,14 @@ class EStops:
         with m.lock:
             c = m.current
             if c is not None and (session_id is None or c.session_id == session_id):
-                m.interrupt_locked(
-                    c, Interruption.ESTOP, f"e-stop by {actor}", actor=actor, actor_id=user_id
-                )
+                try:
+                    m.interrupt_locked(
+                        c, Interruption.ESTOP, f"e-stop by {actor}", actor=actor, actor_id=user_id
+                    )
+                finally:
+                    m.estop_sent_s = None
                 return True
+            m.estop_sent_s = None
         return False
 
     def _wait_until_disarmed(self, t_sent_s: float, *, timeout_s: float) -> None:

@@ -111,6 +111,9 @@ class SessionMachine:
         """Held by every request that changes the session holding the robot."""
         self._current: Holding | None = None
         self._last_holder: uuid.UUID | None = None
+        self.estop_sent_s: float | None = None
+        """When the service last sent an e-stop whose stop it records itself (naming who
+        pressed it): meanwhile the pump leaves that stop to it."""
         self.pump_period_s = min(0.05, settings.control_heartbeat_period_s)
         bridge.listen(self._record_events)
 
@@ -600,6 +603,9 @@ class SessionMachine:
             return
         elif st is not None and st.alarms:
             cause = interruption_of({a.code for a in st.alarms})
+            sent = self.estop_sent_s
+            if cause is Interruption.ESTOP and sent is not None and time.monotonic() < sent + 2.0:
+                return  # the e-stop's request stops the session, naming who pressed it
             problem = (cause, alarm_words(st.alarms))
         elif st is not None and not st.armed:
             problem = (Interruption.SAFE_STATE, "the control process disarmed (safe state)")

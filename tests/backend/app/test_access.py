@@ -59,7 +59,7 @@ MATRIX: list[tuple[str, str, Any, tuple[int, int, int, int, int]]] = [
     ("GET", "/api/sessions/{sid}", None, (401, 403, 200, 404, 200)),
     ("GET", "/api/sessions/{sid}/events", None, (401, 403, 200, 404, 200)),
     ("GET", "/api/sessions/{sid}/recording/metadata", None, (401, 403, 200, 404, 200)),
-    ("GET", "/api/sessions/{sid}/recording.csv", None, (401, 403, 200, 404, 200)),
+    ("GET", "/api/sessions/{sid}/recording.csv", None, (401, 403, 409, 404, 409)),
     ("POST", "/api/sessions/{sid}/calibrate", None, (401, 403, 503, 404, 403)),
     ("POST", "/api/sessions/{sid}/arm", None, (401, 403, 409, 404, 403)),
     ("POST", "/api/sessions/{sid}/heartbeat", None, (401, 403, 409, 404, 403)),

@@ -12,7 +12,13 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select, text
 
 from backend.app.db import Database
-from backend.app.db.models import AuditEntry, Prescription, SessionEvent, TherapySession
+from backend.app.db.models import (
+    AuditEntry,
+    Prescription,
+    SessionEvent,
+    SessionState,
+    TherapySession,
+)
 from backend.app.main import create_app
 from tests.backend.app.conftest import (
     PRESCRIPTION,
@@ -144,3 +150,79 @@ def test_the_migrated_schema_is_the_models_schema(app_db: tuple[TestClient, Data
         assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
         tables = set(db.engine.dialect.get_table_names(conn))
     assert {"exercises", "session_measures"} <= tables
+
+
+def test_migration_0004_keeps_the_sessions_of_an_older_database_and_goes_back(
+    database_url: str,
+) -> None:
+    """A 0003 database with a session: 0004 adds the stop columns (an old session never
+    stopped), and the downgrade ends a stopped session as aborted."""
+    import uuid
+
+    from alembic import command
+
+    from backend.app.db.database import alembic_config
+
+    db = Database(database_url)
+    cfg = alembic_config()
+    ids = {k: uuid.uuid4().hex for k in ("user", "patient", "rx", "session")}
+    try:
+        with db.engine.begin() as conn:
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, "0003")
+        with db.engine.begin() as conn:
+            now = "2026-01-01 00:00:00"
+            conn.execute(
+                text(
+                    "INSERT INTO users (id, username, password_hash, role, active, created_at) "
+                    "VALUES (:user, 'old', 'x', 'therapist', :t, :now)"
+                ),
+                {"user": ids["user"], "t": True, "now": now},
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO patients (id, code, therapist_id, affected_side, notes, "
+                    "retention_hold, created_at, updated_at) VALUES (:patient, 'p-old', :user, "
+                    "'left', '', :f, :now, :now)"
+                ),
+                {**ids, "f": False, "now": now},
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO prescriptions (id, patient_id, version, status, request, result, "
+                    "feasible, created_by, created_at) VALUES (:rx, :patient, 1, 'active', '{}', "
+                    "'{}', :t, :user, :now)"
+                ),
+                {**ids, "t": True, "now": now},
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO therapy_sessions (id, patient_id, prescription_id, therapist_id, "
+                    "state, interrupted, versions, limits, created_at) VALUES (:session, "
+                    ":patient, :rx, :user, 'ended', :f, '{}', '{}', :now)"
+                ),
+                {**ids, "f": False, "now": now},
+            )
+        db.migrate()
+        with db.reader() as s:
+            row = s.get(TherapySession, uuid.UUID(ids["session"]))
+            assert row is not None
+            assert (row.stops, row.needs_calibration, row.stop_reason, row.end_reason) == (
+                0,
+                False,
+                None,
+                None,
+            )
+        with db.writer() as s:
+            row = s.get(TherapySession, uuid.UUID(ids["session"]))
+            assert row is not None
+            row.state = SessionState.STOPPED
+        with db.engine.begin() as conn:
+            cfg.attributes["connection"] = conn
+            command.downgrade(cfg, "0003")
+            state = conn.execute(
+                text("SELECT state FROM therapy_sessions WHERE id = :session"), ids
+            ).scalar()
+        assert state == "aborted"
+    finally:
+        db.dispose()

@@ -128,7 +128,7 @@ def test_lease_loss_sends_the_arm_to_the_safe_state(sim: TestClient) -> None:
     assert not robot.latest().armed
 
 
-def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
+def test_estop_from_a_viewer_stops_the_session_and_latches(sim: TestClient) -> None:
     c = sim
     h = add_user(c, "ther_estop", "therapist")
     viewer = add_user(c, "res_estop", "researcher")
@@ -136,7 +136,7 @@ def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
     _ready(c, h, sid)
     r = c.post(f"/api/sessions/{sid}/estop", headers=viewer)
     assert r.status_code == 200
-    assert r.json()["state"] == "aborted"
+    assert (r.json()["state"], r.json()["stop_reason"]) == ("stopped", "e-stop by res_estop")
     robot = c.app.state.ctx.robot  # type: ignore[attr-defined]
     deadline = time.monotonic() + 2
     while time.monotonic() < deadline and not robot.latest().alarms:
@@ -145,7 +145,7 @@ def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
     assert not st.armed
     assert any(a.code == "estop" for a in st.alarms)
 
-    # The control process's e-stop is in the aborted session's log and names who pressed it.
+    # The control process's e-stop is in the stopped session's log and names who pressed it.
     # When the shared flag stopped the arm before the queued command arrived, the first fault
     # says so and one more names the source as soon as the command is in.
     def control_estops() -> list[dict[str, Any]]:
@@ -165,16 +165,15 @@ def test_estop_from_a_viewer_aborts_and_latches(sim: TestClient) -> None:
     assert latched, latched
     assert "res_estop" in latched[-1]["message"], latched
     assert len(latched) <= 2, latched
-    # a new session cannot arm before the e-stop is acknowledged (no automatic resume)
-    sid2 = _session(c, h)
-    assert _act(c, h, sid2, "calibrate").status_code == 200
-    r = _act(c, h, sid2, "arm")
+    # the session cannot arm before the e-stop is acknowledged (no automatic resume)
+    r = _act(c, h, sid, "arm")
     assert r.status_code == 409
-    assert "estop" in r.json()["detail"]
+    assert "cannot arm a session that is stopped" in r.json()["detail"]
     # another e-stop while latched (no second event) answers and changes nothing
-    r = c.post(f"/api/sessions/{sid2}/estop", headers=h)
+    r = c.post(f"/api/sessions/{sid}/estop", headers=h)
     assert r.status_code == 200, r.text
-    assert _act(c, h, sid2, "end").status_code in (200, 409)
+    assert r.json()["stops"] == 1
+    assert _act(c, h, sid, "end").status_code in (200, 409)
 
 
 def test_live_stream_refuses_bad_origin_and_strangers(sim: TestClient) -> None:
@@ -244,5 +243,6 @@ def test_estop_reaches_the_arm_while_the_thread_pool_is_exhausted(sim: TestClien
         caller.join(10)
     assert answer, answer
     assert answer[0].status_code == 200, answer
-    assert answer[0].json()["state"] == "aborted"
+    assert answer[0].json()["state"] == "stopped"
     assert _act(c, h, sid, "recover").status_code in (200, 409)
+    assert _act(c, h, sid, "end").status_code in (200, 409)

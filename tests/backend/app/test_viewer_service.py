@@ -471,16 +471,16 @@ def test_estop_from_a_view_only_viewer_reaches_the_safe_state(served: Served) ->
     _until(
         lambda: (
             s.http.get(f"/api/sessions/{sid}", headers=s.therapist.headers).json()["state"]
-            == "aborted"
+            == "stopped"
         ),
-        "the session to be aborted",
+        "the session to be stopped",
     )
 
     def audited() -> bool:
         audit = s.http.get("/api/audit?action=robot.estop", headers=s.admin.headers).json()
         return any(a["actor"] == "res_view" for a in audit)
 
-    _until(audited, "the e-stop's audit entry (written after the abort)")
+    _until(audited, "the e-stop's audit entry (written after the stop)")
     view = s.viewer.snapshot()
     assert view is not None
     assert view.session_state == "estopped"

@@ -98,9 +98,12 @@ def test_fault_latches_safe_state_until_recover_and_rearm(name: str) -> None:
         client.send(m.Recover(session_token=TOKEN))
         s = wait(client, lambda s: not s.latched_faults)
         assert not s.armed
-        if name == "missed_replies":  # a silent motor may have lost power: re-confirm
+        latched = {f.code for f in s2.latched_faults}  # a transmit failure also misses replies
+        if latched & m.REVOKES_CALIBRATION:  # the joints' zero is in doubt: re-confirm
             assert not s.calibrated
             client.send(m.ConfirmCalibration(session_token=TOKEN))
+        else:  # calibration holds for the power cycle
+            assert s.calibrated
         t_rec = time.monotonic()
         time.sleep(0.1)
         assert all(is_zero_gain(c.command) for c in monitor.commands(t_rec) if c.command)

@@ -144,9 +144,11 @@ def test_a_fault_of_the_control_process_stops_the_session_and_it_resumes_in_plac
         "interaction force 61.0 N exceeds 60.0 N",
         1,
     )
-    assert row.abort_reason is None and not row.needs_calibration
+    assert row.abort_reason is None
+    assert not row.needs_calibration
     view = manager.control()
-    assert view is not None and view.session_id == sid  # still holds the robot
+    assert view is not None
+    assert view.session_id == sid
     assert go(manager, sid, "recover", "arm", "resume") is S.RUNNING
     assert robot.sent[-3:] == ["Recover", "Arm", "SetPrescription"]
     assert stored(db, sid).state is S.RUNNING
@@ -162,7 +164,8 @@ def test_a_fault_of_the_control_process_stops_the_session_and_it_resumes_in_plac
     assert service[-4:] == ["stopped", "recover", "arm", "resume"]
     stop = next(e for e in events if e.kind == "stopped")
     resume = next(e for e in events if e.kind == "resume")
-    assert stop.t_monotonic_s is not None and resume.t_monotonic_s is not None
+    assert stop.t_monotonic_s is not None
+    assert resume.t_monotonic_s is not None
     assert stop.t_monotonic_s < resume.t_monotonic_s  # the stretch without motion
 
 
