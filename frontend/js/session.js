@@ -30,7 +30,7 @@ function recoverySteps(s) {
   const next = { stopped: first, calibrated: "arm", armed: go }[s.state];
   return [first, "arm", go].map((a) => ({ action: a, enabled: a === next }));
 }
-function inRecovery(s) { return s.stops > 0 && ["stopped", "calibrated", "armed"].includes(s.state); }
+function inRecovery(s) { return s.state === "stopped" || (s.stops > 0 && ["calibrated", "armed"].includes(s.state)); }
 function recoveryHint(s) {
   const why = s.stop_reason || "the arm went to its safe state";
   if (s.state === "stopped") {
@@ -220,6 +220,8 @@ export async function renderSession(root, id, { canControl }) {
     const r = msg.robot;
     if (msg.session_state && msg.session_state !== state.session.state) {
       state.session.state = msg.session_state; drawActions();
+      // the stop's reason and the way back come with the session itself
+      get(`/api/sessions/${id}`).then((s) => { if (active === mine) { state.session = s; drawActions(); } }).catch(() => {});
     }
     exercise.onLive(msg);
     if (!r) return;

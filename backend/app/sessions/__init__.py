@@ -25,7 +25,8 @@ each:
   exercises;
 - :mod:`.outcomes` — the outcome measures of an ended or aborted session (their own thread);
 - :mod:`.prescription` — changing a session's prescription;
-- :mod:`.estop` — the software e-stop.
+- :mod:`.estop` — the software e-stop;
+- :mod:`.idle` — sessions nobody started are ended, never left ``created``.
 
 A new transition touches two places: a :class:`Transition` member with its row of
 :data:`ACTIONS` (:mod:`.state`), and, when it commands the control process, a branch of
