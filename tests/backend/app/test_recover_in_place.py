@@ -64,6 +64,14 @@ def _wait(cond: Any, what: str) -> Any:
     raise AssertionError(f"not within {DEADLINE_S:.0f} s: {what}")
 
 
+def _calibrate(c: TestClient, h: dict[str, str], base: str) -> None:
+    """Calibrate once the control process let the previous session's lease run out (its
+    watchdog is 5 s here: longer than the service waits for the lease)."""
+    robot = c.app.state.ctx.robot  # type: ignore[attr-defined]
+    _wait(lambda: not robot.latest().lease_held, "the previous session's lease ran out")
+    _post(c, h, f"{base}/calibrate")
+
+
 def _flush(c: TestClient) -> None:
     c.app.state.ctx.sessions.flush_writes()  # type: ignore[attr-defined]
 
@@ -80,7 +88,8 @@ def test_an_estop_in_a_running_exercise_stops_and_the_same_session_resumes(
     h = add_user(c, "ther_recover", "therapist")
     _pid, sid = _new_session(c, h)
     base = f"/api/sessions/{sid}"
-    for action in ("calibrate", "recover", "arm", "start"):
+    _calibrate(c, h, base)
+    for action in ("recover", "arm", "start"):
         _post(c, h, f"{base}/{action}")
     _post(c, h, f"{base}/exercise", json=REACH)
     _wait(lambda: _samples(c, h, base) > 200, "samples recorded before the e-stop")
@@ -153,7 +162,8 @@ def test_the_lease_lost_still_aborts_a_stopped_session(sim: TestClient) -> None:
     h = add_user(c, "ther_lost", "therapist")
     _pid, sid = _new_session(c, h)
     base = f"/api/sessions/{sid}"
-    for action in ("calibrate", "recover", "arm"):
+    _calibrate(c, h, base)
+    for action in ("recover", "arm"):
         _post(c, h, f"{base}/{action}")
     assert _post(c, h, f"{base}/estop")["state"] == "stopped"
     c.app.state.ctx.sessions.machine.current.lease_expires_s = time.monotonic() - 0.01  # type: ignore[attr-defined]
