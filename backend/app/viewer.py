@@ -205,7 +205,7 @@ def _view_session_state(st: RobotState, state: SessionState | None) -> ViewSessi
         return ViewSessionState.FAULT
     if state in (SessionState.ARMED, SessionState.RUNNING, SessionState.PAUSED):
         return ViewSessionState.ARMED
-    if state is SessionState.CALIBRATED:
+    if state in (SessionState.CALIBRATED, SessionState.STOPPED):
         return ViewSessionState.IDLE
     return ViewSessionState.NO_SESSION
 
@@ -570,7 +570,7 @@ class ServiceViewer:
         if ctx is None or not isinstance(principal, Principal):
             raise RuntimeError("the viewer is not running")
         ctl = ctx.sessions.control()
-        aborted = ctx.sessions.estop(None, actor=principal.username, user_id=principal.user_id)
+        stopped = ctx.sessions.estop(None, actor=principal.username, user_id=principal.user_id)
         audit.record_now(
             ctx.db,
             principal,
@@ -578,7 +578,7 @@ class ServiceViewer:
             target="3d view",
             to_value={
                 "session": None if ctl is None else str(ctl.session_id),
-                "session_aborted": aborted,
+                "session_stopped": stopped,
             },
         )
 

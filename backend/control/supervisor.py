@@ -66,6 +66,7 @@ from backend.control.exercise import (
 )
 from backend.control.messages import (
     DEVICE_ESTOP_SOURCE,
+    REVOKES_CALIBRATION,
     Arm,
     Command,
     CommandId,
@@ -98,8 +99,8 @@ from backend.stiffness.runtime_limits import (
 
 __all__ = ["Action", "CycleTiming", "Decision", "LimitFlag", "Supervisor"]
 
-#: Faults after which the motors may have been power-cycled: calibration must be re-confirmed.
-_REVOKES_CALIBRATION = frozenset({FaultCode.MISSED_REPLIES, FaultCode.BUS_OFF})
+#: Faults after which the joints' zero is in doubt: calibration must be re-confirmed.
+_REVOKES_CALIBRATION = REVOKES_CALIBRATION
 
 _DEVICE_ESTOP_WORDS = {
     DeviceEStopState.NOT_CONFIGURED: "no e-stop button on the robot is configured",
