@@ -42,6 +42,7 @@ from backend.app.robot import (
     RobotAlarm,
     RobotEvent,
     RobotLimits,
+    RobotState,
     RobotUnavailableError,
 )
 from backend.app.sessions.bridge import ControlBridge, Quiet
@@ -341,19 +342,7 @@ class SessionMachine:
             wait((cid,), t, lambda st: st.calibrated, "calibration was not confirmed")
             return "faults acknowledged, calibration confirmed again"
         if action is T.ARM:
-            st = r.latest()
-            if st is not None and st.device_estop.asserted:
-                raise SessionConflictError(
-                    "the device e-stop is pressed — release it first"
-                    if st.device_estop is DeviceEStopState.PRESSED
-                    else "the device e-stop cannot be read — check its wiring, then release it"
-                )
-            if st is not None and st.alarms:
-                raise SessionConflictError(
-                    "faults are latched: "
-                    + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
-                    + " — acknowledge them first (POST /api/sessions/{id}/recover)"
-                )
+            _check_armable(r.latest())
             cid = r.arm(c.token)
             wait((cid,), t, lambda st: st.armed, "the control process refused to arm")
             return "armed"
@@ -631,3 +620,25 @@ class SessionMachine:
                     self.interrupt_locked(c, *problem)
             finally:
                 self.lock.release()
+
+
+def _check_armable(st: RobotState | None) -> None:
+    """Refuse to arm while the device e-stop is asserted or faults are latched.
+
+    Raises:
+        SessionConflictError: what to do first, in words.
+    """
+    if st is None:
+        return
+    if st.device_estop.asserted:
+        raise SessionConflictError(
+            "the device e-stop is pressed — release it first"
+            if st.device_estop is DeviceEStopState.PRESSED
+            else "the device e-stop cannot be read — check its wiring, then release it"
+        )
+    if st.alarms:
+        raise SessionConflictError(
+            "faults are latched: "
+            + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
+            + " — acknowledge them first (POST /api/sessions/{id}/recover)"
+        )
