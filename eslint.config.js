@@ -70,6 +70,19 @@ export default [
     },
   },
   {
+    // Scripts the 3D view's proxy adds to viser's page (backend/viewer/page_scripts.py): plain
+    // browser scripts, no markup (they build nodes and set textContent).
+    files: ["backend/viewer/**/*.js"],
+    languageOptions: { ecmaVersion: 2024, sourceType: "script", globals: { ...globals.browser } },
+    rules: {
+      "no-undef": "error",
+      "no-var": "error",
+      eqeqeq: ["error", "always", { null: "ignore" }],
+      "no-eval": "error",
+      "no-restricted-syntax": ["error", ...MARKUP_SINKS],
+    },
+  },
+  {
     files: ["eslint.config.js"],
     languageOptions: { sourceType: "module", globals: { ...globals.node } },
   },

@@ -21,7 +21,8 @@ The callbacks it gives the viewer:
   the function behind ``POST /api/sessions/{id}/prescription``; what it refuses is shown with
   :func:`backend.app.api.errors.message_of` (the same words as the REST answer).
 - ``estop``: :meth:`backend.app.sessions.SessionManager.estop` for any authenticated viewer
-  (as ``POST /api/robot/estop``), audited with the user.
+  (as ``POST /api/robot/estop``), audited with the user. The Esc key inside the view posts
+  that route itself (the proxy adds ``esc_estop.js`` to viser's page).
 - ``set_hand_target`` (simulated arm only): :class:`VirtualHand`, a spring-damper pulling the
   endpoint towards the dragged target through the session's external-force path.
 
@@ -59,6 +60,7 @@ from backend.control.messages import ExerciseStatus
 from backend.exercises import ExerciseError, ExerciseSpec, exercise_geometry
 from backend.stiffness import Method
 from backend.viewer import (
+    ESC_ESTOP_SCRIPT_NAME,
     ApplyResult,
     ConnectionRegistry,
     ExerciseView,
@@ -66,6 +68,7 @@ from backend.viewer import (
     ViewerProxy,
     ViewerService,
     ViewerState,
+    esc_estop_script,
 )
 from backend.viewer import SessionState as ViewSessionState
 from hardware.arm import ArmGeometry, jacobian
@@ -88,6 +91,9 @@ HAND_RELEASE_S = 0.5
 #: Share of the session's force cap the hand may use (the control process faults at the cap).
 _HAND_CAP_SHARE = 0.8
 _CACHE_MAX = 16
+ROBOT_ESTOP_PATH = "/api/robot/estop"
+"""The robot-wide software e-stop route (``backend.app.api.routes.robot``), posted by the
+view's Esc key."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -373,6 +379,8 @@ class ServiceViewer:
             allowed_origins=settings.own_origins(),
             registry=self.registry,
             same_origin_frames=True,  # the dashboard's session page embeds /viewer/
+            # Esc inside the view: the robot-wide e-stop (its route, as the E-STOP button's).
+            page_scripts={ESC_ESTOP_SCRIPT_NAME: esc_estop_script(ROBOT_ESTOP_PATH)},
         )
 
     # -- lifecycle ---------------------------------------------------------------------------

@@ -18,15 +18,22 @@ ASGI edge).
   view uses pass (camera, GUI value updates, transform-control drags); a GUI update may only
   set ``value`` (viser would otherwise let a client overwrite any property of a control, e.g.
   ``disabled`` or ``max``); share-link requests, uploads and everything else are dropped.
+- ``page_scripts`` (name -> JavaScript) are the service's own additions to viser's page: each
+  is served at ``GET /<name>`` (same login) and loaded by a ``<script src>`` inserted before the
+  page's ``</head>``, with its ``data-*`` attributes (e.g. the Esc key's e-stop,
+  :mod:`backend.app.viewer`). viser's client is a single file that takes no plug-ins; this is
+  the one place its page is changed.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import html
 import inspect
 import logging
-from collections.abc import Awaitable, Callable, Collection
+from collections.abc import Awaitable, Callable, Collection, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import httpx
@@ -42,7 +49,13 @@ from websockets.typing import Subprotocol
 
 from backend.viewer.registry import TOKEN_HEADER, ConnectionRegistry
 
-__all__ = ["ALLOWED_CLIENT_MESSAGES", "Authenticate", "ViewerProxy", "allowed_client_message"]
+__all__ = [
+    "ALLOWED_CLIENT_MESSAGES",
+    "Authenticate",
+    "PageScript",
+    "ViewerProxy",
+    "allowed_client_message",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -71,6 +84,20 @@ _SECURITY_HEADERS = {
 }
 _PASSED_RESPONSE_HEADERS = ("content-type",)
 _decoder = msgspec.msgpack.Decoder()
+
+
+@dataclass(frozen=True)
+class PageScript:
+    """A script the proxy adds to viser's page.
+
+    Attributes:
+        source: the JavaScript, UTF-8 (served as ``text/javascript``).
+        data: ``data-*`` attributes of its ``<script>`` tag (names without ``data-``); the
+            script reads them from ``document.currentScript.dataset``.
+    """
+
+    source: bytes
+    data: Mapping[str, str] = field(default_factory=dict)
 
 
 def allowed_client_message(raw: bytes) -> bool:
@@ -105,6 +132,8 @@ class ViewerProxy:
         revalidate_s: how often an open websocket's login is re-checked.
         same_origin_frames: let pages of the same origin embed the view in an iframe (the
             service's dashboard does); by default no page may frame it.
+        page_scripts: scripts added to viser's page, by file name (a plain name such as
+            ``esc-estop.js``); see the module docstring.
     """
 
     def __init__(
@@ -117,6 +146,7 @@ class ViewerProxy:
         max_connections: int = 32,
         revalidate_s: float = 5.0,
         same_origin_frames: bool = False,
+        page_scripts: Mapping[str, PageScript] | None = None,
     ) -> None:
         if not allowed_origins:
             raise ValueError("allowed_origins must name at least one origin")
@@ -135,10 +165,18 @@ class ViewerProxy:
         if same_origin_frames:
             self._headers["X-Frame-Options"] = "SAMEORIGIN"
             self._headers["Content-Security-Policy"] = "frame-ancestors 'self'"
+        self.page_scripts = dict(page_scripts or {})
+        for name in self.page_scripts:
+            if not name.endswith(".js") or not name.replace("-", "").replace(".", "").isalnum():
+                raise ValueError(f"page script name {name!r}: letters, digits, '-' and '.js'")
+        script_routes = [
+            Route(f"/{name}", self._script, methods=["GET", "HEAD"]) for name in self.page_scripts
+        ]
         self.app = Starlette(
             routes=[
                 Route("/", self._index, methods=["GET", "HEAD"]),
                 Route("/view", self._page, methods=["GET", "HEAD"]),
+                *script_routes,
                 WebSocketRoute("/view", self._websocket),
                 Route("/{path:path}", self._asset, methods=["GET", "HEAD"]),
             ],
@@ -176,7 +214,31 @@ class ViewerProxy:
         return RedirectResponse("view", 307, headers=self._headers)
 
     async def _page(self, request: Request) -> Response:
-        return await self._forward(request, "/")
+        response = await self._forward(request, "/")
+        if response.status_code != 200 or not self.page_scripts or request.method != "GET":
+            return response
+        body = bytes(response.body)
+        at = body.rfind(b"</head>")
+        if at < 0:
+            _log.warning("viewer proxy: viser's page has no </head>; scripts not added")
+            return response
+        tags = b"".join(self._script_tag(name).encode() for name in self.page_scripts)
+        headers = {k: v for k, v in response.headers.items() if k != "content-length"}
+        return Response(body[:at] + tags + body[at:], 200, headers=headers)
+
+    def _script_tag(self, name: str) -> str:
+        data = "".join(
+            f' data-{html.escape(k)}="{html.escape(v)}"'
+            for k, v in self.page_scripts[name].data.items()
+        )
+        return f'<script src="{html.escape(name)}"{data}></script>'
+
+    async def _script(self, request: Request) -> Response:
+        if await self._principal(request) is None:
+            return PlainTextResponse("not authenticated", 401, headers=self._headers)
+        name = request.url.path.rsplit("/", 1)[-1]
+        headers = {**self._headers, "content-type": "text/javascript; charset=utf-8"}
+        return Response(self.page_scripts[name].source, 200, headers=headers)
 
     async def _asset(self, request: Request) -> Response:
         return await self._forward(request, "/" + request.path_params["path"])

@@ -250,3 +250,50 @@ def test_share_link_is_refused_server_side(running: Running) -> None:
     from viser import _messages
 
     assert _messages.ShareUrlRequest not in server._websock_server._incoming_handlers
+
+
+def test_page_scripts_are_added_to_the_page_and_served_behind_the_login(running: Running) -> None:
+    """The service's additions to viser's page (the Esc key's e-stop): a ``<script src>`` with
+    its data attributes before ``</head>``, the script itself behind the same login."""
+    from backend.viewer import ESC_ESTOP_SCRIPT_NAME, ViewerProxy, esc_estop_script
+
+    proxy = ViewerProxy(
+        upstream_port=lambda: running.service.port,
+        authenticate=lambda conn: "someone" if conn.cookies.get("ok") == "1" else None,
+        allowed_origins={running.origin},
+        registry=running.proxy.registry,
+        page_scripts={ESC_ESTOP_SCRIPT_NAME: esc_estop_script("/api/robot/estop")},
+    )
+
+    async def go() -> None:
+        transport = httpx.ASGITransport(app=proxy.app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://proxy") as c:
+            assert (await c.get("/esc-estop.js")).status_code == 401
+            assert (await c.get("/view")).status_code == 401
+            c.cookies.set("ok", "1")
+            page = await c.get("/view")
+            assert page.status_code == 200
+            tag = b'<script src="esc-estop.js" data-estop-url="/api/robot/estop"></script>'
+            head_end = page.content.index(b"</head>")
+            assert page.content[head_end - len(tag) : head_end] == tag
+            assert int(page.headers["content-length"]) == len(page.content)
+            script = await c.get("/esc-estop.js")
+            assert script.status_code == 200
+            assert script.headers["content-type"].startswith("text/javascript")
+            assert b'addEventListener("keydown"' in script.content
+        await proxy.aclose()
+
+    _run(go())
+
+
+def test_page_script_names_are_plain_file_names(running: Running) -> None:
+    from backend.viewer import PageScript, ViewerProxy
+
+    with pytest.raises(ValueError, match="page script name"):
+        ViewerProxy(
+            upstream_port=lambda: None,
+            authenticate=lambda _conn: None,
+            allowed_origins={running.origin},
+            registry=running.proxy.registry,
+            page_scripts={"../x.js": PageScript(source=b"")},
+        )
