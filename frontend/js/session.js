@@ -7,6 +7,7 @@ import { drawLinePlot } from "./draw.js";
 import { exercisePanelHtml, mountExercise } from "./exercise.js";
 import { html, setHtml, setHtmlIfChanged } from "./html.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
+import { mountViewer, viewerPanelHtml } from "./viewer3d.js";
 
 const ACTIONS = {
   created: ["calibrate", "end"],
@@ -34,6 +35,7 @@ export function leaveSession() {
   clearInterval(active.poll);
   cancelAnimationFrame(active.raf);
   if (active.ws) active.ws.close();
+  if (active.viewer) active.viewer.close();
   document.removeEventListener("keydown", active.onKey);
   active = null;
 }
@@ -88,14 +90,13 @@ export async function renderSession(root, id, { canControl }) {
     <section class="panel"><h2>Force against displacement (along the prescription's direction)</h2>
       <canvas id="ss-fd" style="height:240px" aria-label="force against displacement"></canvas></section>
   </div>
-  <section class="panel" id="ss-viewer-panel" hidden><h2>3D view</h2>
-    <iframe class="viewer" id="ss-viewer" title="3D view of the arm, its stiffness ellipses and the exercise"></iframe></section>
+  ${viewerPanelHtml()}
   <section class="panel" aria-labelledby="ss-ev-title"><h2 id="ss-ev-title">Events</h2>
     <p class="muted">Session steps, safety events and every assistance adaptation, newest first.</p>
     <ol id="ss-events" class="events" aria-live="polite"><li class="muted">Loading…</li></ol></section>`);
   const $ = (x) => root.querySelector(`#${x}`);
   const state = { session, last: null, hist: [], connected: false };
-  active = { ws: null, heartbeat: null, poll: null, raf: 0, onKey: null };
+  active = { ws: null, heartbeat: null, poll: null, raf: 0, onKey: null, viewer: null };
   const mine = active;
 
   function setMsg(text, isError = false) {
@@ -193,6 +194,7 @@ export async function renderSession(root, id, { canControl }) {
     exercise.onLive(msg);
     if (!r) return;
     state.last = r;
+    if (mine.viewer) mine.viewer.onLive(r);
     const dx = r.p_m[0] - p0[0], dy = r.p_m[1] - p0[1];
     const s = dx * dir[0] + dy * dir[1];
     // the force the patient applies (the arm's restoring force is its negative)
@@ -235,7 +237,7 @@ export async function renderSession(root, id, { canControl }) {
   let lastDraw = 0;
   const loop = (t) => {
     if (active !== mine) return;
-    if (t - lastDraw > 80) { drawLive(); exercise.draw(); lastDraw = t; }
+    if (t - lastDraw > 80) { drawLive(); exercise.draw(); if (mine.viewer) mine.viewer.draw(); lastDraw = t; }
     mine.raf = requestAnimationFrame(loop);
   };
   mine.raf = requestAnimationFrame(loop);
@@ -252,8 +254,6 @@ export async function renderSession(root, id, { canControl }) {
   connect();
   drawActions();
 
-  // The embedded 3D view, when the service offers it.
-  fetch("/viewer/", { credentials: "same-origin" }).then((res) => {
-    if (res.ok && active === mine) { $("ss-viewer").src = "/viewer/"; $("ss-viewer-panel").hidden = false; }
-  }).catch(() => {});
+  // The embedded 3D view when the service offers it (or its 2D stand-in: viewer3d.js).
+  mine.viewer = mountViewer(root, { prescription: rx, linkLengthsM: robot.link_lengths_m, isActive: () => active === mine });
 }

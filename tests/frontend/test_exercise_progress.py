@@ -104,9 +104,12 @@ def _reaching_session(page: Page, n: int) -> None:
     expect(trial).to_have_attribute("data-trials-ended", re.compile(r"^[1-8]$"), timeout=30_000)
     expect(page.locator("#ex-svg [data-current='true']")).to_have_count(1, timeout=10_000)
     if n == 1:
-        # the 3D view draws it too and says the progress in its banner
-        view = page.frame_locator("#ss-viewer")
-        expect(view.get_by_text("Reaching (assist-as-needed)").first).to_be_visible()
+        # Headless Chromium draws WebGL in software: the page shows the arm in 2D instead of
+        # the 3D view (tests/frontend/test_viewer_embedding.py; the 3D view's drawing of the
+        # exercise: tests/backend/viewer/test_browser.py::test_view_shows_the_exercise)
+        expect(page.locator("#ss-viewer-panel")).to_have_attribute("data-view", "2d")
+        page.locator("#ss-arm2d").scroll_into_view_if_needed()
+        expect(page.locator("#ss-arm2d")).to_have_attribute("data-drawn", "arm")
         shot(page, "21-exercise-running")
 
     expect(trial).to_have_attribute("data-finished", "true", timeout=EXERCISE_TIMEOUT_MS)

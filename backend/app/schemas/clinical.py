@@ -224,3 +224,6 @@ class RobotStatus(BaseModel):
         description="the session holding the robot, when it is one of yours (else null)"
     )
     robot_in_use: bool
+    link_lengths_m: list[float] = Field(
+        description="the arm's link 1 (shoulder to elbow) and link 2 (elbow to endpoint), m"
+    )

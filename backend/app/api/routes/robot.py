@@ -27,6 +27,7 @@ def _status(ctx: CtxDep, db: ReadDb, p: AnyUser) -> RobotStatus:
         simulated=ctx.robot.simulated,
         active_session_id=mine,
         robot_in_use=ctl is not None,
+        link_lengths_m=[ctx.settings.l1_m, ctx.settings.l2_m],
     )
 
 
