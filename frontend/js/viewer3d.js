@@ -15,8 +15,15 @@ import { html } from "./html.js";
 
 const SOFTWARE_RENDERERS = /swiftshader|llvmpipe|softpipe|software|basic render/i;
 
+let renderer = null; // asked once per page load: a WebGL context costs in software
+
 /** The browser's WebGL renderer: {available, software, renderer}. */
 export function webglRenderer() {
+  if (!renderer) renderer = probeRenderer();
+  return renderer;
+}
+
+function probeRenderer() {
   let gl;
   try {
     const canvas = document.createElement("canvas");
@@ -25,9 +32,9 @@ export function webglRenderer() {
   if (!gl) return { available: false, software: true, renderer: "" };
   const info = gl.getExtension("WEBGL_debug_renderer_info");
   // Without the extension the renderer is unknown: assumed a graphics card (as viser does).
-  const renderer = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL) || "") : "";
+  const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL) || "") : "";
   gl.getExtension("WEBGL_lose_context")?.loseContext();
-  return { available: true, software: SOFTWARE_RENDERERS.test(renderer), renderer };
+  return { available: true, software: SOFTWARE_RENDERERS.test(name), renderer: name };
 }
 
 /** The panel's markup (the session page places it; hidden until the service offers a view). */
