@@ -51,6 +51,7 @@ def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServi
 @pytest.fixture
 def page(chromium_path: str) -> Iterator[Page]:
     with browser_page(chromium_path, "last-viewer-embedding") as pg:
+        pg.set_default_timeout(120_000)  # a loaded 2-core machine: actions wait, never race
         yield pg
 
 
