@@ -26,6 +26,7 @@ from backend.app.deps import Principal, PrincipalDep, Scope
 __all__ = [
     "StopCaller",
     "close_live",
+    "may_read_notes",
     "may_read_patient",
     "may_watch_robot",
     "may_write_patient",
@@ -53,6 +54,13 @@ def may_read_patient(p: Principal, therapist_id: uuid.UUID) -> bool:
     if p.role is Role.THERAPIST:
         return therapist_id == p.user_id
     return p.role is Role.RESEARCHER
+
+
+def may_read_notes(p: Principal, therapist_id: uuid.UUID) -> bool:
+    """Whether ``p`` may read the free-text notes (a session's note, the notes in a report)
+    of a patient of therapist ``therapist_id``: only that therapist (researchers read the
+    pseudonymised data without them)."""
+    return may_read_patient(p, therapist_id) and p.role is Role.THERAPIST
 
 
 def may_write_patient(p: Principal, therapist_id: uuid.UUID) -> bool:

@@ -57,8 +57,10 @@ from backend.outcomes import (
 )
 
 __all__ = [
+    "ExerciseRows",
     "NoMovementError",
     "compute_outcome",
+    "exercise_rows",
     "measures_json",
     "outcome_for",
     "progress_json",
@@ -77,7 +79,7 @@ class NoMovementError(Exception):
 
 
 @dataclass(frozen=True, slots=True)
-class _ExerciseRows:
+class ExerciseRows:
     """The exercise rows of a recording, float64 / bool columns (n,) or (n, 2)."""
 
     t_s: FloatArray
@@ -90,7 +92,7 @@ class _ExerciseRows:
     run_index: NDArray[np.int64]
 
 
-def _exercise_rows(db: Session, session_id: uuid.UUID, t_starts_s: FloatArray) -> _ExerciseRows:
+def exercise_rows(db: Session, session_id: uuid.UUID, t_starts_s: FloatArray) -> ExerciseRows:
     """Decode the session's chunks one at a time, keeping only the exercise rows' columns."""
     ids = db.scalars(
         select(RecordingChunk.id)
@@ -126,7 +128,7 @@ def _exercise_rows(db: Session, session_id: uuid.UUID, t_starts_s: FloatArray) -
     ok = (t_s > previous) & np.all(np.isfinite(cols["p_m"]), axis=1)
     run_index = np.searchsorted(t_starts_s, t_s, side="right") - 1
     ok &= run_index >= 0
-    return _ExerciseRows(
+    return ExerciseRows(
         t_s=t_s[ok],
         p_m=cols["p_m"][ok],
         force_n=cols["force_n"][ok],
@@ -147,7 +149,7 @@ def _rebuilt(run: ExerciseRun) -> Exercise | None:
         return None
 
 
-def _trials(rows: _ExerciseRows, runs: Sequence[ExerciseRun]) -> list[Trial]:
+def _trials(rows: ExerciseRows, runs: Sequence[ExerciseRun]) -> list[Trial]:
     """One trial per run of equal trial_index >= 0 within one exercise run (module docstring)."""
     ti, ri = rows.trial_index, rows.run_index
     starts = np.flatnonzero(
@@ -194,7 +196,7 @@ def compute_outcome(db: Session, session_id: uuid.UUID) -> Computed:
     if not runs:
         raise NoMovementError("no exercise was run in this session")
     t_starts = np.array([r.t_started_monotonic_s for r in runs], dtype=np.float64)
-    rows = _exercise_rows(db, session_id, t_starts)
+    rows = exercise_rows(db, session_id, t_starts)
     if rows.t_s.shape[0] < 3:
         raise NoMovementError("the recording has no exercise movement yet")
     force = rows.force_n if bool(np.all(np.isfinite(rows.force_n))) else None

@@ -2,8 +2,8 @@
 
 Clinical data carries random UUIDs and a pseudonym code only; nothing here re-identifies a
 patient. Deleting a patient cascades to prescriptions, sessions, events, recording chunks,
-exercise runs and session measures; the audit log keeps only ids (append-only, never payloads
-or secrets).
+exercise runs, session measures, doses and notes, and therapy plans; the audit log keeps only
+ids (append-only, never payloads or secrets).
 """
 
 from __future__ import annotations
@@ -293,6 +293,13 @@ class ExerciseRun(Base):
     mean_k_scale: Mapped[float | None] = mapped_column(Float)
     trials_ended: Mapped[int] = mapped_column(Integer, default=0)
     trials_succeeded: Mapped[int] = mapped_column(Integer, default=0)
+    plan_id: Mapped[uuid.UUID | None] = mapped_column(
+        ForeignKey("therapy_plans.id", ondelete="SET NULL")
+    )
+    """The therapy plan this run was started from ("next in plan"), or null."""
+    plan_version: Mapped[int | None] = mapped_column(Integer)
+    plan_item: Mapped[int | None] = mapped_column(Integer)
+    """The plan's item (0-based) in the plan version the run was started from."""
 
 
 class SessionOutcome(Base):
@@ -314,3 +321,55 @@ class SessionOutcome(Base):
     movements: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
     mean_k_scale: Mapped[float | None] = mapped_column(Float)
     assisted_share: Mapped[float | None] = mapped_column(Float)
+
+
+class SessionNote(Base):
+    """The therapist's free-text note on a session (one per session, editable; audited as
+    "changed", never with its text)."""
+
+    __tablename__ = "session_notes"
+
+    session_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("therapy_sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    text: Mapped[str] = mapped_column(Text)
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    updated_by: Mapped[uuid.UUID] = mapped_column(ForeignKey("users.id"))
+
+
+class TherapyPlan(Base):
+    """A patient's named therapy plan: an ordered list of exercises with their doses.
+
+    ``items`` is a list of ``{"exercise": <ExerciseCreate without virtual patient>, "blocks":
+    n}`` (SI); each edit bumps ``version`` (runs name the version they were started from, so
+    progress never counts a run against an item that has changed). Plans are archived, never
+    deleted, while runs refer to them.
+    """
+
+    __tablename__ = "therapy_plans"
+
+    id: Mapped[uuid.UUID] = mapped_column(Uuid, primary_key=True, default=uuid.uuid4)
+    patient_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("patients.id", ondelete="CASCADE"), index=True
+    )
+    name: Mapped[str] = mapped_column(String(100))
+    version: Mapped[int] = mapped_column(Integer, default=1)
+    items: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    archived: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_by: Mapped[uuid.UUID] = mapped_column(ForeignKey("users.id"))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class SessionDose(Base):
+    """A session's dose (repetitions, exercise, moving and assisted time per exercise run),
+    computed from its recording once it has ended (SI; ``backend.outcomes.dose``)."""
+
+    __tablename__ = "session_doses"
+
+    session_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("therapy_sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    computed_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    dose_version: Mapped[str] = mapped_column(String(16))
+    runs: Mapped[list[dict[str, Any]]] = mapped_column(JSON)

@@ -10,29 +10,18 @@ from __future__ import annotations
 
 import uuid
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, status
 from sqlalchemy import select
 
-from backend.app.access import not_found, session_for
+from backend.app.access import session_for
 from backend.app.api.convert import exercise_public
-from backend.app.db.models import ExerciseRun, Patient, Prescription, SessionState
+from backend.app.db.models import ExerciseRun
 from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistControl
-from backend.app.exercise_runs import (
-    build_exercise,
-    endpoint_m,
-    spec_from_request,
-    virtual_patient_from_request,
-    workspace_check,
-)
 from backend.app.schemas.common import errors
 from backend.app.schemas.exercises import ExerciseCreate, ExerciseOut
-from backend.exercises import ExerciseError, exercise_geometry
+from backend.app.services.exercises import start_exercise_run
 
 router = APIRouter(tags=["exercises"])
-
-
-def _unprocessable(message: str) -> HTTPException:
-    return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=message)
 
 
 @router.post(
@@ -52,39 +41,7 @@ def start_exercise(
     exercise is running, or the control process refused it (its reason). 422: bad parameters,
     a target or path outside the patient's workspace, or a virtual patient on the real arm.
     Nothing is stored unless the control process started it."""
-    row = session_for(ctx, db, p, session_id, write=True)
-    if row.state is not SessionState.RUNNING:
-        raise HTTPException(
-            status.HTTP_409_CONFLICT,
-            detail=f"the session is {row.state}: an exercise needs a running session",
-        )
-    if body.virtual_patient is not None and not ctx.robot.simulated:
-        raise _unprocessable("a virtual patient can only perform exercises on the simulated arm")
-    patient = db.get(Patient, row.patient_id)
-    rx = db.get(Prescription, row.prescription_id)
-    if patient is None or rx is None:
-        raise not_found("session")
-    q0_rad = (float(rx.request["q_rad"][0]), float(rx.request["q_rad"][1]))
-    centre_m = (
-        (body.centre_m[0], body.centre_m[1])
-        if body.centre_m is not None
-        else endpoint_m(ctx.settings, q0_rad)
-    )
-    try:
-        spec = spec_from_request(body, centre_m)
-        exercise = build_exercise(spec, workspace_check(ctx.settings, patient, q0_rad))
-        virtual_patient = virtual_patient_from_request(body.virtual_patient)
-    except (ExerciseError, ValueError) as exc:
-        raise _unprocessable(f"the exercise cannot run: {exc}") from exc
-    run = ctx.sessions.start_exercise(
-        row.id,
-        holder=p.credential_id,
-        user_id=p.user_id,
-        actor=p.username,
-        spec=spec,
-        geometry=exercise_geometry(exercise),
-        virtual_patient=virtual_patient,
-    )
+    run = start_exercise_run(ctx, db, p, session_id, body)
     db.expire_all()
     return exercise_public(ctx, db, run)
 
