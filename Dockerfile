@@ -1,6 +1,9 @@
 # The therapist service (simulated arm unless REHAB_ROBOT=can). Research use only.
 FROM python:3.11-slim
 WORKDIR /app
+# Debian's pango and a font for the PDF progress report (WeasyPrint)
+RUN apt-get update && apt-get install -y --no-install-recommends libpango-1.0-0 \
+    libpangoft2-1.0-0 fonts-dejavu-core && rm -rf /var/lib/apt/lists/*
 COPY pyproject.toml constraints.txt README.md ./
 COPY hardware hardware
 COPY backend backend

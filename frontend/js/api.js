@@ -64,4 +64,5 @@ export async function api(method, path, body, { form = false, allow401 = false }
 export const get = (p) => api("GET", p);
 export const post = (p, b) => api("POST", p, b);
 export const patch = (p, b) => api("PATCH", p, b);
+export const put = (p, b) => api("PUT", p, b);
 export const del = (p) => api("DELETE", p);

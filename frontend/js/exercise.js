@@ -235,7 +235,9 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     st.live = ex;
     // A run started elsewhere (or before this page opened), or one that just ended or
     // finished: reload it (its geometry, its final counts).
-    if ((ex && !st.run) || (was && !ex) || (was && ex && ex.finished && !was.finished)) {
+    // A new run while the last one known here has ended (started by "next in plan" or a script).
+    const newRun = ex && !ex.finished && st.run && st.run.ended_at;
+    if ((ex && !st.run) || newRun || (was && !ex) || (was && ex && ex.finished && !was.finished)) {
       loadRuns(); refresh();
     }
   }

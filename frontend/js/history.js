@@ -3,6 +3,7 @@
 // measure with the assistance drawn under it, so a gain is never read without the help).
 
 import { get } from "./api.js";
+import { doseCell, doseSectionHtml, loadClinic, mountNotes, mountReport, noteCell, reportSectionHtml } from "./clinic.js";
 import { drawLinePlot } from "./draw.js";
 import { html, setHtml } from "./html.js";
 import { fmt, fmtPct, measureUnit } from "./units.js";
@@ -15,12 +16,12 @@ function duration(s) {
 
 const BADGE = { ended: "ok", aborted: "bad", running: "warn", paused: "warn" };
 
-export async function renderHistory(root, patientId) {
+export async function renderHistory(root, patientId, { canEdit = false } = {}) {
   setHtml(root, html`<p>Loading…</p>`);
-  let patient, sessions;
+  let patient, sessions, clinic;
   try {
-    [patient, sessions] = await Promise.all([
-      get(`/api/patients/${patientId}`), get(`/api/patients/${patientId}/sessions`),
+    [patient, sessions, clinic] = await Promise.all([
+      get(`/api/patients/${patientId}`), get(`/api/patients/${patientId}/sessions`), loadClinic(patientId),
     ]);
   } catch (err) {
     setHtml(root, html`<h1>History</h1><p class="error-text">${err.message}</p>`);
@@ -36,21 +37,27 @@ export async function renderHistory(root, patientId) {
     <dt>time on the robot</dt><dd>${fmt(total / 60, 1, "min")}</dd>
     <dt>aborted</dt><dd>${sessions.filter((s) => s.state === "aborted").length}</dd></dl></section>
   <section class="panel">
-    <table aria-label="sessions"><thead><tr><th>Date</th><th>State</th><th>Duration</th><th>Samples</th><th>Notes</th><th>Recording, measures, exports</th></tr></thead>
+    <table aria-label="sessions"><thead><tr><th>Date</th><th>State</th><th>Duration</th><th>Samples</th><th>Dose</th>${clinic.notesShown && html`<th>Therapist's note</th>`}<th>Stopped because</th><th>Recording, measures, exports</th></tr></thead>
     <tbody id="hs-rows">${sessions.length ? sessions.map((s) => html`
       <tr data-session="${s.id}"><td>${new Date(s.created_at).toLocaleString()}</td>
       <td><span class="badge ${BADGE[s.state] || ""}">${s.state}</span>${s.interrupted && html` <span class="badge bad">interrupted</span>`}</td>
       <td class="num">${duration(s) === null ? "—" : fmt(duration(s), 0, "s")}</td>
       <td class="num">${s.recording_samples}</td>
-      <td>${s.abort_reason || ""}</td>
+      <td>${doseCell(clinic.doseById[s.id])}</td>
+      ${clinic.notesShown && html`<td>${noteCell(s.id, clinic.notes[s.id], canEdit)}</td>`}
+      <td data-abort>${s.abort_reason || ""}</td>
       <td><div class="row-actions">
         <a class="button" href="/api/sessions/${s.id}/recording.csv" download data-csv="${s.id}" title="every recorded control cycle">CSV</a>
         <button class="secondary" type="button" data-plot="${s.id}">Plot</button>
         <button class="secondary" type="button" data-measures="${s.id}">Measures</button>
         <a class="button" href="/api/sessions/${s.id}/fhir" download="session-${s.id}-fhir.json" data-fhir="${s.id}" title="the session's measures as a FHIR R4 bundle">FHIR</a>
         <a class="button" href="#/sessions/${s.id}">Open</a></div></td></tr>`)
-      : html`<tr><td colspan="6" class="muted">No sessions yet.</td></tr>`}</tbody></table>
+      : html`<tr><td colspan="8" class="muted">No sessions yet.</td></tr>`}</tbody></table>
   </section>
+  <section class="panel" aria-labelledby="dose-title"><h2 id="dose-title">Dose</h2>
+    <div id="dose-body">${doseSectionHtml(clinic.dose)}</div></section>
+  <section class="panel" aria-labelledby="rp-title"><h2 id="rp-title">Progress report</h2>
+    ${reportSectionHtml(patientId, patient.code)}</section>
   <section class="panel" id="hs-measures-panel" hidden aria-labelledby="hs-measures-title">
     <h2 id="hs-measures-title">Measures</h2>
     <div id="hs-measures"></div></section>
@@ -64,6 +71,8 @@ export async function renderHistory(root, patientId) {
     <p class="row"><a class="button" id="pg-csv" href="/api/patients/${patientId}/progress.csv" download="progress-${patient.code}.csv">Download progress (CSV)</a></p>
     <div id="pg-body"><p class="muted">Loading…</p></div>
   </section>`);
+  mountNotes(root, clinic.notes);
+  mountReport(root);
   root.querySelectorAll("[data-plot]").forEach((b) => b.addEventListener("click", () => plot(root, b.dataset.plot)));
   root.querySelectorAll("[data-measures]").forEach((b) => b.addEventListener("click", () => {
     const s = sessions.find((x) => x.id === b.dataset.measures);

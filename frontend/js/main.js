@@ -7,6 +7,7 @@ import { html, setHtml } from "./html.js";
 import { renderMaps } from "./maps.js";
 import { renderPatient } from "./patient.js";
 import { renderPatients } from "./patients.js";
+import { renderPlans } from "./plans.js";
 import { leaveSession, renderSession } from "./session.js";
 import { leaveValidation, renderValidation } from "./validation.js";
 
@@ -22,7 +23,8 @@ const routes = [
       expired, onDone: () => { expired = false; location.hash = "#/patients"; } }) },
   { path: /^#\/patients$/, title: "Patients", render: () => renderPatients(view, { canEdit: canEdit() }) },
   { path: /^#\/patients\/([0-9a-f-]+)$/, title: "Patient", render: (m) => renderPatient(view, m[1], { canEdit: canEdit() }) },
-  { path: /^#\/patients\/([0-9a-f-]+)\/history$/, title: "History", render: (m) => renderHistory(view, m[1]) },
+  { path: /^#\/patients\/([0-9a-f-]+)\/history$/, title: "History", render: (m) => renderHistory(view, m[1], { canEdit: canEdit() }) },
+  { path: /^#\/patients\/([0-9a-f-]+)\/plans$/, title: "Therapy plans", render: (m) => renderPlans(view, m[1], { canEdit: canEdit() }) },
   { path: /^#\/sessions\/([0-9a-f-]+)$/, title: "Session", render: (m) => renderSession(view, m[1], { canControl: canEdit() }) },
   { path: /^#\/maps$/, title: "Maps", render: () => renderMaps(view) },
   { path: /^#\/validation$/, title: "Validation", render: () => renderValidation(view) },

@@ -27,7 +27,7 @@ export async function renderPatient(root, id, { canEdit }) {
   }
   setHtml(root, html`
   <h1>Patient ${patient.code}</h1>
-  <p><a href="#/patients">← All patients</a> · <a href="#/patients/${id}/history" id="pt-history">Session history and progress</a></p>
+  <p><a href="#/patients">← All patients</a> · <a href="#/patients/${id}/history" id="pt-history">Session history and progress</a> · <a href="#/patients/${id}/plans" id="pt-plans">Therapy plans</a></p>
   <div class="grid">
     <section class="panel" aria-labelledby="pi-title">
       <h2 id="pi-title">Details and caps</h2>

@@ -6,6 +6,7 @@ import { get, post } from "./api.js";
 import { drawLinePlot } from "./draw.js";
 import { exercisePanelHtml, mountExercise } from "./exercise.js";
 import { html, setHtml, setHtmlIfChanged } from "./html.js";
+import { mountPlanStep, planStepHtml } from "./plan_step.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
 
 const ACTIONS = {
@@ -81,6 +82,7 @@ export async function renderSession(root, id, { canControl }) {
       </div>`}
     </section>
   </div>
+  ${planStepHtml()}
   ${exercisePanelHtml({ simulated: robot.simulated })}
   <div class="grid">
     <section class="panel"><h2>Force over time</h2>
@@ -105,6 +107,8 @@ export async function renderSession(root, id, { canControl }) {
   }
 
   const exercise = mountExercise(root, { sessionId: id, simulated: robot.simulated, canControl, session: () => state.session });
+  // "Start next in plan" (plan_step.js): its own panel, its own polling.
+  const planStep = mountPlanStep(root, { sessionId: id, simulated: robot.simulated, canControl, session: () => state.session });
 
   let eventsShown = -1;
   async function loadEvents() {
@@ -131,6 +135,7 @@ export async function renderSession(root, id, { canControl }) {
       ? "This page holds control of the robot (kept alive by its heartbeat)."
       : (s.state === "ended" || s.state === "aborted" ? "" : "This page does not hold the robot: it only views.");
     exercise.refresh();
+    planStep.refresh();
   }
 
   async function act(action) {

@@ -33,6 +33,17 @@ def app_db(tmp_path: Path, database_url: str) -> Iterator[tuple[TestClient, Data
         yield c, c.app.state.ctx.db  # type: ignore[attr-defined]
 
 
+def _head() -> str:
+    """The newest migration's revision."""
+    from alembic.script import ScriptDirectory
+
+    from backend.app.db.database import alembic_config
+
+    head = ScriptDirectory.from_config(alembic_config()).get_current_head()
+    assert head is not None
+    return head
+
+
 def _count(db: Database, model: Any) -> int:
     with db.reader() as s:
         return int(s.scalar(select(func.count()).select_from(model)) or 0)
@@ -50,7 +61,7 @@ def test_migrations_are_idempotent_and_durability_is_on(
             assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
         else:
             assert conn.execute(text("SHOW synchronous_commit")).scalar() == "on"
-        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
+        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == _head()
 
 
 def test_versioned_prescriptions_and_infeasible_never_active(
