@@ -18,6 +18,7 @@ from playwright.sync_api import Page, expect
 from pypdf import PdfReader
 
 from tests.frontend.conftest import ARTIFACTS, THERAPIST, LiveService, browser_page
+from tests.frontend.test_exercise_progress import _start_therapy
 from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(900)  # the service starts slowly on a loaded machine
@@ -103,11 +104,7 @@ def test_plan_next_block_dose_note_and_report(page: Page, live_service: LiveServ
     expect(step).to_be_visible()
     expect(page.locator("#pl-next")).to_be_disabled()
     expect(page.locator("#pl-step-why")).to_contain_text("Start therapy first")
-    page.click("[data-action=calibrate]")
-    expect(page.locator("#ss-state")).to_have_text("calibrated")
-    for action, state in (("arm", "armed"), ("start", "running")):
-        page.click(f"[data-action={action}]")
-        expect(page.locator("#ss-state")).to_have_text(state)
+    _start_therapy(page)  # calibrate, acknowledge what stalls latched, arm, start
     expect(page.locator("#ex-vp")).to_be_checked()  # the virtual patient performs the block
     nxt = page.locator("#pl-next")
     expect(nxt).to_have_text("Start next in plan: exercise 1, block 1 of 2")

@@ -304,3 +304,27 @@ def test_the_progress_report_is_a_pdf_with_the_range_dose_measures_and_notes(
     # a range ending before it starts: 422
     r = c.get(f"/api/patients/{pid}/report.pdf?date_from=2026-12-10&date_to=2026-12-01", headers=h)
     assert r.status_code == 422
+
+
+def test_erasing_a_patient_erases_their_notes_plans_and_doses(app: TestClient) -> None:
+    from sqlalchemy import func, select
+
+    from backend.app.db.models import SessionDose, SessionNote, TherapyPlan
+
+    c = app
+    h = add_user(c, "ther_e", "therapist")
+    pid = new_patient(c, h)
+    new_prescription(c, h, pid)
+    sid = _ended_reach_session(c, h, pid, t0_s=1000.0)
+    plan = c.post(f"/api/patients/{pid}/plans", json=PLAN, headers=h).json()
+    _tag(c, sid, plan["id"], 1, 0)
+    assert c.put(f"/api/sessions/{sid}/note", json={"text": "n"}, headers=h).status_code == 200
+    assert c.get(f"/api/sessions/{sid}/dose", headers=h).status_code == 200
+
+    def count(model: Any) -> int:
+        with _db(c).reader() as s:
+            return int(s.scalar(select(func.count()).select_from(model)) or 0)
+
+    assert [count(m) for m in (SessionNote, TherapyPlan, SessionDose, ExerciseRun)] == [1, 1, 1, 1]
+    assert c.delete(f"/api/patients/{pid}", headers=h).status_code == 204
+    assert [count(m) for m in (SessionNote, TherapyPlan, SessionDose, ExerciseRun)] == [0, 0, 0, 0]
