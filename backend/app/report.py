@@ -63,7 +63,8 @@ def _e(x: object) -> str:
 
 
 def _minutes(seconds: float) -> str:
-    return f"{seconds / 60:.1f} min"
+    """A duration for people: seconds under two minutes, else minutes."""
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
 
 
 @dataclass(frozen=True, slots=True)
@@ -245,9 +246,13 @@ def _measures_html(
             if slope is None
             else f"{slope * factor:+.{digits + 1}f}{(' ' + unit) if unit else ''} per session"
         )
-        label = {True: "improving", False: "not improving", None: ""}[pr.improving]
-        if pr.gain_with_more_help:
-            label += " (with more help)"
+        # no direction for a slope that rounds to zero at the precision shown
+        flat = slope is None or abs(slope * factor) < 0.5 * 10 ** -(digits + 1)
+        label = "no change" if flat and slope is not None else ""
+        if not flat:
+            label = {True: "improving", False: "not improving", None: ""}[pr.improving]
+            if pr.gain_with_more_help:
+                label += " (with more help)"
         series = [
             to_edge(pr.measure, s.values[pr.measure]) * factor
             if pr.measure in s.values
@@ -301,8 +306,10 @@ def _workspace_html(patient: Patient) -> str:
 
 _CSS = """
 @page { size: A4; margin: 18mm 16mm 18mm 16mm;
-  @bottom-right { content: "page " counter(page) " of " counter(pages); font-size: 8pt; }
-  @bottom-left { content: "Research use only, not a medical device"; font-size: 8pt; } }
+  @bottom-right { content: "page " counter(page) " of " counter(pages); font-size: 8pt;
+    font-family: "DejaVu Sans", sans-serif; }
+  @bottom-left { content: "Research use only, not a medical device"; font-size: 8pt;
+    font-family: "DejaVu Sans", sans-serif; } }
 body { font-family: "DejaVu Sans", "Liberation Sans", sans-serif; font-size: 9.5pt;
   color: #1b2430; }
 h1 { font-size: 16pt; margin: 0 0 2mm; } h2 { font-size: 12pt; margin: 6mm 0 2mm;
@@ -314,7 +321,7 @@ th { background: #eef2f6; font-weight: bold; }
 .small { font-size: 8pt; color: #5b6877; } .lead { font-size: 10.5pt; }
 .note { margin: 1.5mm 0; padding: 1.5mm 2mm; border-left: 2px solid #1f5fa8; background: #f6f8fa; }
 .note .when { font-size: 8pt; color: #5b6877; } .note .text { white-space: pre-wrap; }
-table.measures td { font-size: 8.5pt; }
+table.measures td { font-size: 8.5pt; } table.measures td:nth-child(5) { white-space: nowrap; }
 """
 
 

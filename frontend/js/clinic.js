@@ -7,7 +7,8 @@ import { html, setHtml } from "./html.js";
 
 const KIND_TEXT = { reach: "Reaching", trace: "Tracing a path", free_exploration: "Free exploration" };
 
-const min = (s) => `${(s / 60).toFixed(1)} min`;
+// A duration for people: seconds under two minutes, else minutes (as the PDF report).
+const min = (s) => (s < 120 ? `${s.toFixed(0)} s` : `${(s / 60).toFixed(1)} min`);
 
 /** The notes (by session id; {} for a reader who may not see them) and the patient's dose. */
 export async function loadClinic(patientId) {

@@ -133,7 +133,7 @@ def test_plan_next_block_dose_note_and_report(page: Page, live_service: LiveServ
     page.click("#pt-history")
     expect(page.locator("h1")).to_have_text(f"History of {code}")
     row = page.locator("#hs-rows tr").first
-    expect(row.locator("[data-dose]")).to_contain_text(re.compile(r"^8 reps · moving \d+\.\d min"))
+    expect(row.locator("[data-dose]")).to_contain_text(re.compile(r"^8 reps · moving \d+ s"))
     expect(page.locator("#dose-total")).to_contain_text("8 repetitions in 1 session")
     expect(page.locator("#dose-kinds")).to_contain_text("Reaching")
     expect(page.locator("#dose-method")).to_contain_text("at least 2 cm/s")
