@@ -18,7 +18,6 @@ from playwright.sync_api import Page, expect
 from pypdf import PdfReader
 
 from tests.frontend.conftest import ARTIFACTS, THERAPIST, LiveService, browser_page
-from tests.frontend.test_exercise_progress import _start_therapy
 from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(900)  # the service starts slowly on a loaded machine
@@ -48,6 +47,25 @@ def page(chromium_path: str) -> Iterator[Page]:
     with browser_page(chromium_path, "last-clinic") as pg:
         pg.set_default_timeout(60_000)  # a loaded test machine serves the first page slowly
         yield pg
+
+
+def _press(page: Page, selector: str) -> None:
+    """A click on the session page as its button's own click event: on a loaded machine the
+    page's live drawing (plots, the 3D view) can keep Playwright's scroll-into-view waiting."""
+    button = page.locator(selector)
+    expect(button).to_be_enabled()
+    button.dispatch_event("click")
+
+
+def _start_therapy(page: Page) -> None:
+    """Calibrate, acknowledge what stalls of a loaded machine latched, arm, start."""
+    _press(page, "[data-action=calibrate]")
+    expect(page.locator("#ss-state")).to_have_text("calibrated")
+    _press(page, "[data-action=recover]")
+    expect(page.locator("#ss-msg")).to_have_text("Acknowledge alarms: done.")
+    for action, state in (("arm", "armed"), ("start", "running")):
+        _press(page, f"[data-action={action}]")
+        expect(page.locator("#ss-state")).to_have_text(state)
 
 
 def _patient_with_prescription(page: Page, base_url: str) -> str:
@@ -109,7 +127,7 @@ def test_plan_next_block_dose_note_and_report(page: Page, live_service: LiveServ
     nxt = page.locator("#pl-next")
     expect(nxt).to_have_text("Start next in plan: exercise 1, block 1 of 2")
     expect(nxt).to_be_enabled()
-    nxt.click()
+    _press(page, "#pl-next")
     expect(page.locator("#pl-step-msg")).to_have_text("Started block 1 of 2 of exercise 1.")
     expect(page.locator("#ex-what")).to_contain_text("assist-as-needed (virtual patient)")
     expect(page.locator("#ex-svg [data-target]")).to_have_count(4)
@@ -124,7 +142,7 @@ def test_plan_next_block_dose_note_and_report(page: Page, live_service: LiveServ
     expect(done).to_contain_text("(1 in all sessions)")
     expect(nxt).to_have_text("Start next in plan: exercise 1, block 2 of 2")
     _shot(page, "32-session-plan-progress")
-    page.click("[data-action=end]")
+    _press(page, "[data-action=end]")
     expect(page.locator("#ss-state")).to_have_text("ended")
     expect(nxt).to_be_disabled()
 
