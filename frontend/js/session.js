@@ -6,6 +6,8 @@ import { get, post } from "./api.js";
 import { drawLinePlot } from "./draw.js";
 import { exercisePanelHtml, mountExercise } from "./exercise.js";
 import { html, setHtml, setHtmlIfChanged } from "./html.js";
+import { startHeartbeat } from "./lease.js";
+import { installEstopKey, padForBar, sessionBarHtml } from "./session_bar.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
 
 const ACTIONS = {
@@ -30,12 +32,35 @@ let active = null; // the page's timers and socket, torn down when the page chan
 
 export function leaveSession() {
   if (!active) return;
-  clearInterval(active.heartbeat);
+  if (active.lease) active.lease.stop();
   clearInterval(active.poll);
   cancelAnimationFrame(active.raf);
   if (active.ws) active.ws.close();
-  document.removeEventListener("keydown", active.onKey);
+  if (active.unkey) active.unkey();
+  if (active.unpad) active.unpad();
   active = null;
+}
+
+const over = (s) => s.state === "ended" || s.state === "aborted";
+
+/** The robot line while this page has no robot state: what to do next, never a placeholder. */
+function robotWaitingText(s, canControl) {
+  if (over(s)) return `Released: this session is ${s.state}.`;
+  if (s.state === "created") return canControl ? "Calibrate to take control" : "Not under control yet: the therapist calibrates to take control";
+  return "Waiting for the robot's first state…";
+}
+
+/** The lease line when this page does not hold the robot. */
+function notHoldingText(s, canControl) {
+  if (over(s)) return "";
+  if (s.state === "created" && canControl) return "Calibrate to take control of the robot. Until then nothing moves.";
+  return "This page does not hold the robot: it only views.";
+}
+
+/** The connection line: connecting until the socket opens, then connected (or live, with data). */
+function connectionText(conn, hasRobot) {
+  if (conn.open) return hasRobot ? "live" : "connected";
+  return conn.everOpen ? "reconnecting…" : "connecting…";
 }
 
 export async function renderSession(root, id, { canControl }) {
@@ -55,22 +80,20 @@ export async function renderSession(root, id, { canControl }) {
   setHtml(root, html`
   <h1>Session <span class="muted" style="font-size:1rem">${id.slice(0, 8)}</span></h1>
   <p><a href="#/patients/${session.patient_id}">← Patient</a> · <a href="#/patients/${session.patient_id}/history">History</a></p>
+  ${sessionBarHtml({ state: session.state, robotText: robotWaitingText(session, canControl) })}
   <div id="ss-alarms" aria-live="assertive"></div>
   <div class="grid">
     <section class="panel" aria-labelledby="ss-ctl">
       <h2 id="ss-ctl">Control</h2>
-      <p>Session: <span class="state" id="ss-state">${session.state}</span></p>
-      <p id="ss-mode" class="state" role="status" aria-live="polite">—</p>
       <p id="ss-lease" class="muted" role="status"></p>
       <div class="big-controls" id="ss-actions"></div>
       <p id="ss-msg" role="status"></p>
-      <button class="estop" id="ss-estop" type="button" aria-keyshortcuts="Escape">E-STOP <small>(Esc)</small></button>
-      <p class="muted">The software e-stop sends the arm to the safe state within one control cycle.
+      <p class="muted">The e-stop at the top of the page (or the Esc key) sends the arm to the safe state within one control cycle.
         The hardware e-stop (power cut) is independent of this page.</p>
     </section>
     <section class="panel" aria-labelledby="ss-live-title">
       <h2 id="ss-live-title">Live</h2>
-      <dl class="kv" id="ss-live"><dt>connection</dt><dd>connecting…</dd></dl>
+      <dl class="kv" id="ss-live"></dl>
       ${robot.simulated && html`
       <h2 style="margin-top:1rem">Simulated patient hand</h2>
       <p class="muted">Pushes the endpoint along the prescription's direction (${fmt(dir[0], 2)}, ${fmt(dir[1], 2)}).</p>
@@ -94,8 +117,8 @@ export async function renderSession(root, id, { canControl }) {
     <p class="muted">Session steps, safety events and every assistance adaptation, newest first.</p>
     <ol id="ss-events" class="events" aria-live="polite"><li class="muted">Loading…</li></ol></section>`);
   const $ = (x) => root.querySelector(`#${x}`);
-  const state = { session, last: null, hist: [], connected: false };
-  active = { ws: null, heartbeat: null, poll: null, raf: 0, onKey: null };
+  const state = { session, last: null, hist: [], conn: { open: false, everOpen: false } };
+  active = { ws: null, lease: null, poll: null, raf: 0, unkey: null, unpad: null };
   const mine = active;
 
   function setMsg(text, isError = false) {
@@ -127,9 +150,10 @@ export async function renderSession(root, id, { canControl }) {
       ? html`${allowed.map((a) => html`<button type="button" data-action="${a}" class="${a === "end" ? "secondary" : ""}">${LABELS[a]}</button>`)}`
       : html`<span class="muted">${s.state === "ended" || s.state === "aborted" ? html`This session is ${s.state}${s.abort_reason && html`: ${s.abort_reason}`}.` : "View only."}</span>`);
     if (redrawn) $("ss-actions").querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
+    if (mine.lease) mine.lease.setHolding(canControl && s.holds_robot);
     $("ss-lease").textContent = s.holds_robot
       ? "This page holds control of the robot (kept alive by its heartbeat)."
-      : (s.state === "ended" || s.state === "aborted" ? "" : "This page does not hold the robot: it only views.");
+      : notHoldingText(s, canControl);
     exercise.refresh();
   }
 
@@ -151,8 +175,8 @@ export async function renderSession(root, id, { canControl }) {
     drawActions();
   }
   $("ss-estop").addEventListener("click", estop);
-  active.onKey = (e) => { if (e.key === "Escape") { e.preventDefault(); estop(); } };
-  document.addEventListener("keydown", active.onKey);
+  mine.unkey = installEstopKey(estop);
+  mine.unpad = padForBar($("ss-bar"));
 
   if (robot.simulated) {
     const push = async (f) => {
@@ -163,19 +187,20 @@ export async function renderSession(root, id, { canControl }) {
     $("ss-push-off").addEventListener("click", () => push(0));
   }
 
-  // Heartbeat: only the page that holds the lease renews it.
-  mine.heartbeat = setInterval(async () => {
-    if (!state.session.holds_robot) return;
-    try {
-      const lease = await post(`/api/sessions/${id}/heartbeat`);
-      if (active !== mine) return;
-      $("ss-lease").textContent = `This page holds control of the robot (lease ${fmt(lease.lease_remaining_s, 1)} s).`;
-    } catch (err) {
+  // Heartbeat (lease.js): only the page that holds the lease renews it, and only while this
+  // page's main thread answers.
+  mine.lease = startHeartbeat(id, {
+    onLease: (remainingS) => {
+      if (active === mine && state.session.holds_robot) $("ss-lease").textContent = `This page holds control of the robot (lease ${fmt(remainingS, 1)} s).`;
+    },
+    onLost: (message) => {
       state.session.holds_robot = false;
-      if (active !== mine) return;
-      $("ss-lease").textContent = `Control lost: ${err.message}`;
-    }
-  }, 1000);
+      if (active === mine) $("ss-lease").textContent = `Control lost: ${message}`;
+    },
+    onWithheld: (silentMs) => {
+      if (active === mine) $("ss-lease").textContent = `This page did not respond for ${fmt(silentMs / 1000, 1)} s: its heartbeat was held back, so the lease may run out.`;
+    },
+  });
   mine.poll = setInterval(async () => {
     try {
       state.session = await get(`/api/sessions/${id}`);
@@ -202,13 +227,22 @@ export async function renderSession(root, id, { canControl }) {
     while (state.hist.length && state.hist[0].t < t0) state.hist.shift();
   }
 
+  function drawWaiting() {
+    const text = robotWaitingText(state.session, canControl);
+    if ($("ss-mode").textContent !== text) $("ss-mode").textContent = text;
+    setHtmlIfChanged($("ss-live"), html`
+      <dt>connection</dt><dd id="ss-conn">${connectionText(state.conn, false)}</dd>
+      <dt>robot</dt><dd>${text}</dd>`);
+  }
+
   function drawLive() {
     const r = state.last;
+    if (!r) drawWaiting();
     if (r) {
       $("ss-mode").textContent = MODE_TEXT[r.mode] || r.mode;
       $("ss-mode").dataset.mode = r.mode;
       setHtml($("ss-live"), html`
-        <dt>connection</dt><dd>${state.connected ? "live" : "reconnecting…"}</dd>
+        <dt>connection</dt><dd id="ss-conn">${connectionText(state.conn, true)}</dd>
         <dt>motors</dt><dd id="ss-armed">${r.armed ? "armed" : "not armed"}; ${r.calibrated ? "calibrated" : "not calibrated"}</dd>
         <dt>joint angles</dt><dd id="ss-q">${fmt(radToDeg(r.q_rad[0]), 2)}° / ${fmt(radToDeg(r.q_rad[1]), 2)}°</dd>
         <dt>endpoint</dt><dd id="ss-p">x ${fmt(mToMm(r.p_m[0]), 1)} mm, y ${fmt(mToMm(r.p_m[1]), 1)} mm</dd>
@@ -245,9 +279,9 @@ export async function renderSession(root, id, { canControl }) {
     const proto = location.protocol === "https:" ? "wss" : "ws";
     const ws = new WebSocket(`${proto}://${location.host}/api/sessions/${id}/live`);
     mine.ws = ws;
-    ws.onopen = () => { state.connected = true; };
+    ws.onopen = () => { state.conn.open = true; state.conn.everOpen = true; };
     ws.onmessage = (ev) => { try { onMessage(JSON.parse(ev.data)); } catch { /* ignore a bad frame */ } };
-    ws.onclose = () => { state.connected = false; if (active === mine) setTimeout(connect, 1000); };
+    ws.onclose = () => { state.conn.open = false; if (active === mine) setTimeout(connect, 1000); };
   }
   connect();
   drawActions();
