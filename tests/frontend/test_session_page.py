@@ -19,7 +19,8 @@ from tests.frontend.conftest import ARTIFACTS, THERAPIST, LiveService, browser_p
 from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(300)
-expect.set_options(timeout=30_000)
+# generous: a loaded 2-core machine answers slowly (the lease tests wait on conditions only)
+expect.set_options(timeout=60_000)
 
 # A short lease so that a frozen page loses it quickly; the heartbeat Worker scales to it.
 LEASE_TIMEOUT_S = 3.0
@@ -39,6 +40,7 @@ def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServi
 @pytest.fixture
 def page(chromium_path: str) -> Iterator[Page]:
     with browser_page(chromium_path, "last-session-page") as pg:
+        pg.set_default_timeout(60_000)
         yield pg
 
 
@@ -81,8 +83,6 @@ def _run(page: Page) -> None:
     """Calibrate, acknowledge whatever an earlier e-stop latched, arm, start."""
     page.click("[data-action=calibrate]")
     expect(page.locator("#ss-state")).to_have_text("calibrated")
-    page.wait_for_timeout(1000)
-    print("DEBUG", page.locator("#ss-actions").inner_text(), "|", page.locator("#ss-lease").inner_text(), "|", page.locator("#ss-msg").inner_text())
     page.click("[data-action=recover]")
     expect(page.locator(".alarm")).to_have_count(0)
     for action, state in (("arm", "armed"), ("start", "running")):
