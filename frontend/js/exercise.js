@@ -174,6 +174,7 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     $("ex-stop").disabled = !canStop;
     let why = "";
     if (!canControl) why = "View only: only a therapist can run exercises.";
+    else if (!s.holds_robot && s.state === "created") why = "Calibrate, arm and start the session to run an exercise.";
     else if (!s.holds_robot) why = "This page does not hold control of the robot.";
     else if (s.state !== "running" && !running()) why = "Start therapy first: an exercise runs on a running session.";
     else if (running()) why = "An exercise is running; stop it to start another.";

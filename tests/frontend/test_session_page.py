@@ -192,6 +192,9 @@ def test_first_seconds_say_what_to_do_next(page: Page, live_service: LiveService
         "Calibrate to take control of the robot. Until then nothing moves."
     )
     expect(page.locator("#ss-state")).to_have_text("created")
+    expect(page.locator("#ex-why")).to_have_text(
+        "Calibrate, arm and start the session to run an exercise."
+    )
     for sel in ("#ss-bar", "#ss-live", "#ss-lease", "#ss-actions"):
         text = page.locator(sel).inner_text()
         assert "—" not in text, (sel, text)
