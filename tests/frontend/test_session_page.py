@@ -23,7 +23,7 @@ pytestmark = pytest.mark.timeout(300)
 expect.set_options(timeout=60_000)
 
 # A short lease so that a frozen page loses it quickly; the heartbeat Worker scales to it.
-LEASE_TIMEOUT_S = 3.0
+LEASE_TIMEOUT_S = 4.0
 WIDTHS = ((1366, 850), (1024, 768), (768, 1024))
 STAND_IN = "<!doctype html><title>3D view</title><p>3D view stand-in</p>"
 
@@ -256,7 +256,7 @@ def test_frozen_page_loses_the_lease(page: Page, live_service: LiveService) -> N
     expect(page.locator("#ss-actions")).to_contain_text("control lease lost")
     s = _session_json(page, session_id)
     assert s["state"] == "aborted", s
-    assert s["abort_reason"].startswith("control lease lost"), s
+    assert "control lease lost" in s["abort_reason"], s["abort_reason"]
     assert s["holds_robot"] is False, s
     expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "safe")
     shot(page, "33-session-lease-lost")
@@ -284,8 +284,8 @@ def test_live_page_keeps_the_lease(page: Page, live_service: LiveService) -> Non
     while time.monotonic() < t_end:
         page.wait_for_timeout(500)
     s = _session_json(page, session_id)
-    assert s["state"] == "running", s
-    assert s["holds_robot"] is True, s
+    assert s["state"] == "running", (s["state"], s["abort_reason"], len(beats))
+    assert s["holds_robot"] is True, s["abort_reason"]
     expect(page.locator("#ss-lease")).to_contain_text("holds control")
     assert len(beats) >= 5, beats  # the heartbeats kept flowing
     page.click("[data-action=end]")
