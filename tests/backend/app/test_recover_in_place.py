@@ -121,7 +121,6 @@ def test_an_estop_in_a_running_exercise_stops_and_the_same_session_resumes(
     n_at_resume = _samples(c, h, base)
     _wait(lambda: _samples(c, h, base) > n_at_resume + 200, "samples recorded after the resume")
     assert c.get(base, headers=h).json()["state"] == "running"  # no second stop meanwhile
-    t_before_end = time.monotonic()  # "end" disarms before its event is written
     assert _post(c, h, f"{base}/end")["state"] == "ended"
 
     meta = c.get(f"{base}/recording/metadata", headers=h).json()
@@ -131,6 +130,7 @@ def test_an_estop_in_a_running_exercise_stops_and_the_same_session_resumes(
     assert kinds[-5:] == ["stopped", "recover", "arm", "resume", "end"], kinds
     t_stop = next(e["t_monotonic_s"] for e in service if e["kind"] == "stopped")
     t_resume = next(e["t_monotonic_s"] for e in service if e["kind"] == "resume")
+    assert t_stop < t_resume  # the transitions carry their (service) time, in order
     assert any(
         e["source"] == "control" and e["kind"] == "fault" and "e-stop" in e["message"]
         for e in events
@@ -145,16 +145,21 @@ def test_an_estop_in_a_running_exercise_stops_and_the_same_session_resumes(
     def armed(r: dict[str, str]) -> bool:
         return r["armed"] in ("1", "True", "true")
 
-    t = [float(r["t_monotonic_s"]) for r in rows]
-    before = [armed(r) for r, ti in zip(rows, t, strict=True) if ti < t_stop - 0.05]
-    gap = [armed(r) for r, ti in zip(rows, t, strict=True) if t_stop + 0.05 < ti < t_resume - 1.0]
-    after = [armed(r) for r, ti in zip(rows, t, strict=True) if t_resume < ti < t_before_end]
-    assert before
-    assert any(before)
-    assert gap
-    assert not any(gap)
-    assert after
-    assert all(after)
+    # Motion, the gap, motion again: the runs of armed/disarmed cycles in the one recording
+    # (the cycles' own order, not their time stamps: the simulator's clock is its cycles).
+    runs: list[tuple[bool, int]] = []
+    for r in rows:
+        a = armed(r)
+        if runs and runs[-1][0] == a:
+            runs[-1] = (a, runs[-1][1] + 1)
+        else:
+            runs.append((a, 1))
+    while runs and not runs[0][0]:  # calibrated, not yet armed
+        runs.pop(0)
+    while runs and not runs[-1][0]:  # "end" disarmed
+        runs.pop()
+    assert [a for a, _ in runs] == [True, False, True], runs
+    assert runs[1][1] >= 10, runs  # the 0.5 s without motion, recorded
 
 
 def test_the_lease_lost_still_aborts_a_stopped_session(sim: TestClient) -> None:
