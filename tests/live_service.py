@@ -1,19 +1,20 @@
 """A real service for tests: ``python -m backend`` (the README's run command's process) on a
 free 127.0.0.1 port, with the simulated arm, a temporary data folder and cheap password
-hashing; the given accounts are created through the admin."""
+hashing; the given accounts are created through the admin. The service runs in its own
+process group and ends with the test process (:mod:`tests.processes`)."""
 
 from __future__ import annotations
 
 import os
 import socket
-import subprocess
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
+
+from tests.processes import end_service, spawn_service
 
 ROOT = Path(__file__).resolve().parents[1]
 ADMIN_PASSWORD = "admin-password-for-tests"
@@ -49,13 +50,7 @@ def running_service(
     }
     log = data_dir / "service.log"
     with open(log, "wb") as log_f:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "backend"],
-            env=full_env,
-            cwd=ROOT,
-            stdout=log_f,
-            stderr=subprocess.STDOUT,
-        )
+        proc = spawn_service(env=full_env, cwd=ROOT, stdout=log_f, stderr=log_f)
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + start_timeout_s
@@ -84,9 +79,4 @@ def running_service(
                     r.raise_for_status()
         yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+        end_service(proc)

@@ -18,7 +18,7 @@ import uuid
 from dataclasses import dataclass, field
 
 from backend.app.exercise_runs import status_json
-from backend.app.robot import RobotPort, RobotState
+from backend.app.robot import RobotLink, RobotPort, RobotState
 from backend.app.sessions import SessionManager
 from backend.app.settings import Settings
 
@@ -50,10 +50,19 @@ class LiveClient:
 
 
 def state_message(
-    st: RobotState | None, *, session_id: uuid.UUID, session_state: str | None, seq: int
+    st: RobotState | None,
+    *,
+    session_id: uuid.UUID,
+    session_state: str | None,
+    seq: int,
+    link: RobotLink | None = None,
 ) -> str:
     """The JSON text of one live message (see README: live stream). ``exercise`` is the
-    running exercise's status (``backend.app.exercise_runs.status_json``) or null."""
+    running exercise's status (``backend.app.exercise_runs.status_json``) or null.
+    ``robot_link`` is the link to the control process (``state`` ok / backoff / restarting /
+    stopped / disabled and its ``reason``); while it is down ``robot.stale`` is true and
+    ``robot.armed`` false (the last state of a process that has ended)."""
+    now = time.monotonic()
     base: dict[str, object] = {
         "type": "state",
         "seq": seq,
@@ -61,6 +70,9 @@ def state_message(
         "session_id": str(session_id),
         "session_state": session_state,
         "controls_robot": session_state is not None,
+        "robot_link": None
+        if link is None
+        else {"state": str(link.state), "up": link.up, "reason": link.reason(now)},
     }
     if st is None:
         base["robot"] = None
@@ -85,6 +97,7 @@ def state_message(
         "alarms": [{"code": a.code, "message": a.message} for a in st.alarms],
         "simulated": st.simulated,
         "loop_rate_hz": st.loop_rate_hz,
+        "stale": st.stale,
     }
     return json.dumps(base)
 
@@ -141,6 +154,7 @@ class LiveHub:
             return
         self.ticks += 1
         st = self._robot.latest()
+        link = self._robot.link()
         ctl = self._sessions.control()
         last = self._sessions.last_holder()
         cache: dict[uuid.UUID, str] = {}
@@ -153,6 +167,7 @@ class LiveHub:
                     session_id=c.session_id,
                     session_state=str(ctl.state) if holds and ctl else None,
                     seq=self.ticks,
+                    link=link,
                 )
                 cache[c.session_id] = msg
             c.offer(msg)

@@ -5,8 +5,10 @@ the app's lifespan) knows the control package. The service never builds CAN fram
 action is an IPC command to the control process, which owns the bus and all safety checks.
 
 Implementations: :class:`ControlRobot` (the control process through its ``ControlClient``,
-simulated arm or real CAN) and :class:`DisabledRobot` (no arm: every action raises
-:class:`RobotUnavailableError`).
+simulated arm or real CAN, supervised by :class:`~backend.app.control_watch.ControlWatch`:
+a process that ends is noticed at once, its last state is marked stale, an alarm latches and
+a new process is started with back-off) and :class:`DisabledRobot` (no arm: every action
+raises :class:`RobotUnavailableError`).
 
 Every command returns its :data:`CommandId`; the events that answer it (its acknowledgement
 or its refusal) carry that id, and everything typed crosses the port as the control process's
@@ -19,12 +21,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NoReturn, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.app.control_watch import LinkState, RobotLink
 from backend.app.robot_config import control_config as _control_config
 from backend.app.settings import RobotMode, Settings
 from backend.control.controllers import ControlMode
@@ -32,6 +36,7 @@ from backend.control.messages import CommandId, EventKind, ExercisePhase, FaultC
 from backend.exercises import ExerciseSpec, VirtualPatientParams
 
 if TYPE_CHECKING:
+    from backend.control import ControlClient
     from backend.control.messages import Command, ExerciseStatus
 
 __all__ = [
@@ -46,6 +51,7 @@ __all__ = [
     "Refusal",
     "RobotAlarm",
     "RobotEvent",
+    "RobotLink",
     "RobotPort",
     "RobotPrescription",
     "RobotState",
@@ -120,6 +126,9 @@ class RobotState:
     loop_cycles: int
     exercise: ExerciseStatus | None = None
     """The running exercise (the control process's own status value), or None."""
+    stale: bool = False
+    """The last state of a control process that has ended: nothing is commanding the motors
+    (``armed`` and ``lease_held`` are then False whatever the process last said)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,6 +211,15 @@ class RobotPort(Protocol):
 
     def versions(self) -> dict[str, str]: ...
 
+    def link(self) -> RobotLink:
+        """The link to the control process now (health, live stream)."""
+        ...
+
+    def watch_link(self, listener: Callable[[RobotLink], None]) -> None:
+        """Call ``listener`` (in the supervision thread, at once) each time the control
+        process ends unexpectedly."""
+        ...
+
 
 class DisabledRobot:
     """No arm in this installation."""
@@ -233,25 +251,78 @@ class DisabledRobot:
     def versions(self) -> dict[str, str]:
         return {"robot": "disabled"}
 
+    def link(self) -> RobotLink:
+        return RobotLink(LinkState.DISABLED)
+
+    def watch_link(self, listener: Callable[[RobotLink], None]) -> None:
+        return None
+
 
 class ControlRobot:
-    """The control process (spawned) through ``backend.control.ControlClient``."""
+    """The control process (spawned) through ``backend.control.ControlClient``, supervised
+    (:class:`~backend.app.control_watch.ControlWatch`).
+
+    While the process is down, :meth:`latest` gives its last state marked ``stale`` (not
+    armed, no lease) with the alarm ``CONTROL_PROCESS_LOST`` added; the alarm stays latched
+    on the new process's state until the session that holds it acknowledges its alarms
+    (:meth:`recover`), like any fault. Commands raise :class:`RobotUnavailableError` with the
+    link's reason.
+    """
 
     def __init__(self, settings: Settings) -> None:
-        from backend.control import ControlClient
+        from backend.app.control_watch import ControlWatch, RestartBackoff
 
         self._config = _control_config(settings)
-        self._client = ControlClient(self._config)
+        self._watch = ControlWatch(
+            self._config,
+            RestartBackoff(
+                first_delay_s=settings.control_restart_delay_s,
+                max_delay_s=max(
+                    settings.control_restart_delay_max_s, settings.control_restart_delay_s
+                ),
+                stable_s=settings.control_stable_s,
+            ),
+        )
+        self._watch.listen(self._latch_lost)
         self.simulated = settings.robot is RobotMode.SIM
         self._started = False
+        self._lost_alarm: RobotAlarm | None = None
+        self._stale: RobotState | None = None
+
+    @property
+    def _client(self) -> ControlClient:
+        """The current client (a dead one until the watch has started its successor)."""
+        return self._watch.client
 
     @property
     def available(self) -> bool:
-        return self._started and self._client.alive
+        return self._started and self._watch.link().up and self._client.alive
+
+    def link(self) -> RobotLink:
+        if not self._started:
+            return RobotLink(LinkState.STOPPED)
+        return self._watch.link()
+
+    def watch_link(self, listener: Callable[[RobotLink], None]) -> None:
+        self._watch.listen(listener)
+
+    def _latch_lost(self, link: RobotLink) -> None:
+        self._stale = None  # seen again, with the alarm
+        self._lost_alarm = RobotAlarm(
+            FaultCode.CONTROL_PROCESS_LOST,
+            f"the control process {link.cause}; a new one is started in the safe state "
+            "(motors off, not calibrated): calibrate again",
+        )
+
+    def _unavailable(self) -> RobotUnavailableError:
+        link = self.link()
+        if link.up:  # ended a moment ago: the watch has not seen it yet
+            return RobotUnavailableError("the control process is not running")
+        return RobotUnavailableError(link.reason(time.monotonic()))
 
     def start(self) -> None:
         t0 = time.monotonic()
-        self._client.start()
+        self._watch.start()
         self._started = True
         _log.info(
             "control process started (%s arm) in %.1f s",
@@ -262,14 +333,14 @@ class ControlRobot:
     def stop(self) -> None:
         if self._started:
             self._started = False
-            self._client.stop()
+            self._watch.stop()
             _log.info("control process stopped")
 
     def _send(self, command: Command) -> CommandId:
         from backend.control import ControlProcessError
 
         if not self.available:
-            raise RobotUnavailableError("the control process is not running")
+            raise self._unavailable()
         try:
             self._client.send(command)
         except ControlProcessError as exc:
@@ -339,12 +410,34 @@ class ControlRobot:
     def estop(self, token: str, source: str) -> CommandId:
         from backend.control import messages as m
 
+        if not self.available:
+            raise RobotUnavailableError(self._estop_words())
         return self._send(m.EStop(session_token=token, source=source))
+
+    def _estop_words(self) -> str:
+        """What is true when the e-stop cannot be sent because no control process runs."""
+        reason = str(self._unavailable())
+        if self.simulated:
+            return (
+                f"The e-stop was not needed: {reason}. Nothing is moving the simulated arm (it "
+                "stopped with the control process), and a new control process starts with the "
+                "motors off and never arms by itself."
+            )
+        return (
+            f"The e-stop could not be sent: {reason}. No command reaches the motors now: they "
+            "go limp after their firmware's CAN timeout (set at commissioning), and a new "
+            "control process starts with the motors off and never arms by itself. If the arm "
+            "still moves, use the hardware e-stop."
+        )
 
     def recover(self, token: str) -> CommandId:
         from backend.control import messages as m
 
-        return self._send(m.Recover(session_token=token))
+        cid = self._send(m.Recover(session_token=token))
+        # The service's own alarm is acknowledged with the control process's (the session
+        # machine sends this only for the session that holds the lease).
+        self._lost_alarm = None
+        return cid
 
     def set_external_force(self, token: str, f_on_arm_n: Pair) -> CommandId:
         from backend.control import messages as m
@@ -374,9 +467,25 @@ class ControlRobot:
     def latest(self) -> RobotState | None:
         if not self._started:
             return None
-        s = self._client.latest_state()
+        up = self._watch.link().up
+        if not up and self._stale is not None:
+            return self._stale  # the dead process's last state, as first seen stale
+        client = self._client
+        s = client.latest_state()
         if s is None:
             return None
+        st = self._state(s)
+        if self._lost_alarm is not None:
+            st = replace(st, alarms=(*st.alarms, self._lost_alarm))
+        if not up or not client.alive:
+            # nothing commands the motors: no "armed" and no lease from a dead process
+            st = replace(st, stale=True, armed=False, lease_held=False)
+            self._stale = st
+        else:
+            self._stale = None
+        return st
+
+    def _state(self, s: Any) -> RobotState:
         p = s.prescription
         return RobotState(
             t_monotonic_s=s.t_monotonic_s,

@@ -73,6 +73,12 @@ class Settings(BaseSettings):
     Refused with robot=can."""
     control_heartbeat_period_s: PositiveFloat = 0.1
     lease_timeout_s: Annotated[float, Field(gt=0.5, le=60, allow_inf_nan=False)] = 5.0
+    control_restart_delay_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
+    """The wait before a new control process is started when one ended unexpectedly; it
+    doubles with each failure in a row (1 s, 2 s, 4 s …) up to ``control_restart_delay_max_s``."""
+    control_restart_delay_max_s: Annotated[float, Field(gt=0, le=600, allow_inf_nan=False)] = 30.0
+    control_stable_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 60.0
+    """A control process that ran this long before it ended resets the count of failures."""
     live_rate_hz: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
     chunk_period_s: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] = 1.0
     worker_threads: Annotated[int, Field(ge=4, le=40)] = 16

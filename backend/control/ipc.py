@@ -12,7 +12,14 @@ python-can virtual bus is per process, so a test's bus monitor must live there).
 
 A background drainer thread in the client empties the outgoing queues continuously into
 bounded buffers (drop-oldest, counted), so a slow service never fills the queues the loop
-writes to; the loop itself only ever writes with ``put_nowait``.
+writes to; the loop itself only ever writes with ``put_nowait``. One thread at a time reads
+the queues (the others read the buffers): a process killed halfway through writing a message
+can leave the reader blocked on its missing rest, and that must never block a caller that only
+wants the latest state.
+
+:attr:`ControlClient.sentinel` becomes ready when the process ends, however it ends (the
+service's supervision waits on it: ``backend.app.control_watch``); :attr:`ControlClient.exitcode`
+then says how (negative: the signal that killed it).
 """
 
 from __future__ import annotations
@@ -71,6 +78,7 @@ class ControlClient:
         )
         self._latest: StateSnapshot | None = None
         self._lock = threading.Lock()
+        self._pull_lock = threading.Lock()
         self.events_dropped = 0
         self.blackbox_dropped = 0
         self._channels: Channels | None = None
@@ -140,6 +148,38 @@ class ControlClient:
         if self._thread is not None:
             return self._thread.is_alive()
         return self._process is not None and self._process.is_alive()
+
+    @property
+    def sentinel(self) -> int | None:
+        """A file descriptor that becomes ready when the spawned process ends (for
+        ``multiprocessing.connection.wait``); None in-process or before :meth:`start`."""
+        if self._process is None:
+            return None
+        return int(self._process.sentinel)
+
+    @property
+    def exitcode(self) -> int | None:
+        """The spawned process's exit code once it ended (negative: killed by that signal);
+        None while it runs, in-process, or before :meth:`start`."""
+        if self._process is None:
+            return None
+        code = self._process.exitcode
+        return None if code is None else int(code)
+
+    def reap(self, timeout_s: float = 1.0) -> int | None:
+        """Wait up to ``timeout_s`` for the spawned process to be gone; its :attr:`exitcode`.
+
+        Its sentinel is ready a moment before the kernel reports its exit status (the
+        process closes its files first), so the supervision waits here for the code."""
+        if self._process is None:
+            return None
+        self._process.join(timeout_s)
+        return self.exitcode
+
+    @property
+    def pid(self) -> int | None:
+        """The spawned process's id (None in-process or before :meth:`start`)."""
+        return None if self._process is None else int(self._process.pid)
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Stop the loop (it puts the arm in the safe state) and wait for it."""
@@ -239,24 +279,26 @@ class ControlClient:
 
     def _drain_once(self) -> bool:
         ch = self._channels
-        if ch is None:
-            return False
-        got = False
-        with self._lock:
+        if ch is None or not self._pull_lock.acquire(blocking=False):
+            return False  # another thread is reading the queues: the buffers are current
+        try:
+            got = False
             got |= self._pull(ch.snapshots, self._keep_latest)
             got |= self._pull(ch.events, self._keep_event)
             got |= self._pull(ch.blackbox, self._keep_batch)
-        return got
+            return got
+        finally:
+            self._pull_lock.release()
 
-    @staticmethod
-    def _pull(q: Any, keep: Any) -> bool:
+    def _pull(self, q: Any, keep: Any) -> bool:
         got = False
         for _ in range(1000):
             try:
                 item = q.get_nowait()
             except (queue.Empty, OSError, ValueError, EOFError):
                 break
-            keep(item)
+            with self._lock:
+                keep(item)
             got = True
         return got
 

@@ -30,6 +30,7 @@ import math
 import multiprocessing
 import os
 import queue
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -559,7 +560,13 @@ def apply_scheduling(loop: LoopConfig) -> Scheduling:
 
 
 def process_main(config: ControlConfig, channels: Channels) -> None:
-    """Entry point of the spawned control process."""
+    """Entry point of the spawned control process.
+
+    It ignores SIGINT: a Ctrl-C in the terminal reaches the whole process group, and the
+    service, not the terminal, stops its control process (the stop event, or the service's
+    end, :func:`stop_when_parent_dies`), so that the service does not see it end as a crash.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(
         level=logging.WARNING, format="%(asctime)s control %(levelname)s %(message)s"
     )

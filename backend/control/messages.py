@@ -256,6 +256,9 @@ class FaultCode(enum.StrEnum):
     CODEC_CLAMP = ArmFaultKind.CODEC_CLAMP.value
     ENABLE_FAILED = ArmFaultKind.ENABLE_FAILED.value
     SIMULATOR_ERROR = ArmFaultKind.SIMULATOR_ERROR.value
+    CONTROL_PROCESS_LOST = "control_process_lost"
+    """Latched by the service, never by the control process: the previous control process
+    ended unexpectedly and this one replaced it (``backend.app.control_watch``)."""
 
     @property
     def bit(self) -> int:

@@ -191,6 +191,7 @@ export async function renderSession(root, id, { canControl }) {
       state.session.state = msg.session_state; drawActions();
     }
     exercise.onLive(msg);
+    state.link = msg.robot_link;
     if (!r) return;
     state.last = r;
     const dx = r.p_m[0] - p0[0], dy = r.p_m[1] - p0[1];
@@ -205,11 +206,13 @@ export async function renderSession(root, id, { canControl }) {
   function drawLive() {
     const r = state.last;
     if (r) {
-      $("ss-mode").textContent = MODE_TEXT[r.mode] || r.mode;
-      $("ss-mode").dataset.mode = r.mode;
+      // The control process ended: its last state is stale and nothing commands the motors.
+      const lost = r.stale || (state.link && !state.link.up && state.link.state !== "disabled");
+      $("ss-mode").textContent = lost ? "Robot connection lost — restarting" : MODE_TEXT[r.mode] || r.mode;
+      $("ss-mode").dataset.mode = lost ? "lost" : r.mode;
       setHtml($("ss-live"), html`
         <dt>connection</dt><dd>${state.connected ? "live" : "reconnecting…"}</dd>
-        <dt>motors</dt><dd id="ss-armed">${r.armed ? "armed" : "not armed"}; ${r.calibrated ? "calibrated" : "not calibrated"}</dd>
+        <dt>motors</dt><dd id="ss-armed">${lost ? html`robot connection lost — restarting${state.link && state.link.reason ? html` (${state.link.reason})` : ""}` : html`${r.armed ? "armed" : "not armed"}; ${r.calibrated ? "calibrated" : "not calibrated"}`}</dd>
         <dt>joint angles</dt><dd id="ss-q">${fmt(radToDeg(r.q_rad[0]), 2)}° / ${fmt(radToDeg(r.q_rad[1]), 2)}°</dd>
         <dt>endpoint</dt><dd id="ss-p">x ${fmt(mToMm(r.p_m[0]), 1)} mm, y ${fmt(mToMm(r.p_m[1]), 1)} mm</dd>
         <dt>force</dt><dd id="ss-f">${fmt(r.force_n[0], 2)} N, ${fmt(r.force_n[1], 2)} N</dd>

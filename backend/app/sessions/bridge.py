@@ -108,9 +108,11 @@ class ControlBridge:
         Raises:
             CommandRefusedError: one of ``commands`` was refused (``what``: its message).
             SessionConflictError: a fault, or no answer within :data:`WAIT_S`.
+            RobotUnavailableError: the control process ended meanwhile.
         """
         deadline = t_sent + WAIT_S
         while time.monotonic() < deadline:
+            self._check_alive()
             st = self.robot.latest()
             if st is not None and st.t_monotonic_s > t_sent and ok(st):
                 return
@@ -130,9 +132,11 @@ class ControlBridge:
         Raises:
             CommandRefusedError: the command was refused.
             SessionConflictError: a fault, or no answer within :data:`WAIT_S`.
+            RobotUnavailableError: the control process ended meanwhile.
         """
         deadline = t_sent + WAIT_S
         while time.monotonic() < deadline:
+            self._check_alive()
             for e in self.events_since(t_sent):
                 if e.kind is EventKind.COMMAND_REJECTED and e.answers(command_id):
                     raise _refused(what, e, command_id)
@@ -157,10 +161,20 @@ class ControlBridge:
         while True:
             sent.add(self.robot.heartbeat(token))
             time.sleep(period_s)
+            self._check_alive()
             if _answered(self.events_since(t_sent), sent, EventKind.LEASE_ACQUIRED):
                 return
             if time.monotonic() > deadline:
                 raise SessionConflictError("the control process did not grant the control lease")
+
+    def _check_alive(self) -> None:
+        """A wait ends at once when the control process is gone (it will never answer), so
+        that the caller releases the session lock for the supervision's abort."""
+        if not self.robot.available:
+            link = self.robot.link()
+            raise RobotUnavailableError(
+                "the control process stopped" if link.up else link.reason(time.monotonic())
+            )
 
 
 def _refusal(events: list[RobotEvent], commands: Collection[CommandId]) -> RobotEvent | None:

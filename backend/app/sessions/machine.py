@@ -37,6 +37,7 @@ from backend.app.robot import (
     ControlMode,
     RobotEvent,
     RobotLimits,
+    RobotLink,
     RobotUnavailableError,
 )
 from backend.app.sessions.bridge import ControlBridge, Quiet
@@ -59,12 +60,24 @@ if TYPE_CHECKING:
     from backend.app.sessions.outcomes import OutcomesWorker
     from backend.app.sessions.writer import Writer
 
-__all__ = ["SessionMachine"]
+__all__ = ["SessionMachine", "lost_reason"]
 
 _log = logging.getLogger(__name__)
 
 S = SessionState
 T = Transition
+
+_LOST_LOCK_S = 5.0
+"""How long the supervision waits for the session lock (a request's wait for the control
+process ends at once when it is gone: ``ControlBridge``)."""
+
+
+def lost_reason(link: RobotLink) -> str:
+    """The abort reason when the control process ended (the session event, the alarm)."""
+    return (
+        f"the control process {link.cause}: nothing commands the motors (safe state); a new "
+        "control process is being started — start a new session and calibrate again"
+    )
 
 
 class SessionMachine:
@@ -95,6 +108,7 @@ class SessionMachine:
         self._last_holder: uuid.UUID | None = None
         self.pump_period_s = min(0.05, settings.control_heartbeat_period_s)
         bridge.listen(self._record_events)
+        self._robot.watch_link(self.control_lost)
 
     # ------------------------------------------------------------------ queries
 
@@ -393,6 +407,19 @@ class SessionMachine:
                     self._robot.disarm(c.token)
                 self.abort_locked(c, "the service stopped during the session", interrupted=True)
 
+    def control_lost(self, link: RobotLink) -> None:
+        """The control process ended unexpectedly (called by its supervision at once, and by
+        the pump as a back-stop): abort the session that held the robot, naming the cause."""
+        if not self.lock.acquire(timeout=_LOST_LOCK_S):
+            _log.error("control process lost: the session lock is busy; the pump aborts")
+            return
+        try:
+            c = self._current
+            if c is not None:
+                self.abort_locked(c, lost_reason(link))
+        finally:
+            self.lock.release()
+
     # ------------------------------------------------------------------ the pump
 
     def _record_events(self, events: list[RobotEvent]) -> None:
@@ -410,6 +437,10 @@ class SessionMachine:
             None if c is None else c.session_id, None if c is None else c.recording
         )
         if c is None:
+            return
+        link = self._robot.link()
+        if link.degraded:
+            self.control_lost(link)
             return
         now = time.monotonic()
         if c.lease_lost(now):
@@ -435,8 +466,8 @@ class SessionMachine:
         self._runs.track(c.run, st)
         problem = None
         if not self._robot.available:
-            problem = "the control process stopped"
-        elif st is not None and st.alarms:
+            return  # it ended: the supervision aborts the session, naming the cause
+        if st is not None and st.alarms:
             problem = "fault: " + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
         elif st is not None and not st.armed:
             problem = "the control process disarmed (safe state)"

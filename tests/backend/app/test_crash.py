@@ -4,14 +4,12 @@ was acknowledged is intact and contiguous, and at most about the last second is 
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
 import itertools
 import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from backend.app.db import Database
 from backend.app.db.models import RecordingChunk
 from backend.app.recording import decode_chunk
 from tests.backend.app.conftest import ADMIN_PASSWORD, PRESCRIPTION
+from tests.processes import end_service, spawn_service
 
 
 def _free_port() -> int:
@@ -42,8 +41,8 @@ def _serve(tmp: Path, db_url: str, port: int) -> subprocess.Popen[bytes]:
         "REHAB_SIM_TOLERATE_STALLS": "true",
         "REHAB_CONTROL_RATE_HZ": "250",
     }
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "backend", "--port", str(port)],
+    proc = spawn_service(
+        ["--port", str(port)],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=open(tmp / f"log-{port}.txt", "wb"),  # noqa: SIM115
@@ -57,18 +56,6 @@ def _serve(tmp: Path, db_url: str, port: int) -> subprocess.Popen[bytes]:
             assert proc.poll() is None, (tmp / f"log-{port}.txt").read_text()
             assert time.monotonic() < deadline
             time.sleep(0.2)
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
 
 
 def _crash_round(tmp: Path, db_url: str) -> None:
@@ -100,14 +87,10 @@ def _crash_round(tmp: Path, db_url: str) -> None:
         assert before["state"] == "running"
         assert before["recording_chunks"] >= 1
     finally:
-        orphans = _children(proc.pid)  # the control process outlives a kill -9 of its parent
         killed_at = dt.datetime.now(dt.UTC)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-        time.sleep(0.5)  # it goes safe on the lost heartbeat by itself; end it for the test
-        for pid in orphans:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
+        end_service(proc)  # its control process ends by itself; the group is killed anyway
     killed_at_chunks = before["recording_chunks"]
 
     proc = _serve(tmp, db_url, port)
@@ -126,8 +109,7 @@ def _crash_round(tmp: Path, db_url: str) -> None:
         assert started < ended < killed_at + dt.timedelta(seconds=1), (started, ended, killed_at)
         assert after["recording_chunks"] >= killed_at_chunks  # acknowledged chunks all there
     finally:
-        proc.terminate()
-        proc.wait(20)
+        end_service(proc)
     db = Database(db_url)
     with db.reader() as s:
         chunks = s.scalars(

@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
+
+from tests.processes import end_service, spawn_service
 
 
 def _free_port() -> int:
@@ -20,8 +21,8 @@ def _free_port() -> int:
 
 def test_python_m_backend_serves_health_and_docs(tmp_path: Path) -> None:
     port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "backend", "--port", str(port)],
+    proc = spawn_service(
+        ["--port", str(port)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -40,5 +41,4 @@ def test_python_m_backend_serves_health_and_docs(tmp_path: Path) -> None:
         assert r.json()["status"] == "ok"
         assert httpx.get(f"http://127.0.0.1:{port}/docs", timeout=5).status_code == 200
     finally:
-        proc.terminate()
-        proc.wait(timeout=20)
+        end_service(proc)

@@ -6,12 +6,14 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.app.control_watch import LinkState
 from backend.app.db import Database
 from backend.app.db.models import (
     AffectedSide,
@@ -31,6 +33,7 @@ from backend.app.robot import (
     Refusal,
     RobotAlarm,
     RobotEvent,
+    RobotLink,
     RobotState,
 )
 from backend.control.messages import new_command_id
@@ -118,6 +121,8 @@ class ScriptedControl:
     simulated = False
 
     def __init__(self) -> None:
+        self._link = RobotLink(LinkState.OK)
+        self._link_listeners: list[Callable[[RobotLink], None]] = []
         self._lock = threading.Lock()
         self._events: list[RobotEvent] = []
         self._seq = 0
@@ -157,7 +162,20 @@ class ScriptedControl:
             self._emit(EventKind.FAULT, message, None)
             self._snapshot(armed=False, alarms=(RobotAlarm(code, message),), mode=ControlMode.SAFE)
 
+    def lose(self, cause: str) -> None:
+        """The control process ends: what the supervision reports (``ControlWatch``)."""
+        self.available = False
+        self._link = RobotLink(LinkState.BACKOFF, failures=1, cause=cause, restart_at_s=0.0)
+        for listener in self._link_listeners:
+            listener(self._link)
+
     # the port
+
+    def link(self) -> RobotLink:
+        return self._link
+
+    def watch_link(self, listener: Callable[[RobotLink], None]) -> None:
+        self._link_listeners.append(listener)
 
     def heartbeat(self, token: str) -> CommandId:
         if self.lease is None:

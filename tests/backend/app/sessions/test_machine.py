@@ -154,6 +154,32 @@ def test_a_fault_of_the_control_process_aborts_the_armed_session(
     assert "armed" in kinds
 
 
+@pytest.mark.parametrize("actions", [("calibrate",), ("calibrate", "arm", "start")])
+def test_the_end_of_the_control_process_aborts_the_session_holding_it_naming_the_cause(
+    manager: SessionManager, db: Database, robot: ScriptedControl, actions: tuple[str, ...]
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, *actions)
+    robot.lose("stopped unexpectedly (killed by signal 9, SIGKILL)")
+    row = stored(db, sid)
+    assert row.state is S.ABORTED
+    assert row.abort_reason is not None
+    assert row.abort_reason.startswith(
+        "the control process stopped unexpectedly (killed by signal 9, SIGKILL)"
+    )
+    assert "calibrate again" in row.abort_reason
+    assert manager.control() is None
+    with db.reader() as s:
+        events = s.scalars(
+            select(SessionEvent.message).where(
+                SessionEvent.session_id == sid, SessionEvent.kind == "aborted"
+            )
+        ).all()
+    assert events == [row.abort_reason]
+    manager.machine.tick()  # the pump's back-stop finds nothing more to do
+    assert stored(db, sid).state is S.ABORTED
+
+
 def test_the_estop_aborts_the_session_once_the_control_process_reports_it(
     manager: SessionManager, db: Database, robot: ScriptedControl
 ) -> None:
