@@ -310,8 +310,8 @@ class ControlRobot:
         self._stale = None  # seen again, with the alarm
         self._lost_alarm = RobotAlarm(
             FaultCode.CONTROL_PROCESS_LOST,
-            f"the control process {link.cause}; a new one is started in the safe state "
-            "(motors off, not calibrated): calibrate again",
+            f"the control process {link.cause}; a new one was started (zero gains, motors "
+            "disarmed, calibration not confirmed): calibrate again",
         )
 
     def _unavailable(self) -> RobotUnavailableError:
@@ -419,15 +419,15 @@ class ControlRobot:
         reason = str(self._unavailable())
         if self.simulated:
             return (
-                f"The e-stop was not needed: {reason}. Nothing is moving the simulated arm (it "
-                "stopped with the control process), and a new control process starts with the "
-                "motors off and never arms by itself."
+                f"Nothing to stop: {reason}. The simulated arm stopped with the control "
+                "process, and a new control process starts with zero gains and never arms by "
+                "itself."
             )
         return (
             f"The e-stop could not be sent: {reason}. No command reaches the motors now: they "
             "go limp after their firmware's CAN timeout (set at commissioning), and a new "
-            "control process starts with the motors off and never arms by itself. If the arm "
-            "still moves, use the hardware e-stop."
+            "control process starts with zero gains and never arms by itself. If the arm still "
+            "moves, use the hardware e-stop."
         )
 
     def recover(self, token: str) -> CommandId:

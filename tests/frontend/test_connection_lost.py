@@ -20,7 +20,7 @@ from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(300)
 
-expect.set_options(timeout=30_000)
+expect.set_options(timeout=90_000)
 
 
 @pytest.fixture(scope="module")
@@ -29,13 +29,16 @@ def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServi
     that the page's state while it is down can be seen whatever the machine's speed."""
     data = tmp_path_factory.mktemp("lost-service-data")
     env = {"REHAB_CONTROL_RESTART_DELAY_S": "5", "REHAB_CONTROL_RESTART_DELAY_MAX_S": "5"}
-    with running_service(data, users=[(*THERAPIST, "therapist")], env=env) as base:
+    with running_service(
+        data, users=[(*THERAPIST, "therapist")], env=env, start_timeout_s=300
+    ) as base:
         yield LiveService(base_url=base, therapist=THERAPIST)
 
 
 @pytest.fixture
 def page(chromium_path: str) -> Iterator[Page]:
     with browser_page(chromium_path, "last-connection-lost") as pg:
+        pg.set_default_timeout(90_000)  # a loaded 2-core machine: waits, not speed
         yield pg
 
 

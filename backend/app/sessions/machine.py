@@ -75,8 +75,8 @@ process ends at once when it is gone: ``ControlBridge``)."""
 def lost_reason(link: RobotLink) -> str:
     """The abort reason when the control process ended (the session event, the alarm)."""
     return (
-        f"the control process {link.cause}: nothing commands the motors (safe state); a new "
-        "control process is being started — start a new session and calibrate again"
+        f"the control process {link.cause or 'stopped'}: no more commands reach the motors; "
+        "a new control process is being started — start a new session and calibrate again"
     )
 
 
@@ -109,6 +109,8 @@ class SessionMachine:
         self.pump_period_s = min(0.05, settings.control_heartbeat_period_s)
         bridge.listen(self._record_events)
         self._robot.watch_link(self.control_lost)
+        self._held_restarts = 0
+        """The control link's restart count when the current session took the robot."""
 
     # ------------------------------------------------------------------ queries
 
@@ -232,6 +234,7 @@ class SessionMachine:
         if not self._robot.available:
             raise RobotUnavailableError("the control process is not running")
         token = secrets.token_urlsafe(24)
+        restarts = self._robot.link().restarts
         self._bridge.acquire_lease(token, period_s=self.pump_period_s)
         limits = RobotLimits(
             force_max_n=patient.force_max_n,
@@ -250,6 +253,7 @@ class SessionMachine:
             therapist_id=patient.therapist_id,
         )
         self._current = c
+        self._held_restarts = restarts
         try:
             t1 = time.monotonic()
             sent = (self._robot.set_limits(token, limits), self._robot.confirm_calibration(token))
@@ -439,7 +443,8 @@ class SessionMachine:
         if c is None:
             return
         link = self._robot.link()
-        if link.degraded:
+        if link.degraded or link.restarts != self._held_restarts:
+            # (restarts: its process was replaced before the supervision's abort got through)
             self.control_lost(link)
             return
         now = time.monotonic()

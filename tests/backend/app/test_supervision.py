@@ -31,7 +31,8 @@ from tests.live_service import ROOT, free_port, running_service
 from tests.processes import children, end_service, spawn_service
 
 PASSWORD = "therapist-password-1"
-DEADLINE_S = 30.0
+DEADLINE_S = 120.0
+"""A new control process takes 2-20 s to start on a loaded 2-core machine."""
 
 T = TypeVar("T")
 
@@ -123,7 +124,9 @@ class Client:
 @pytest.fixture
 def service(tmp_path: Path) -> Iterator[tuple[str, Client]]:
     env = {"REHAB_CONTROL_RESTART_DELAY_S": "3", "REHAB_CONTROL_RESTART_DELAY_MAX_S": "3"}
-    with running_service(tmp_path, users=[("ther", PASSWORD, "therapist")], env=env) as url:
+    with running_service(
+        tmp_path, users=[("ther", PASSWORD, "therapist")], env=env, start_timeout_s=300
+    ) as url:
         yield url, Client(url)
 
 
@@ -222,7 +225,9 @@ def test_a_control_process_that_keeps_dying_is_restarted_with_back_off(tmp_path:
         "REHAB_CONTROL_RESTART_DELAY_MAX_S": "4",
         "REHAB_CONTROL_STABLE_S": "600",
     }
-    with running_service(tmp_path, users=[("ther", PASSWORD, "therapist")], env=env) as url:
+    with running_service(
+        tmp_path, users=[("ther", PASSWORD, "therapist")], env=env, start_timeout_s=300
+    ) as url:
         pid = service_pid(url)
         seen: list[int] = []
         for failures, delay_s in ((1, 1.0), (2, 2.0), (3, 4.0), (4, 4.0)):
@@ -255,7 +260,7 @@ def test_the_control_process_ends_when_its_service_is_killed(tmp_path: Path) -> 
         wait_for(
             "the service",
             lambda: _health_ok(f"http://127.0.0.1:{port}"),
-            deadline_s=90,
+            deadline_s=300,
         )
         child = wait_for("the control process", lambda: control_pid(proc.pid))
         proc.send_signal(signal.SIGKILL)
