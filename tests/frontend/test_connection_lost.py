@@ -18,7 +18,7 @@ from tests.backend.app.test_supervision import control_pid, service_pid, wait_fo
 from tests.frontend.conftest import THERAPIST, LiveService, browser_page, shot
 from tests.live_service import running_service
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = pytest.mark.timeout(900)
 
 expect.set_options(timeout=90_000)
 

@@ -30,6 +30,8 @@ from tests.backend.app.conftest import PRESCRIPTION
 from tests.live_service import ROOT, free_port, running_service
 from tests.processes import children, end_service, spawn_service
 
+pytestmark = pytest.mark.timeout(900)  # real services and restarts on a loaded machine
+
 PASSWORD = "therapist-password-1"
 DEADLINE_S = 120.0
 """A new control process takes 2-20 s to start on a loaded 2-core machine."""
