@@ -28,7 +28,14 @@ def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServi
     """A service of this module's own (its control process is killed), slow to restart so
     that the page's state while it is down can be seen whatever the machine's speed."""
     data = tmp_path_factory.mktemp("lost-service-data")
-    env = {"REHAB_CONTROL_RESTART_DELAY_S": "5", "REHAB_CONTROL_RESTART_DELAY_MAX_S": "5"}
+    env = {
+        "REHAB_CONTROL_RESTART_DELAY_S": "5",
+        "REHAB_CONTROL_RESTART_DELAY_MAX_S": "5",
+        # The embedded 3D view stalls a page with software WebGL (issue 14, item 1) long enough
+        # to lose the lease; this test is about the status text, not the 3D view.
+        "REHAB_VIEWER": "false",
+        "REHAB_LEASE_TIMEOUT_S": "30",
+    }
     with running_service(
         data, users=[(*THERAPIST, "therapist")], env=env, start_timeout_s=300
     ) as base:
