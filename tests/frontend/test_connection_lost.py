@@ -74,6 +74,8 @@ def test_the_session_page_says_the_robot_connection_is_lost(
     page.goto(f"{url}/#/sessions/{sid}")
     page.click("[data-action=calibrate]")
     expect(page.locator("#ss-state")).to_have_text("calibrated")
+    page.click("[data-action=recover]")  # a loaded machine may have latched an overrun
+    expect(page.locator("#ss-msg")).to_have_text("Acknowledge alarms: done.")
     for action, state in (("arm", "armed"), ("start", "running")):
         page.click(f"[data-action={action}]")
         expect(page.locator("#ss-state")).to_have_text(state)
