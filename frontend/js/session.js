@@ -262,6 +262,7 @@ export async function renderSession(root, id, { canControl }) {
       get(`/api/sessions/${id}`).then((s) => { if (active === mine) { state.session = s; drawActions(); } }).catch(() => {});
     }
     exercise.onLive(msg);
+    state.link = msg.robot_link;
     if (!r) return;
     state.last = r;
     if (mine.viewer) mine.viewer.onLive(r);
@@ -286,11 +287,13 @@ export async function renderSession(root, id, { canControl }) {
     const r = state.last;
     if (!r) drawWaiting();
     if (r) {
-      $("ss-mode").textContent = MODE_TEXT[r.mode] || r.mode;
-      $("ss-mode").dataset.mode = r.mode;
+      // The control process ended: its last state is stale and nothing commands the motors.
+      const lost = r.stale || (state.link && !state.link.up && state.link.state !== "disabled");
+      $("ss-mode").textContent = lost ? "Robot connection lost — restarting" : MODE_TEXT[r.mode] || r.mode;
+      $("ss-mode").dataset.mode = lost ? "lost" : r.mode;
       setHtml($("ss-live"), html`
         <dt>connection</dt><dd id="ss-conn">${connectionText(state.conn, true)}</dd>
-        <dt>motors</dt><dd id="ss-armed">${r.armed ? "armed" : "not armed"}; ${r.calibrated ? "calibrated" : "not calibrated"}</dd>
+        <dt>motors</dt><dd id="ss-armed">${lost ? html`robot connection lost — restarting${state.link && state.link.reason ? html` (${state.link.reason})` : ""}` : html`${r.armed ? "armed" : "not armed"}; ${r.calibrated ? "calibrated" : "not calibrated"}`}</dd>
         <dt>e-stop button</dt><dd id="ss-device-estop" class="device-estop" data-state="${r.device_estop}">${DEVICE_ESTOP_TEXT[r.device_estop] || "unknown"}</dd>
         <dt>joint angles</dt><dd id="ss-q">${fmt(radToDeg(r.q_rad[0]), 2)}° / ${fmt(radToDeg(r.q_rad[1]), 2)}°</dd>
         <dt>endpoint</dt><dd id="ss-p">x ${fmt(mToMm(r.p_m[0]), 1)} mm, y ${fmt(mToMm(r.p_m[1]), 1)} mm</dd>

@@ -42,6 +42,7 @@ from backend.app.robot import (
     RobotAlarm,
     RobotEvent,
     RobotLimits,
+    RobotLink,
     RobotState,
     RobotUnavailableError,
 )
@@ -70,12 +71,24 @@ if TYPE_CHECKING:
     from backend.app.sessions.outcomes import OutcomesWorker
     from backend.app.sessions.writer import Writer
 
-__all__ = ["SessionMachine", "alarm_words"]
+__all__ = ["SessionMachine", "alarm_words", "lost_reason"]
 
 _log = logging.getLogger(__name__)
 
 S = SessionState
 T = Transition
+
+_LOST_LOCK_S = 5.0
+"""How long the supervision waits for the session lock (a request's wait for the control
+process ends at once when it is gone: ``ControlBridge``)."""
+
+
+def lost_reason(link: RobotLink) -> str:
+    """The abort reason when the control process ended (the session event, the alarm)."""
+    return (
+        f"the control process {link.cause or 'stopped'}: no more commands reach the motors; "
+        "a new control process is being started — start a new session and calibrate again"
+    )
 
 
 def alarm_words(alarms: tuple[RobotAlarm, ...] | list[RobotAlarm]) -> str:
@@ -118,6 +131,9 @@ class SessionMachine:
         pressed it): meanwhile the pump leaves that stop to it."""
         self.pump_period_s = min(0.05, settings.control_heartbeat_period_s)
         bridge.listen(self._record_events)
+        self._robot.watch_link(self.control_lost)
+        self._held_restarts = 0
+        """The control link's restart count when the current session took the robot."""
 
     # ------------------------------------------------------------------ queries
 
@@ -286,6 +302,7 @@ class SessionMachine:
         if not self._robot.available:
             raise RobotUnavailableError("the control process is not running")
         token = secrets.token_urlsafe(24)
+        restarts = self._robot.link().restarts
         self._bridge.acquire_lease(token, period_s=self.pump_period_s)
         limits = RobotLimits(
             force_max_n=patient.force_max_n,
@@ -304,6 +321,7 @@ class SessionMachine:
             therapist_id=patient.therapist_id,
         )
         self._current = c
+        self._held_restarts = restarts
         try:
             t1 = time.monotonic()
             # A heartbeat just before (the queue is ordered): a lease that ran out while the
@@ -556,6 +574,19 @@ class SessionMachine:
                     self._robot.disarm(c.token)
                 self.abort_locked(c, "the service stopped during the session", interrupted=True)
 
+    def control_lost(self, link: RobotLink) -> None:
+        """The control process ended unexpectedly (called by its supervision at once, and by
+        the pump as a back-stop): abort the session that held the robot, naming the cause."""
+        if not self.lock.acquire(timeout=_LOST_LOCK_S):
+            _log.error("control process lost: the session lock is busy; the pump aborts")
+            return
+        try:
+            c = self._current
+            if c is not None:
+                self.interrupt_locked(c, Interruption.CONTROL_PROCESS_LOST, lost_reason(link))
+        finally:
+            self.lock.release()
+
     # ------------------------------------------------------------------ the pump
 
     def _record_events(self, events: list[RobotEvent]) -> None:
@@ -573,6 +604,11 @@ class SessionMachine:
             None if c is None else c.session_id, None if c is None else c.recording
         )
         if c is None:
+            return
+        link = self._robot.link()
+        if link.degraded or link.restarts != self._held_restarts:
+            # (restarts: its process was replaced before the supervision's abort got through)
+            self.control_lost(link)
             return
         now = time.monotonic()
         if c.lease_lost(now):
@@ -602,10 +638,10 @@ class SessionMachine:
             self._runs.track(c.run, st)
         problem: tuple[Interruption, str] | None = None
         if not self._robot.available:
-            problem = (Interruption.CONTROL_PROCESS_LOST, "the control process stopped")
-        elif c.state is S.STOPPED:
+            return  # it ended: the supervision aborts the session, naming the cause
+        if c.state is S.STOPPED:
             return
-        elif st is not None and st.alarms:
+        if st is not None and st.alarms:
             cause = interruption_of({a.code for a in st.alarms})
             sent = self.estop_sent_s
             if cause is Interruption.ESTOP and sent is not None and time.monotonic() < sent + 2.0:

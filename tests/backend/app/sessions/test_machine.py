@@ -60,16 +60,23 @@ def stored(db: Database, sid: uuid.UUID) -> TherapySession:
         return row
 
 
+def commands(robot: ScriptedControl) -> list[str]:
+    """What the robot was sent besides heartbeats (one renews the lease ahead of each
+    transition's command: see ``SessionMachine._act``)."""
+    return [c for c in robot.sent if c != "Heartbeat"]
+
+
 def test_each_transition_sends_its_command_and_the_session_follows(
     manager: SessionManager, db: Database, robot: ScriptedControl
 ) -> None:
     sid = seed_session(db, S.CREATED).id
     assert go(manager, sid, "calibrate") is S.CALIBRATED
-    assert robot.sent == ["Heartbeat", "SetLimits", "ConfirmCalibration"]
+    assert robot.sent[0] == "Heartbeat"  # the lease first
+    assert robot.sent[-3:] == ["Heartbeat", "SetLimits", "ConfirmCalibration"]
     assert manager.holds_lease(HOLDER)
     assert not manager.holds_lease("cred-2")
     assert go(manager, sid, "arm", "start", "pause", "resume") is S.RUNNING
-    assert robot.sent[3:] == ["Arm", "SetPrescription", "Hold", "SetPrescription"]
+    assert commands(robot)[2:] == ["Arm", "SetPrescription", "Hold", "SetPrescription"]
     assert go(manager, sid, "end") is S.ENDED
     assert robot.sent[-1] == "Disarm"
     assert manager.control() is None
@@ -132,10 +139,11 @@ def test_the_pump_heartbeats_while_the_lease_runs_and_aborts_when_it_ran_out(
     c = manager.machine.current
     assert c is not None
     c.last_heartbeat_s = 0.0
+    n_beats = robot.sent.count("Heartbeat")
     manager.machine.tick()
     manager.machine.tick()  # the period has not passed: no second heartbeat
     assert robot.sent[-1] == "Heartbeat"
-    assert robot.sent.count("Heartbeat") == 2
+    assert robot.sent.count("Heartbeat") == n_beats + 1
     c.lease_expires_s = time.monotonic() - 0.01
     manager.machine.tick()
     assert robot.sent[-1] == "Disarm"
@@ -166,7 +174,7 @@ def test_a_fault_of_the_control_process_stops_the_session_and_it_resumes_in_plac
     assert view is not None
     assert view.session_id == sid
     assert go(manager, sid, "recover", "arm", "resume") is S.RUNNING
-    assert robot.sent[-3:] == ["Recover", "Arm", "SetPrescription"]
+    assert commands(robot)[-3:] == ["Recover", "Arm", "SetPrescription"]
     assert stored(db, sid).state is S.RUNNING
     manager.flush_writes()
     with db.reader() as s:
@@ -197,9 +205,9 @@ def test_a_fault_that_puts_the_zero_in_doubt_needs_calibrate_before_arming(
     with pytest.raises(SessionConflictError, match="calibrate again"):
         go(manager, sid, "recover")
     assert stored(db, sid).state is S.STOPPED
-    n_sent = len(robot.sent)
+    n_sent = len(commands(robot))
     assert go(manager, sid, "calibrate") is S.CALIBRATED
-    assert robot.sent[n_sent:] == ["Recover", "ConfirmCalibration"]
+    assert commands(robot)[n_sent:] == ["Recover", "ConfirmCalibration"]
     assert not stored(db, sid).needs_calibration
     assert go(manager, sid, "arm", "resume") is S.RUNNING
 
@@ -237,10 +245,11 @@ def test_the_control_process_dying_aborts_a_stopped_session(
     robot.latch(FaultCode.ESTOP, "e-stop from the device")
     manager.machine.tick()
     assert stored(db, sid).state is S.STOPPED
-    robot.available = False
-    manager.machine.tick()
+    robot.lose("stopped unexpectedly (killed by signal 9, SIGKILL)")
     row = stored(db, sid)
-    assert (row.state, row.abort_reason) == (S.ABORTED, "the control process stopped")
+    assert row.state is S.ABORTED
+    assert row.abort_reason is not None
+    assert row.abort_reason.startswith("the control process stopped unexpectedly")
 
 
 def test_resume_from_armed_is_for_a_session_that_had_started(
@@ -251,6 +260,32 @@ def test_resume_from_armed_is_for_a_session_that_had_started(
     with pytest.raises(SessionConflictError, match="has not started yet: start it"):
         go(manager, sid, "resume")
     assert go(manager, sid, "start") is S.RUNNING
+
+
+@pytest.mark.parametrize("actions", [("calibrate",), ("calibrate", "arm", "start")])
+def test_the_end_of_the_control_process_aborts_the_session_holding_it_naming_the_cause(
+    manager: SessionManager, db: Database, robot: ScriptedControl, actions: tuple[str, ...]
+) -> None:
+    sid = seed_session(db, S.CREATED).id
+    go(manager, sid, *actions)
+    robot.lose("stopped unexpectedly (killed by signal 9, SIGKILL)")
+    row = stored(db, sid)
+    assert row.state is S.ABORTED
+    assert row.abort_reason is not None
+    assert row.abort_reason.startswith(
+        "the control process stopped unexpectedly (killed by signal 9, SIGKILL)"
+    )
+    assert "calibrate again" in row.abort_reason
+    assert manager.control() is None
+    with db.reader() as s:
+        events = s.scalars(
+            select(SessionEvent.message).where(
+                SessionEvent.session_id == sid, SessionEvent.kind == "aborted"
+            )
+        ).all()
+    assert events == [row.abort_reason]
+    manager.machine.tick()  # the pump's back-stop finds nothing more to do
+    assert stored(db, sid).state is S.ABORTED
 
 
 def test_the_estop_stops_the_session_once_the_control_process_reports_it(
