@@ -48,7 +48,7 @@ def may_read_patient(p: Principal, therapist_id: uuid.UUID) -> bool:
     """Whether ``p`` may read the data of a patient of therapist ``therapist_id``: the
     therapist themself, or a researcher (pseudonymised); an API token needs the read scope.
     Admins manage accounts, not clinical data."""
-    if Scope.READ not in p.scopes:
+    if Scope.READ not in p.scopes or p.password_change_required:
         return False
     if p.role is Role.THERAPIST:
         return therapist_id == p.user_id
@@ -79,7 +79,11 @@ def may_watch_robot(ctx: AppContext, db: Session, p: Principal) -> bool:
     ctl = ctx.sessions.control()
     sid = ctl.session_id if ctl is not None else ctx.sessions.last_holder()
     if sid is None:
-        return Scope.READ in p.scopes and p.role in (Role.THERAPIST, Role.RESEARCHER)
+        return (
+            Scope.READ in p.scopes
+            and not p.password_change_required
+            and p.role in (Role.THERAPIST, Role.RESEARCHER)
+        )
     return viewable_session(db, p, sid) is not None
 
 

@@ -120,6 +120,8 @@ def ensure_first_admin(db: Database, passwords: Passwords, settings: Settings) -
                 username=settings.admin_username,
                 password_hash=passwords.hash(password),
                 role=Role.ADMIN,
+                # A printed password has been on a console: its owner must replace it.
+                password_change_required=given is None,
             )
         )
     if given is None:
@@ -127,7 +129,7 @@ def ensure_first_admin(db: Database, passwords: Passwords, settings: Settings) -
         print(
             "\n*** first start: created the admin account "
             f"'{settings.admin_username}' with password  {password}  "
-            "(shown once; change it after logging in) ***\n",
+            "(shown once; you will be asked to change it at the first log-in) ***\n",
             flush=True,
         )
     else:

@@ -157,6 +157,7 @@ def authenticate(ctx: AppContext, db: Session, token: str | None) -> Principal |
         via=via,
         credential_id=cred,
         scopes=scopes,
+        password_change_required=user.password_change_required,
     )
     ctx.principals.put(key, principal, version, expires_at)
     return principal
@@ -186,12 +187,24 @@ async def get_principal(
 PrincipalDep = Annotated[Principal, Depends(get_principal)]
 
 
+PASSWORD_CHANGE_REQUIRED = HTTPException(
+    status.HTTP_403_FORBIDDEN,
+    detail="Choose a new password first: this one was given to you by someone else "
+    "(at the first start or by an administrator). Nothing else is possible until then.",
+    headers={"X-Password-Change-Required": "true"},
+)
+"""The answer to every request of a user who must change their password, except the password
+change itself, who-am-I, log-out and the e-stop (anyone who is logged in may stop the arm)."""
+
+
 def require(
     *roles: Role, scope: Scope = Scope.READ
 ) -> Callable[..., Coroutine[Any, Any, Principal]]:
     """A dependency: the caller has one of ``roles`` and (for API tokens) ``scope``; else 403."""
 
     async def dep(p: PrincipalDep) -> Principal:
+        if p.password_change_required:
+            raise PASSWORD_CHANGE_REQUIRED
         if p.role not in roles:
             raise HTTPException(
                 status.HTTP_403_FORBIDDEN,
@@ -207,6 +220,15 @@ def require(
 
 
 AnyUser = Annotated[Principal, Depends(require(*Role))]
+
+
+async def _self_service(p: PrincipalDep) -> Principal:
+    return p
+
+
+SelfService = Annotated[Principal, Depends(_self_service)]
+"""Any logged-in user, also one who must still change their password (who-am-I, log-out and
+the password change itself)."""
 Admin = Annotated[Principal, Depends(require(Role.ADMIN, scope=Scope.WRITE))]
 AdminRead = Annotated[Principal, Depends(require(Role.ADMIN))]
 Clinical = Annotated[Principal, Depends(require(Role.THERAPIST, Role.RESEARCHER))]

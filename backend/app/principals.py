@@ -44,11 +44,13 @@ class Principal:
     credential_id: str
     """The auth session's jti or the API token's id (the control lease is bound to it)."""
     scopes: frozenset[Scope]
+    password_change_required: bool = False
+    """The user must choose a new password before anything else (see ``User``)."""
 
 
 def may_control(p: Principal) -> bool:
     """``p`` may drive the robot: a therapist whose credential has the control scope."""
-    return p.role is Role.THERAPIST and Scope.CONTROL in p.scopes
+    return p.role is Role.THERAPIST and Scope.CONTROL in p.scopes and not p.password_change_required
 
 
 class PrincipalCache:

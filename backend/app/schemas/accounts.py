@@ -38,6 +38,10 @@ class UserCreate(BaseModel):
     username: Username
     password: Password
     role: Role
+    password_change_required: Annotated[bool, Field(strict=True)] = Field(
+        default=False,
+        description="the new user must choose their own password at their first log-in",
+    )
 
 
 class UserUpdate(BaseModel):
@@ -46,6 +50,26 @@ class UserUpdate(BaseModel):
     password: Password | None = None
     role: Role | None = None
     active: Annotated[bool, Field(strict=True)] | None = None
+    password_change_required: Annotated[bool, Field(strict=True)] | None = Field(
+        default=None,
+        description="default with a new password: true (a reset password is a temporary one)",
+    )
+
+
+class PasswordChange(BaseModel):
+    """A user's change of their own password."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"current_password": "the one I have now", "new_password": "a new long one"}
+            ]
+        },
+    )
+
+    current_password: Annotated[str, StringConstraints(min_length=1, max_length=256)]
+    new_password: Password
 
 
 class UserPublic(BaseModel):
@@ -56,6 +80,7 @@ class UserPublic(BaseModel):
     role: Role
     active: bool
     created_at: dt.datetime
+    password_change_required: bool = False
 
 
 class ApiTokenCreate(BaseModel):

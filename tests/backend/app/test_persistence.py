@@ -50,7 +50,7 @@ def test_migrations_are_idempotent_and_durability_is_on(
             assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
         else:
             assert conn.execute(text("SHOW synchronous_commit")).scalar() == "on"
-        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
+        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0004"
 
 
 def test_versioned_prescriptions_and_infeasible_never_active(

@@ -15,11 +15,21 @@ from sqlalchemy import func, select
 from backend.app import audit
 from backend.app.access import not_found
 from backend.app.db.models import ApiToken, AuthSession, User, utcnow
-from backend.app.deps import COOKIE_NAME, AnyUser, CtxDep, ReadDb, Via, expires_in, short_read
+from backend.app.deps import (
+    COOKIE_NAME,
+    AnyUser,
+    CtxDep,
+    ReadDb,
+    SelfService,
+    Via,
+    expires_in,
+    short_read,
+)
 from backend.app.schemas.accounts import (
     ApiTokenCreate,
     ApiTokenCreated,
     ApiTokenPublic,
+    PasswordChange,
     TokenPublic,
     UserPublic,
 )
@@ -118,7 +128,7 @@ def login(
 
 
 @router.post("/logout", response_model=Message, responses=errors(401), summary="Log out (revoke)")
-def logout(p: AnyUser, ctx: CtxDep, response: Response) -> Message:
+def logout(p: SelfService, ctx: CtxDep, response: Response) -> Message:
     """Revokes this access token (or this API token) and clears the cookie."""
     with ctx.db.writer() as s:
         if p.via is Via.PASSWORD:
@@ -136,11 +146,87 @@ def logout(p: AnyUser, ctx: CtxDep, response: Response) -> Message:
 
 @router.get("/me", response_model=UserPublic, responses=errors(401), summary="Who am I")
 @short_read
-def me(p: AnyUser, db: ReadDb) -> UserPublic:
+def me(p: SelfService, db: ReadDb) -> UserPublic:
     user = db.get(User, p.user_id)
     if user is None:
         raise not_found("user")
     return UserPublic.model_validate(user)
+
+
+@router.post(
+    "/password",
+    response_model=Message,
+    responses=errors(401, 403, 409, 422, 429, 503),
+    summary="Change my own password",
+)
+def change_password(request: Request, body: PasswordChange, p: SelfService, ctx: CtxDep) -> Message:
+    """Needs the current password and a password log-in (an API token cannot change it). The
+    other log-ins of the user end; this one and the API tokens stay. Clears the requirement to
+    choose a new password (the first start's printed one, an administrator's reset). A wrong
+    current password counts as a failed log-in for the throttle."""
+    if p.via is not Via.PASSWORD:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, detail="log in with a password to do this")
+    client = request.client.host if request.client else "?"
+    try:
+        ctx.limiter.check(p.username, client)
+    except TooManyAttemptsError as exc:
+        raise HTTPException(
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            detail=f"too many wrong passwords from this address: {exc}",
+            headers={"Retry-After": str(int(exc.retry_after_s) + 1)},
+        ) from exc
+    with ctx.db.reader() as s:
+        user = s.get(User, p.user_id)
+        stored = user.password_hash if user is not None else None
+    try:
+        ok, _rehash = ctx.passwords.verify(stored, body.current_password)
+        same, _ = ctx.passwords.verify(stored, body.new_password) if ok else (False, None)
+    except TooBusyError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, detail=str(exc)) from exc
+    if not ok:
+        ctx.limiter.failed(p.username, client)
+        with ctx.db.writer() as s:
+            audit.record(
+                s,
+                actor_id=p.user_id,
+                actor=p.username,
+                action="user.password_change",
+                outcome="failed",
+                target=f"user {p.user_id}",
+            )
+        raise HTTPException(status.HTTP_403_FORBIDDEN, detail="the current password is wrong")
+    ctx.limiter.succeeded(p.username, client)
+    if same:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, detail="the new password must differ from the current one"
+        )
+    new_hash = ctx.passwords.hash(body.new_password)
+    with ctx.db.writer() as s:
+        row = s.get(User, p.user_id)
+        if row is None:
+            raise not_found("user")
+        was_required = row.password_change_required
+        row.password_hash = new_hash
+        row.password_change_required = False
+        ended = 0
+        for sess in s.scalars(
+            select(AuthSession).where(
+                AuthSession.user_id == p.user_id,
+                AuthSession.revoked.is_(False),
+                AuthSession.id != p.credential_id,
+            )
+        ):
+            sess.revoked = True
+            ended += 1
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="user.password_change",
+            target=f"user {p.user_id}",
+            to_value={"was_required": was_required, "other_logins_ended": ended},
+        )
+    return Message(message="Your password has been changed.")
 
 
 def _token_public(t: ApiToken) -> ApiTokenPublic:

@@ -12,7 +12,7 @@ from backend.app import audit
 from backend.app.access import not_found
 from backend.app.db.models import ApiToken, AuthSession, Role, User
 from backend.app.deps import Admin, AdminRead, CtxDep, ReadDb, short_read
-from backend.app.schemas.accounts import UserCreate, UserPublic, UserUpdate
+from backend.app.schemas.accounts import ApiTokenPublic, UserCreate, UserPublic, UserUpdate
 from backend.app.schemas.common import Message, errors
 
 router = APIRouter(prefix="/users", tags=["users"])
@@ -40,7 +40,12 @@ def create_user(body: UserCreate, p: Admin, ctx: CtxDep) -> UserPublic:
                 status.HTTP_409_CONFLICT,
                 detail="that user name is taken (user names do not distinguish case)",
             )
-        u = User(username=body.username, password_hash=password_hash, role=body.role)
+        u = User(
+            username=body.username,
+            password_hash=password_hash,
+            role=body.role,
+            password_change_required=body.password_change_required,
+        )
         s.add(u)
         s.flush()
         audit.record(
@@ -49,7 +54,11 @@ def create_user(body: UserCreate, p: Admin, ctx: CtxDep) -> UserPublic:
             actor=p.username,
             action="user.create",
             target=f"user {u.id}",
-            to_value={"username": u.username, "role": str(u.role)},
+            to_value={
+                "username": u.username,
+                "role": str(u.role),
+                "password_change_required": u.password_change_required,
+            },
         )
         return UserPublic.model_validate(u)
 
@@ -62,7 +71,9 @@ def create_user(body: UserCreate, p: Admin, ctx: CtxDep) -> UserPublic:
 )
 def update_user(user_id: uuid.UUID, body: UserUpdate, p: Admin, ctx: CtxDep) -> UserPublic:
     """Deactivating a user or changing the password revokes their log-ins and API tokens
-    (re-activating does not bring them back)."""
+    (re-activating does not bring them back). A password set here is a temporary one: its
+    owner must choose their own at the next log-in, unless ``password_change_required`` is
+    false."""
     new_hash = None if body.password is None else ctx.passwords.hash(body.password)
     with ctx.db.writer() as s:
         u = s.get(User, user_id)
@@ -72,18 +83,29 @@ def update_user(user_id: uuid.UUID, body: UserUpdate, p: Admin, ctx: CtxDep) -> 
             raise HTTPException(
                 status.HTTP_409_CONFLICT, detail="an admin cannot demote or deactivate themself"
             )
-        before = {"role": str(u.role), "active": u.active}
+        before: dict[str, object] = {
+            "role": str(u.role),
+            "active": u.active,
+            "password_change_required": u.password_change_required,
+        }
         if body.role is not None:
             u.role = body.role
         if body.active is not None:
             u.active = body.active
         if new_hash is not None:
             u.password_hash = new_hash
+            u.password_change_required = True
+        if body.password_change_required is not None:
+            u.password_change_required = body.password_change_required
         if new_hash is not None or body.active is False:
             _revoke_all(s, u.id)
-        after = {"role": str(u.role), "active": u.active}
+        after: dict[str, object] = {
+            "role": str(u.role),
+            "active": u.active,
+            "password_change_required": u.password_change_required,
+        }
         if new_hash is not None:
-            after["password"] = "changed"
+            after["password"] = "reset"
         audit.record(
             s,
             actor_id=p.user_id,
@@ -138,3 +160,58 @@ def revoke_user_api_tokens(user_id: uuid.UUID, p: Admin, ctx: CtxDep) -> Message
         )
         name = u.username
     return Message(message=f"revoked {n} API token(s) of {name}")
+
+
+def _token_public(t: ApiToken) -> ApiTokenPublic:
+    return ApiTokenPublic(
+        id=t.id,
+        name=t.name,
+        scopes=t.scopes.split(","),
+        created_at=t.created_at,
+        expires_at=t.expires_at,
+        revoked=t.revoked,
+    )
+
+
+@router.get(
+    "/{user_id}/api-tokens",
+    response_model=list[ApiTokenPublic],
+    responses=errors(401, 403, 404, 422),
+    summary="A user's API tokens",
+)
+@short_read
+def list_user_api_tokens(user_id: uuid.UUID, _p: AdminRead, db: ReadDb) -> list[ApiTokenPublic]:
+    """Newest first; revoked and expired ones included (their dates say which)."""
+    if db.get(User, user_id) is None:
+        raise not_found("user")
+    rows = db.scalars(
+        select(ApiToken).where(ApiToken.user_id == user_id).order_by(ApiToken.created_at.desc())
+    ).all()
+    return [_token_public(t) for t in rows]
+
+
+@router.delete(
+    "/{user_id}/api-tokens/{token_id}",
+    response_model=ApiTokenPublic,
+    responses=errors(401, 403, 404, 422),
+    summary="Revoke one API token of a user",
+)
+def revoke_user_api_token(
+    user_id: uuid.UUID, token_id: uuid.UUID, p: Admin, ctx: CtxDep
+) -> ApiTokenPublic:
+    with ctx.db.writer() as s:
+        row = s.get(ApiToken, token_id)
+        if row is None or row.user_id != user_id:
+            raise not_found("API token")
+        was_live = not row.revoked
+        row.revoked = True
+        audit.record(
+            s,
+            actor_id=p.user_id,
+            actor=p.username,
+            action="api_token.revoke",
+            target=f"api_token {row.id}",
+            from_value={"user": str(user_id), "revoked": not was_live},
+            to_value={"revoked": True},
+        )
+        return _token_public(row)
