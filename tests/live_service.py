@@ -26,17 +26,10 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-@contextmanager
-def running_service(
-    data_dir: Path,
-    *,
-    users: Sequence[tuple[str, str, str]] = (),
-    env: dict[str, str] | None = None,
-    start_timeout_s: float = 90.0,
-) -> Iterator[str]:
-    """Start the service, create ``users`` ((name, password, role)), yield its base URL; stop
-    it afterwards. The service's log is ``data_dir / "service.log"``."""
-    port = free_port()
+def _service_env(
+    port: int, data_dir: Path, admin_password: str | None, env: dict[str, str] | None
+) -> dict[str, str]:
+    """The service's environment: this one's, plus the test settings and ``env``."""
     full_env = {
         **os.environ,
         "REHAB_PORT": str(port),
@@ -47,6 +40,30 @@ def running_service(
         "REHAB_ARGON2_TIME_COST": "1",
         **(env or {}),
     }
+    if admin_password is None:
+        full_env.pop("REHAB_ADMIN_PASSWORD", None)
+    else:
+        full_env["REHAB_ADMIN_PASSWORD"] = admin_password
+    return full_env
+
+
+@contextmanager
+def running_service(
+    data_dir: Path,
+    *,
+    users: Sequence[tuple[str, str, str]] = (),
+    env: dict[str, str] | None = None,
+    start_timeout_s: float = 90.0,
+    admin_password: str | None = ADMIN_PASSWORD,
+) -> Iterator[str]:
+    """Start the service, create ``users`` ((name, password, role)), yield its base URL; stop
+    it afterwards. The service's log is ``data_dir / "service.log"``. ``admin_password`` None:
+    the first start prints a random one (into the log), which must be changed at first log-in
+    (no ``users`` then)."""
+    if users and admin_password is None:
+        raise ValueError("creating users needs the admin password")
+    port = free_port()
+    full_env = _service_env(port, data_dir, admin_password, env)
     log = data_dir / "service.log"
     with open(log, "wb") as log_f:
         proc = subprocess.Popen(
@@ -70,9 +87,9 @@ def running_service(
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the service did not start:\n{log.read_text()}")
             time.sleep(0.2)
-        if users:
+        if users and admin_password is not None:
             with httpx.Client(base_url=f"{url}/api", timeout=30) as c:
-                r = c.post("/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
+                r = c.post("/auth/token", data={"username": "admin", "password": admin_password})
                 r.raise_for_status()
                 auth = {"Authorization": f"Bearer {r.json()['access_token']}"}
                 for name, password, role in users:

@@ -1,5 +1,6 @@
 // Entry point: a small hash router. Pages render into <main id="view">.
 
+import { renderPasswordChange, renderUsers } from "./accounts.js";
 import { currentUser, installExpiryRedirect, loadMe, logout, renderLogin } from "./auth.js";
 import { renderEditor } from "./editor.js";
 import { renderHistory } from "./history.js";
@@ -16,10 +17,14 @@ const who = document.getElementById("who");
 let expired = false;
 
 const canEdit = () => currentUser()?.role === "therapist";
+// The administrator manages accounts (the service refuses them clinical data).
+const home = () => (currentUser()?.role === "admin" ? "#/users" : "#/patients");
 
 const routes = [
   { path: /^#\/login$/, title: "Log in", open: true, render: () => renderLogin(view, {
-      expired, onDone: () => { expired = false; location.hash = "#/patients"; } }) },
+      expired, onDone: () => { expired = false; location.hash = home(); } }) },
+  { path: /^#\/users$/, title: "Users", render: () => renderUsers(view, { me: currentUser() }) },
+  { path: /^#\/account$/, title: "My password", render: () => renderPasswordChange(view, { username: currentUser().username }) },
   { path: /^#\/patients$/, title: "Patients", render: () => renderPatients(view, { canEdit: canEdit() }) },
   { path: /^#\/patients\/([0-9a-f-]+)$/, title: "Patient", render: (m) => renderPatient(view, m[1], { canEdit: canEdit() }) },
   { path: /^#\/patients\/([0-9a-f-]+)\/history$/, title: "History", render: (m) => renderHistory(view, m[1]) },
@@ -34,20 +39,35 @@ const routes = [
 
 function drawChrome(hash) {
   const me = currentUser();
-  const links = me ? [["#/patients", "Patients"], ["#/calculator", "Calculator"], ["#/maps", "Maps"], ["#/validation", "Validation"]] : [];
+  const first = me?.role === "admin" ? ["#/users", "Users"] : ["#/patients", "Patients"];
+  const links = me && !me.password_change_required
+    ? [first, ["#/calculator", "Calculator"], ["#/maps", "Maps"], ["#/validation", "Validation"]] : [];
   setHtml(nav, html`${links.map(([h, t]) => html`<a href="${h}" ${hash.startsWith(h) && html`aria-current="page"`}>${t}</a>`)}`);
-  setHtml(who, html`${me && html`<span>${me.username} · ${me.role}</span><button type="button" class="secondary" id="logout">Log out</button>`}`);
+  setHtml(who, html`${me && html`<span>${me.username} · ${me.role}</span>
+    ${!me.password_change_required && html`<a href="#/account" id="my-password" class="who-link">My password</a>`}
+    <button type="button" class="secondary" id="logout">Log out</button>`}`);
   if (me) document.getElementById("logout").addEventListener("click", logout);
 }
 
 async function navigate() {
   leaveSession();
   leaveValidation();
-  const hash = location.hash || "#/patients";
+  const hash = location.hash || home();
   const route = routes.find((r) => r.path.test(hash));
-  if (!route) { location.hash = "#/patients"; return; }
+  if (!route) { location.hash = home(); return; }
   if (!route.open && !currentUser() && !(await loadMe())) {
     location.hash = "#/login";
+    return;
+  }
+  if (!route.open && currentUser().password_change_required) {
+    // The service answers nothing else until the password is changed.
+    document.title = "Choose your own password — Rehab stiffness";
+    drawChrome(hash);
+    renderPasswordChange(view, { forced: true, username: currentUser().username, onDone: async () => {
+      await loadMe();
+      location.hash = home();
+      if (location.hash === hash) navigate();
+    } });
     return;
   }
   document.title = `${route.title} — Rehab stiffness`;
