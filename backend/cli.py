@@ -86,7 +86,7 @@ def _print_table(result_json: dict[str, object], q_deg: Sequence[float]) -> None
     lines = [
         f"method                {r['method']}",
         f"pose                  theta1 = {q_deg[0]:.2f} deg, theta2 = {q_deg[1]:.2f} deg",
-        f"k_theta1 / k_theta2   {fmt(kt[0])} / {fmt(kt[1])} N m/rad",
+        f"k_theta1 / k_theta2   {fmt(kt[0])} / {fmt(kt[1])} N·m/rad",
         f"predicted d_theta     {math.degrees(dq[0]):.3f} / {math.degrees(dq[1]):.3f} deg",
         f"worst direction error {fmt(100 * r['worst_error']) if r['worst_error'] is not None else 'undefined'} %",  # type: ignore[operator]  # noqa: E501
         f"stiffness + side      {prof['k_plus_n_per_m']:.1f} N/m "

@@ -46,6 +46,8 @@ from backend.app.recording import decode_chunk
 from backend.exercises import Exercise, ExerciseError, ExerciseKind
 from backend.outcomes import (
     MEASURE_INFO,
+    MIN_TREND_SESSIONS,
+    TREND_METHOD,
     EndpointTrajectory,
     Measure,
     ProgressRow,
@@ -383,6 +385,12 @@ def progress_json(
                 "label": info.display,
                 "unit": info.ucum,
                 "slope_per_session": _slope(r.measure, r),
+                "slope_ci95_per_session": (
+                    None
+                    if r.trend is None or r.trend.slope_ci95_per_session is None
+                    else [to_edge(r.measure, v) for v in r.trend.slope_ci95_per_session]
+                ),
+                "trend_label": str(r.label),
                 "n": r.trend.n_sessions if r.trend is not None else 1,
                 "first": _edge(r.measure, r.first),
                 "last": _edge(r.measure, r.last),
@@ -398,4 +406,10 @@ def progress_json(
                 "gain_with_more_help": r.gain_with_more_help,
             }
         )
-    return {"patient_id": patient_id, "sessions": sessions, "trends": trends}
+    return {
+        "patient_id": patient_id,
+        "sessions": sessions,
+        "trends": trends,
+        "trend_method": TREND_METHOD,
+        "min_sessions_for_trend": MIN_TREND_SESSIONS,
+    }

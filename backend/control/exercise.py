@@ -220,20 +220,25 @@ class ExerciseController:
             if kind is RunnerEvent.TRIAL_ENDED:
                 self.trials_ended += 1
                 self.trials_succeeded += int(bool(ev.success))
-                verdict = "success" if ev.success else "failure"
-                self.pending_events.append(
-                    (
-                        ExercisePhase.TRIAL_ENDED,
-                        f"trial{trial} ended: {verdict}, assisted share "
-                        f"{ev.assisted_share or 0.0:.2f} ({ev.reason})",
+                if self.spec.mode is ExerciseMode.PASSIVE:
+                    # Moved by the arm: completion, not the patient's success.
+                    text = f"trial{trial} {'completed' if ev.success else 'not completed'}"
+                    if not ev.success:
+                        text += f" ({ev.reason})"
+                else:
+                    verdict = "succeeded" if ev.success else "did not succeed"
+                    text = (
+                        f"trial{trial} {verdict}: assisted "
+                        f"{100 * (ev.assisted_share or 0.0):.0f} % of the time ({ev.reason})"
                     )
-                )
+                self.pending_events.append((ExercisePhase.TRIAL_ENDED, text))
             elif kind is RunnerEvent.ASSISTANCE_ADAPTED:
                 self.pending_events.append(
                     (
                         ExercisePhase.ASSISTANCE_ADAPTED,
-                        f"assistance adapted after trial{trial}: k_scale {ev.k_scale_from:.2f} "
-                        f"→ {ev.k_scale_to:.2f} ({ev.reason})",
+                        f"assistance adapted after trial{trial}: stiffness "
+                        f"{100 * (ev.k_scale_from or 0.0):.0f} % → "
+                        f"{100 * (ev.k_scale_to or 0.0):.0f} % of the prescription ({ev.reason})",
                     )
                 )
             elif kind is RunnerEvent.FINISHED:
@@ -241,7 +246,10 @@ class ExerciseController:
             elif kind is RunnerEvent.TARGET_APPEARED and ev.p_target_m is not None:
                 x, y = ev.p_target_m
                 self.pending_events.append(
-                    (ExercisePhase.TARGET, f"trial{trial}: target at ({x:.3f}, {y:.3f}) m")
+                    (
+                        ExercisePhase.TARGET,
+                        f"trial{trial}: target at x {100 * x:.1f} cm, y {100 * y:.1f} cm",
+                    )
                 )
 
 

@@ -321,13 +321,22 @@ class ExerciseRunner:
         self._trial_open = False
         share = self._trial_assisted_s / self._trial_time_s if self._trial_time_s > 0 else 0.0
         reached = self._trial_max_s_m >= leg.path.length_m - p.reach_tolerance_m
-        success = reached and share <= p.success_assisted_share
-        if not reached:
-            reason = "target not reached"
-        elif not success:
-            reason = f"assisted share {share:.2f} above {p.success_assisted_share:.2f}"
+        if p.mode is ExerciseMode.PASSIVE:
+            # The arm moves the hand: a trial is graded by completion, not by the patient's
+            # own effort (every moment of a passive trial is assisted).
+            success = reached
+            reason = "completed" if reached else "target not reached"
         else:
-            reason = "reached with little assistance"
+            success = reached and share <= p.success_assisted_share
+            if not reached:
+                reason = "target not reached"
+            elif not success:
+                reason = (
+                    f"assisted {100 * share:.0f} % of the time, more than the "
+                    f"{100 * p.success_assisted_share:.0f} % allowed"
+                )
+            else:
+                reason = "reached with little assistance"
         events.append(
             ExerciseEvent(
                 t_s,

@@ -4,9 +4,12 @@ Pure functions on ``SessionSummary`` values; no I/O (the service stores and serv
 
 * Trend: ordinary least-squares slope of a measure against the session index (0, 1, 2, ... in
   time order; a session without the measure leaves a gap, it does not shift later sessions),
-  in SI units per session. Every performance trend carries the assistance trends beside it
-  (share of time assisted and mean stiffness scale), and ``gain_with_more_help`` flags a
-  performance gain that came with rising assistance.
+  in SI units per session, with its 95 % confidence interval (Student's t, n − 2 degrees of
+  freedom). A trend is *named* (improving / getting worse) only with at least
+  ``MIN_TREND_SESSIONS`` sessions and an interval that excludes 0 (:data:`TREND_METHOD`);
+  otherwise it is "no clear change" or "too few sessions". Every performance trend carries
+  the assistance trends beside it (share of time assisted and mean stiffness scale), and
+  ``gain_with_more_help`` flags a performance gain that came with rising assistance.
 * CSV: one row per session, export units (workspace area in cm²), an empty cell where missing.
 * FHIR R4: one Bundle (type ``collection``) per session with one Observation per measure:
   status ``final``, ``code`` in ``LOCAL_CODE_SYSTEM`` (plus LOINC when one is known),
@@ -18,6 +21,7 @@ Pure functions on ``SessionSummary`` values; no I/O (the service stores and serv
 from __future__ import annotations
 
 import csv
+import enum
 import io
 import math
 import re
@@ -104,13 +108,67 @@ class SessionSummary:
         )
 
 
+MIN_TREND_SESSIONS = 5
+"""Fewest sessions for a trend to be named (a few sessions minutes apart are not a trend)."""
+
+TREND_METHOD = (
+    "least-squares slope over the sessions in time order; named improving or getting worse "
+    f"only with at least {MIN_TREND_SESSIONS} sessions and when the slope's 95 % confidence "
+    "interval (Student's t) excludes 0"
+)
+"""How a trend label is decided, in words (the dashboard shows it)."""
+
+# Two-sided 95 % quantiles of Student's t, t(0.975; df) for df = 1 ... 30 (standard tables);
+# beyond, the value at the lower end of each band (a little wide, never too narrow).
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
+         2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
+         2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)  # fmt: skip
+
+
+def t975(df: int) -> float:
+    """t(0.975; ``df``) for ``df`` >= 1 (a conservative band value above 30)."""
+    if df < 1:
+        raise ValueError(f"degrees of freedom must be >= 1, got {df}")
+    if df <= len(_T975):
+        return _T975[df - 1]
+    if df <= 40:
+        return 2.042
+    if df <= 60:
+        return 2.021
+    if df <= 120:
+        return 2.000
+    return 1.980
+
+
+class TrendLabel(enum.StrEnum):
+    """What a trend says, by :data:`TREND_METHOD`."""
+
+    IMPROVING = "improving"
+    GETTING_WORSE = "getting worse"
+    NO_CLEAR_CHANGE = "no clear change"
+    TOO_FEW_SESSIONS = "too few sessions"
+    NO_DIRECTION = "no better direction"
+
+
 @dataclass(frozen=True, slots=True)
 class Trend:
-    """Least-squares line value = intercept + slope * session_index (SI units)."""
+    """Least-squares line value = intercept + slope * session_index (SI units).
+
+    Attributes:
+        slope_ci95_per_session: the slope's 95 % confidence interval (low, high), or None
+            with fewer than three sessions (no residual degree of freedom).
+    """
 
     slope_per_session: float
     intercept: float
     n_sessions: int
+    slope_ci95_per_session: tuple[float, float] | None = None
+
+    @property
+    def significant(self) -> bool:
+        """The 95 % interval excludes 0 (False without an interval)."""
+        ci = self.slope_ci95_per_session
+        return ci is not None and (ci[0] > 0.0 or ci[1] < 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,7 +181,9 @@ class ProgressRow:
         first / last: its value in the first and last session that has it (SI).
         assisted_share_trend: trend of the share of time assisted over the same sessions.
         k_scale_trend: trend of the mean stiffness scale over the same sessions.
-        improving: the trend points in the measure's better direction (None: no direction).
+        improving: the trend is named (:data:`TREND_METHOD`) and points in the measure's
+            better direction; False when named and pointing the other way; None otherwise.
+        label: the trend in words (:class:`TrendLabel`).
         gain_with_more_help: improving while an assistance trend rose.
     """
 
@@ -135,16 +195,41 @@ class ProgressRow:
     k_scale_trend: Trend | None
     improving: bool | None
     gain_with_more_help: bool
+    label: TrendLabel = TrendLabel.TOO_FEW_SESSIONS
 
 
 def linear_trend(index: Sequence[int], values: Sequence[float]) -> Trend | None:
-    """OLS slope and intercept of values against session indices; None with < 2 points."""
+    """OLS slope and intercept of values against session indices, with the slope's 95 %
+    confidence interval from three points on; None with < 2 points."""
     x = np.asarray(index, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
-    if x.shape[0] < 2 or float(np.ptp(x)) == 0.0:
+    n = int(x.shape[0])
+    if n < 2 or float(np.ptp(x)) == 0.0:
         return None
     slope, intercept = np.polyfit(x, y, 1)
-    return Trend(float(slope), float(intercept), int(x.shape[0]))
+    ci = None
+    if n >= 3:
+        residual = y - (intercept + slope * x)
+        s2 = float(residual @ residual) / (n - 2)
+        se = math.sqrt(s2 / float(((x - x.mean()) ** 2).sum()))
+        half = t975(n - 2) * se
+        ci = (float(slope) - half, float(slope) + half)
+    return Trend(float(slope), float(intercept), n, ci)
+
+
+def trend_label(trend: Trend | None, higher_is_better: bool | None) -> TrendLabel:
+    """The label :data:`TREND_METHOD` gives ``trend``."""
+    if trend is None or trend.n_sessions < MIN_TREND_SESSIONS:
+        return TrendLabel.TOO_FEW_SESSIONS
+    if higher_is_better is None:
+        return TrendLabel.NO_DIRECTION
+    if not trend.significant:
+        return TrendLabel.NO_CLEAR_CHANGE
+    return (
+        TrendLabel.IMPROVING
+        if (trend.slope_per_session > 0.0) == higher_is_better
+        else TrendLabel.GETTING_WORSE
+    )
 
 
 def _ordered(summaries: Sequence[SessionSummary]) -> list[SessionSummary]:
@@ -177,12 +262,8 @@ def progress(summaries: Sequence[SessionSummary]) -> tuple[ProgressRow, ...]:
         k_scale = [(i, k) for i in index if (k := sessions[i].mean_k_scale) is not None]
         share_trend = linear_trend([i for i, _ in share], [v for _, v in share])
         k_trend = linear_trend([i for i, _ in k_scale], [v for _, v in k_scale])
-        better = MEASURE_INFO[measure].higher_is_better
-        improving = (
-            None
-            if better is None or trend is None or trend.slope_per_session == 0.0
-            else (trend.slope_per_session > 0.0) == better
-        )
+        label = trend_label(trend, MEASURE_INFO[measure].higher_is_better)
+        improving = {TrendLabel.IMPROVING: True, TrendLabel.GETTING_WORSE: False}.get(label)
         more_help = any(t is not None and t.slope_per_session > 0.0 for t in (share_trend, k_trend))
         rows.append(
             ProgressRow(
@@ -194,6 +275,7 @@ def progress(summaries: Sequence[SessionSummary]) -> tuple[ProgressRow, ...]:
                 k_scale_trend=k_trend,
                 improving=improving,
                 gain_with_more_help=bool(improving) and more_help,
+                label=label,
             )
         )
     return tuple(rows)

@@ -396,9 +396,9 @@ def compensation_violations(
                     LimitKind.JOINT_STIFFNESS_MAX,
                     k_link,
                     k_t,
-                    "N m/rad",
-                    f"joint {joint} would need {k_link:.1f} N m/rad at the link, at or above "
-                    f"the stiffness of its own transmission ({k_t:.1f} N m/rad): no motor "
+                    "N·m/rad",
+                    f"joint {joint} would need {k_link:.1f} N·m/rad at the link, at or above "
+                    f"the stiffness of its own transmission ({k_t:.1f} N·m/rad): no motor "
                     "gain can compensate that; lower the stiffness",
                     joint,
                 )
@@ -409,10 +409,10 @@ def compensation_violations(
                     LimitKind.JOINT_STIFFNESS_MAX,
                     kp,
                     kp_max,
-                    "N m/rad",
-                    f"joint {joint} motor would need Kp {kp:.1f} N m/rad to render "
-                    f"{k_link:.1f} N m/rad through its transmission ({k_t:.1f} N m/rad), "
-                    f"above the limit {kp_max:.1f} N m/rad by {kp - kp_max:.1f} N m/rad",
+                    "N·m/rad",
+                    f"joint {joint} motor would need Kp {kp:.1f} N·m/rad to render "
+                    f"{k_link:.1f} N·m/rad through its transmission ({k_t:.1f} N·m/rad), "
+                    f"above the limit {kp_max:.1f} N·m/rad by {kp - kp_max:.1f} N·m/rad",
                     joint,
                 )
             )
@@ -475,9 +475,9 @@ def map_compensated(
                     LimitKind.DAMPING_MAX,
                     float(kd[i]),
                     motor.kd_max_nms_per_rad,
-                    "N m s/rad",
-                    f"joint {i + 1} damping {float(kd[i]):.3f} N m s/rad is outside 0 ... "
-                    f"{motor.kd_max_nms_per_rad:.3f} N m s/rad",
+                    "N·m·s/rad",
+                    f"joint {i + 1} damping {float(kd[i]):.3f} N·m·s/rad is outside 0 ... "
+                    f"{motor.kd_max_nms_per_rad:.3f} N·m·s/rad",
                     i + 1,
                 )
             )

@@ -243,9 +243,9 @@ def envelope_violations(
                     LimitKind.TORQUE,
                     tau,
                     tau_max,
-                    "N m",
-                    f"joint {joint} would need {tau:.2f} N m {where}, above the limit "
-                    f"{tau_max:.2f} N m by {tau - tau_max:.2f} N m",
+                    "N·m",
+                    f"joint {joint} would need {tau:.2f} N·m {where}, above the limit "
+                    f"{tau_max:.2f} N·m by {tau - tau_max:.2f} N·m",
                     joint,
                 )
             )
@@ -257,9 +257,9 @@ def envelope_violations(
                     LimitKind.FEEDFORWARD_TORQUE,
                     ff,
                     ff_max,
-                    "N m",
-                    f"joint {joint}'s feed-forward would reach {ff:.2f} N m {where}, above the "
-                    f"limit {ff_max:.2f} N m by {ff - ff_max:.2f} N m",
+                    "N·m",
+                    f"joint {joint}'s feed-forward would reach {ff:.2f} N·m {where}, above the "
+                    f"limit {ff_max:.2f} N·m by {ff - ff_max:.2f} N·m",
                     joint,
                 )
             )

@@ -87,8 +87,8 @@ def _joint_checks(
                     LimitKind.JOINT_STIFFNESS_NEGATIVE,
                     k,
                     0.0,
-                    "N m/rad",
-                    f"joint {joint} would need a negative stiffness of {k:.2f} N m/rad, which the "
+                    "N·m/rad",
+                    f"joint {joint} would need a negative stiffness of {k:.2f} N·m/rad, which the "
                     "motor cannot render",
                     joint,
                 )
@@ -99,9 +99,9 @@ def _joint_checks(
                     LimitKind.JOINT_STIFFNESS_MAX,
                     k,
                     kp_max,
-                    "N m/rad",
-                    f"joint {joint} stiffness {k:.1f} N m/rad exceeds the limit "
-                    f"{kp_max:.1f} N m/rad by {k - kp_max:.1f} N m/rad",
+                    "N·m/rad",
+                    f"joint {joint} stiffness {k:.1f} N·m/rad exceeds the limit "
+                    f"{kp_max:.1f} N·m/rad by {k - kp_max:.1f} N·m/rad",
                     joint,
                 )
             )
@@ -112,9 +112,9 @@ def _joint_checks(
                     LimitKind.DAMPING_MAX,
                     kd,
                     motor.kd_max_nms_per_rad,
-                    "N m s/rad",
-                    f"joint {joint} damping {kd:.3f} N m s/rad is outside 0 ... "
-                    f"{motor.kd_max_nms_per_rad:.3f} N m s/rad",
+                    "N·m·s/rad",
+                    f"joint {joint} damping {kd:.3f} N·m·s/rad is outside 0 ... "
+                    f"{motor.kd_max_nms_per_rad:.3f} N·m·s/rad",
                     joint,
                 )
             )
@@ -127,10 +127,10 @@ def _joint_checks(
                     LimitKind.TORQUE,
                     tau_peak,
                     bound,
-                    "N m",
-                    f"joint {joint} would need {tau_peak:.2f} N m at the predicted displacement "
-                    f"or along the path, above the limit {bound:.2f} N m by "
-                    f"{tau_peak - bound:.2f} N m",
+                    "N·m",
+                    f"joint {joint} would need {tau_peak:.2f} N·m at the predicted displacement "
+                    f"or along the path, above the limit {bound:.2f} N·m by "
+                    f"{tau_peak - bound:.2f} N·m",
                     joint,
                 )
             )

@@ -7,7 +7,7 @@ import { drawEllipses, drawLinePlot } from "./draw.js";
 import { html, setHtml } from "./html.js";
 import { degToRad, fmt, mToMm, mmToM, radToDeg, readNumber } from "./units.js";
 
-const DEFAULTS = { kx: 1500, ky: 1500, kxy: 0, t1: 30, t2: 30, dx: 0, dy: 30, method: "paper",
+const DEFAULTS = { kx: 1500, ky: 1500, kxy: 0, t1: 30, t2: 30, dx: 0, dy: 30, method: "hybrid",
   shape: "axes", kmaj: 2000, kmin: 800, angle: 0 };
 
 function field(id, label, unit, value, attrs = null) {
@@ -31,6 +31,48 @@ export function fieldsFromPrescription(p) {
   return f;
 }
 
+// How close the endpoint's stiffness comes to the prescription, as the worst relative error
+// over every direction (the service's worst_error through the motor protocol).
+const EXACT_SHARE = 0.02; // up to 2 %: "exact in every direction"
+const CLOSE_SHARE = 0.10; // up to 10 %: a plain "Feasible"
+const FAR_SHARE = 0.25; // above 25 %: far from what was asked
+
+/** The feasibility line of a feasible result: badge, title and what the accuracy means. */
+export function verdict(res) {
+  const err = res.worst_error;
+  const pct = err === null || err === undefined ? null : fmt(100 * err, 1, "%");
+  const along = res.method !== "hybrid";
+  if (!res.feasible) return { kind: "infeasible", panel: "infeasible", badge: "bad", title: "Not feasible", text: "" };
+  if (pct === null) {
+    return { kind: "unknown", panel: "approximate", badge: "warn", title: "Feasible, accuracy unknown",
+      text: "The motors can render it, but the stiffness the hand feels cannot be computed here." };
+  }
+  if (err <= EXACT_SHARE) {
+    return { kind: "exact", panel: "feasible", badge: "ok", title: "Feasible",
+      text: `The motors render this stiffness exactly in every direction (within ${pct}).` };
+  }
+  const where = along
+    ? `exact only along the predicted movement: up to ${pct} off in other directions`
+    : `up to ${pct} off in some directions`;
+  if (err <= CLOSE_SHARE) {
+    return { kind: "close", panel: "feasible", badge: "ok", title: "Feasible", text: `The motors can render it, ${where}.` };
+  }
+  if (err <= FAR_SHARE) {
+    return { kind: "approximate", panel: "approximate", badge: "warn", title: "Feasible, approximate",
+      text: `The motors can render it, ${where}.${along ? " The hybrid method renders every direction." : ""}` };
+  }
+  return { kind: "far", panel: "approximate", badge: "warn", title: "Far from the prescription",
+    text: `The motors can render it, but ${where}.${along ? " The hybrid method renders every direction." : ""}` };
+}
+
+/** A service message as a sentence (capital first letter, full stop). */
+function sentence(text) {
+  const t = String(text || "").trim();
+  if (!t) return "";
+  const s = t[0].toUpperCase() + t.slice(1);
+  return /[.!?]$/.test(s) ? s : `${s}.`;
+}
+
 export function renderEditor(root, { initial = null, onSave = null } = {}) {
   const f = fieldsFromPrescription(initial);
   setHtml(root, html`
@@ -45,9 +87,9 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
           </select></label>
         <label for="ed-method">Method
           <select id="ed-method">
-            <option value="paper">paper (closed form)</option>
-            <option value="secant">secant (exact at +d)</option>
             <option value="hybrid">hybrid (every direction, recommended)</option>
+            <option value="paper">paper (closed form, along the predicted move)</option>
+            <option value="secant">secant (exact at the predicted move)</option>
           </select></label>
       </div>
       <div class="row" id="ed-axes">
@@ -76,15 +118,17 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     <section class="panel" aria-labelledby="res-title">
       <h2 id="res-title">What the patient will feel</h2>
       <div id="ed-feas" class="panel" role="status" aria-live="polite">Computing…</div>
+      <div id="ed-result">
       <svg id="ed-svg" class="drawing" aria-label="stiffness ellipses" style="max-width:340px"></svg>
       <div class="legend">
         <span><span class="swatch" style="background:var(--requested)"></span>requested</span>
         <span><span class="swatch" style="background:var(--achieved)"></span>achieved (dashed)</span>
       </div>
       <dl class="kv" id="ed-numbers"></dl>
+      </div>
     </section>
   </div>
-  <section class="panel" aria-labelledby="prof-title">
+  <section class="panel" aria-labelledby="prof-title" id="ed-profile-panel">
     <h2 id="prof-title">Force along the predicted path (exact kinematics)</h2>
     <canvas id="ed-profile" style="height:260px" aria-label="force against displacement"></canvas>
     <p id="ed-sides" class="num"></p>
@@ -114,26 +158,41 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     return body;
   }
 
+  /** What is wrong with the typed values, as sentences (empty: nothing). */
   function invalidFields(body) {
-    const bad = [];
-    const check = (v, name) => { if (!Number.isFinite(v)) bad.push(name); };
-    check(body.q_rad[0], "θ1"); check(body.q_rad[1], "θ2");
-    check(body.displacement_m[0], "move x"); check(body.displacement_m[1], "move y");
+    const missing = [];
+    const positive = [];
+    const check = (v, name) => { if (!Number.isFinite(v)) missing.push(name); };
+    const stiffness = (v, name) => { check(v, name); if (Number.isFinite(v) && v <= 0) positive.push(name); };
+    check(body.q_rad[0], "reference θ1"); check(body.q_rad[1], "reference θ2");
+    check(body.displacement_m[0], "predicted move x"); check(body.displacement_m[1], "predicted move y");
     if (body.ellipse) {
-      check(body.ellipse.k_major_n_per_m, "major stiffness"); check(body.ellipse.k_minor_n_per_m, "minor stiffness");
-      check(body.ellipse.angle_rad, "angle");
-    } else { check(body.kx_n_per_m, "k_x"); check(body.ky_n_per_m, "k_y"); check(body.kxy_n_per_m, "k_xy"); }
-    return bad;
+      stiffness(body.ellipse.k_major_n_per_m, "major stiffness"); stiffness(body.ellipse.k_minor_n_per_m, "minor stiffness");
+      check(body.ellipse.angle_rad, "major axis angle");
+    } else { stiffness(body.kx_n_per_m, "k_x"); stiffness(body.ky_n_per_m, "k_y"); check(body.kxy_n_per_m, "k_xy"); }
+    const out = [];
+    if (missing.length) out.push(`Enter a number for ${missing.join(", ")}.`);
+    if (positive.length) out.push(`A stiffness must be more than 0 N/m: ${positive.join(", ")}.`);
+    return out;
+  }
+
+  // Results belong to the inputs they were computed for: hidden while the inputs are invalid
+  // or the service refused them, so no earlier prescription's numbers stand beside an error.
+  function showResults(shown) {
+    $("ed-result").hidden = !shown;
+    $("ed-profile-panel").hidden = !shown;
   }
 
   function render(res) {
     const feas = $("ed-feas");
-    feas.className = "panel " + (res.feasible ? "feasible" : "infeasible");
+    const v = verdict(res);
+    feas.className = `panel ${v.panel}`;
+    feas.dataset.verdict = v.kind;
     setHtml(feas, res.feasible
-      ? html`<strong class="badge ok">Feasible</strong> The motors can render this prescription.`
+      ? html`<strong class="badge ${v.badge}">${v.title}</strong> <span id="ed-accuracy">${v.text}</span>`
       : html`<strong class="badge bad">Not feasible</strong> It can be saved as a draft, not activated:
-         <ul class="violations">${res.violations.map((v) => html`<li data-limit="${v.limit}">${v.message}
-         <span class="muted">(limit: ${v.limit}, value ${fmt(v.value, 3)} ${v.unit}, bound ${fmt(v.bound, 3)} ${v.unit})</span></li>`)}</ul>`);
+         <ul class="violations">${res.violations.map((x) => html`<li data-limit="${x.limit}">${sentence(x.message)}</li>`)}</ul>`);
+    showResults(true);
     const req = res.ellipse.requested, ach = res.ellipse.achieved;
     drawEllipses($("ed-svg"), [
       { ...req, color: "#1f5fa8", label: "requested" },
@@ -145,9 +204,9 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
       <dt>joint 2 stiffness</dt><dd id="ed-kt2">${fmt(kt[1], 1, "N·m/rad")}</dd>
       <dt>damping</dt><dd>${fmt(res.kd_nms_per_rad[0], 2)} / ${fmt(res.kd_nms_per_rad[1], 2)} N·m·s/rad</dd>
       <dt>requested</dt><dd>${fmt(req.k_major_n_per_m, 0)} × ${fmt(req.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(req.angle_rad), 0)}°</dd>
-      <dt>achieved</dt><dd>${ach ? html`${fmt(ach.k_major_n_per_m, 0)} × ${fmt(ach.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(ach.angle_rad), 0)}°` : "undefined"}</dd>
+      <dt>achieved</dt><dd>${ach ? html`${fmt(ach.k_major_n_per_m, 0)} × ${fmt(ach.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(ach.angle_rad), 0)}°` : "cannot be computed here"}</dd>
       <dt>worst direction error</dt><dd>${res.worst_error === null ? "—" : fmt(100 * res.worst_error, 1, "%")}</dd>
-      <dt>predicted joint move</dt><dd>${fmt(radToDeg(res.delta_q_rad[0]), 2)}° / ${fmt(radToDeg(res.delta_q_rad[1]), 2)}°</dd>`);
+      <dt>predicted joint move</dt><dd>${fmt(radToDeg(res.delta_q_rad[0]), 1)}° / ${fmt(radToDeg(res.delta_q_rad[1]), 1)}°</dd>`);
     const p = res.force_profile;
     const smm = p.s_m.map(mToMm);
     const ideal = p.s_m.map((s) => s * p.k_designated_n_per_m);
@@ -168,7 +227,8 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     const feas = $("ed-feas");
     if (bad.length) {
       feas.className = "panel infeasible";
-      setHtml(feas, html`<span class="error-text">Enter a number for: ${bad.join(", ")}.</span>`);
+      setHtml(feas, html`<span class="error-text">${bad.join(" ")}</span>`);
+      showResults(false);
       last = null; updateActions(); return;
     }
     const mine = ++seq;
@@ -181,7 +241,8 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
       if (mine !== seq) return;
       last = null;
       feas.className = "panel infeasible";
-      setHtml(feas, html`<span class="error-text" data-testid="mapper-error">${err.message}</span>`);
+      showResults(false);
+      setHtml(feas, html`<span class="error-text" data-testid="mapper-error">${sentence(err.message)}</span>`);
     }
     updateActions();
   }

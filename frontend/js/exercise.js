@@ -81,7 +81,7 @@ export function exercisePanelHtml({ simulated }) {
         <dl class="kv" id="ex-live">
           <dt>exercise</dt><dd id="ex-what">none running</dd>
           <dt>progress</dt><dd id="ex-trial">—</dd>
-          <dt>trials succeeded</dt><dd id="ex-ok">—</dd>
+          <dt id="ex-ok-label">trials succeeded</dt><dd id="ex-ok">—</dd>
           <dt>assistance</dt><dd id="ex-k">—</dd>
           <dt>assisted now</dt><dd><span id="ex-assisted" class="badge">—</span></dd>
         </dl>
@@ -192,7 +192,8 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
     try {
       st.run = await post(`/api/sessions/${sessionId}/exercise`, body);
       st.box = null; st.trail = [];
-      setMsg(`Started: ${KIND_TEXT[st.run.spec?.kind ?? body.kind]}, ${st.run.geometry.n_trials} trials.`);
+      const nTrials = st.run.geometry.n_trials;
+      setMsg(`Started: ${KIND_TEXT[st.run.spec?.kind ?? body.kind]}${nTrials ? `, ${nTrials} trial${nTrials === 1 ? "" : "s"}` : ""}.`);
     } catch (err) { setMsg(err.message, true); }
     st.busy = false; refresh(); draw();
   });
@@ -317,6 +318,7 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
       const run = st.run;
       $("ex-what").textContent = run ? `last: ${KIND_TEXT[run.spec?.kind] ?? run.spec?.kind}${run.ended_at ? `, ended${run.end_reason ? ` (${run.end_reason})` : ""}` : ""}` : "none running";
       $("ex-trial").textContent = run ? `${run.trials_ended ?? "—"} of ${run.geometry.n_trials} trials ended` : "—";
+      $("ex-ok-label").textContent = run?.spec?.mode === "passive" ? "trials completed" : "trials succeeded";
       $("ex-ok").textContent = run ? `${run.trials_succeeded ?? "—"} of ${run.trials_ended ?? "—"} ended trials` : "—";
       $("ex-k").textContent = run?.mean_k_scale != null ? `mean ${fmtPct(run.mean_k_scale)} of the prescribed stiffness` : "—";
       $("ex-assisted").textContent = "—"; $("ex-assisted").className = "badge";
@@ -329,6 +331,8 @@ export function mountExercise(root, { sessionId, simulated, canControl, session 
       : ex.finished ? `finished: ${ex.trials_ended} of ${ex.n_trials} trials` : `trial ${Math.max(1, Math.min(k, ex.n_trials))} of ${ex.n_trials} · ${fmt(ex.elapsed_s, 0)} of ${fmt(ex.duration_s, 0)} s`;
     $("ex-trial").dataset.trialsEnded = ex.trials_ended;
     $("ex-trial").dataset.finished = ex.finished ? "true" : "false";
+    // A passive trial is moved by the arm: it is completed, not succeeded by the patient.
+    $("ex-ok-label").textContent = ex.mode === "passive" ? "trials completed" : "trials succeeded";
     $("ex-ok").textContent = `${ex.trials_succeeded} of ${ex.trials_ended} ended trials`;
     $("ex-k").textContent = ex.k_scale === null ? "—"
       : `stiffness ${fmtPct(ex.k_scale)} of the prescription (level ${fmtPct(ex.assistance_k_scale)}, mean ${fmtPct(ex.mean_k_scale)})`;

@@ -21,7 +21,7 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
 def test_map_prints_a_table() -> None:
     r = _run("map", "--q-deg", "30", "30", "--kx", "1500", "--ky", "1500", "--d-mm", "0", "30")
     assert r.returncode == 0, r.stderr
-    assert "k_theta1 / k_theta2   107.25 / 77.05 N m/rad" in r.stdout
+    assert "k_theta1 / k_theta2   107.25 / 77.05 N·m/rad" in r.stdout
     assert "feasible              yes" in r.stdout
 
 

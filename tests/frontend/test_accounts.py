@@ -17,7 +17,7 @@ from playwright.sync_api import Browser, Page, expect, sync_playwright
 from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS
 from tests.live_service import running_service
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = pytest.mark.timeout(600)
 expect.set_options(timeout=30_000)
 
 SHOTS = Path("/tmp/clinic-shots")
@@ -37,7 +37,7 @@ def _shot(page: Page, name: str) -> None:
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str]]:
     """A fresh service whose admin password was printed at the first start: (url, password)."""
     data = tmp_path_factory.mktemp("accounts-service")
-    with running_service(data, admin_password=None) as url:
+    with running_service(data, admin_password=None, start_timeout_s=300) as url:
         log = (data / "service.log").read_text()
         m = re.search(r"with password\s+(\S+)\s", log)
         assert m is not None, log

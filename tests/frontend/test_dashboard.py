@@ -59,7 +59,7 @@ def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> 
     page.fill("#ed-kx", "9000")
     violation = page.locator(".violations li[data-limit='endpoint_stiffness']")
     expect(violation).to_contain_text("exceeds the cap")
-    expect(violation).to_contain_text("bound 5000.000 N/m")
+    expect(violation).to_contain_text("5000 N/m")
     expect(page.locator("#ed-activate")).to_be_disabled()
     shot(page, "03-prescription-infeasible")
 

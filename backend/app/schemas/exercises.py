@@ -192,6 +192,23 @@ class ProgressSessionOut(BaseModel):
     values: dict[str, float] = Field(description="export name → value in display units")
     mean_k_scale: float | None
     assisted_share: float | None
+    exercise_kinds: list[str] = Field(default_factory=list, description="each kind once")
+    exercise_modes: list[str] = Field(default_factory=list, description="each mode once")
+
+
+class ExcludedSessionOut(BaseModel):
+    """A session the progress view left out, and why ("aborted", "only 2 movements")."""
+
+    session_id: uuid.UUID
+    started_at: dt.datetime | None
+    reason: str
+
+
+class ProgressFiltersOut(BaseModel):
+    kind: str | None = None
+    mode: str | None = None
+    include_short: bool = False
+    min_movements: int
 
 
 class TrendOut(BaseModel):
@@ -201,6 +218,14 @@ class TrendOut(BaseModel):
     label: str
     unit: str
     slope_per_session: float | None = Field(description="display units per session")
+    slope_ci95_per_session: list[float] | None = Field(
+        default=None, description="95 % confidence interval of the slope (from 3 sessions)"
+    )
+    trend_label: str = Field(
+        default="too few sessions",
+        description="improving, getting worse, no clear change, too few sessions or no "
+        "better direction (by trend_method)",
+    )
     n: int = Field(description="sessions with this measure")
     first: float | None
     last: float | None
@@ -214,3 +239,7 @@ class ProgressOut(BaseModel):
     patient_id: uuid.UUID
     sessions: list[ProgressSessionOut]
     trends: list[TrendOut]
+    trend_method: str = ""
+    min_sessions_for_trend: int = 0
+    excluded: list[ExcludedSessionOut] = Field(default_factory=list)
+    filters: ProgressFiltersOut | None = None

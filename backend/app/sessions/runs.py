@@ -224,7 +224,7 @@ def end_run(
             source="service",
             kind="exercise",
             message=f"exercise ended: {reason} ({run.trials_succeeded} of "
-            f"{run.trials_ended} trials succeeded)",
+            f"{run.trials_ended} trials {_graded(run)})",
         )
     )
     if actor is not None:
@@ -238,3 +238,8 @@ def end_run(
             target=f"exercise {run.id}",
             to_value={"session": str(run.session_id), "reason": reason[:200]},
         )
+
+
+def _graded(run: ExerciseRun) -> str:
+    """What a run's successful trial is: a passive one's is completed (moved by the arm)."""
+    return "completed" if (run.spec or {}).get("mode") == "passive" else "succeeded"

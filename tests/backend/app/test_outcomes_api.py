@@ -262,7 +262,7 @@ def test_a_traced_lap_is_measured_against_the_drawn_path(app: TestClient) -> Non
     assert mv["endpoint_error_m"] == pytest.approx(math.dist(start, (0.165, 0.34)), abs=1e-3)
 
 
-def test_progress_trends_csv_and_fhir_over_three_sessions(app: TestClient) -> None:
+def test_progress_trends_csv_and_fhir_over_five_sessions(app: TestClient) -> None:
     c = app
     h = add_user(c, "ther_p", "therapist")
     researcher = add_user(c, "res_p", "researcher")
@@ -271,7 +271,8 @@ def test_progress_trends_csv_and_fhir_over_three_sessions(app: TestClient) -> No
     empty = _session(c, h, pid)
     _end(c, h, empty)  # ended without an exercise: not a measured session
     sids = []
-    for k, (duration_s, k_scale) in enumerate(((1.2, 0.8), (1.0, 0.7), (0.8, 0.6))):
+    plan = ((1.2, 0.8), (1.1, 0.7), (1.0, 0.6), (0.9, 0.5), (0.8, 0.4))
+    for k, (duration_s, k_scale) in enumerate(plan):
         sid = _session(c, h, pid)
         _record(c, h, sid, REACH_SPEC, _reach_recording(duration_s, k_scale, 100.0 * (k + 1)))
         _end(c, h, sid)
@@ -280,18 +281,25 @@ def test_progress_trends_csv_and_fhir_over_three_sessions(app: TestClient) -> No
     assert r.status_code == 200, r.text
     pg = r.json()
     assert [s["session_id"] for s in pg["sessions"]] == sids
-    assert [s["mean_k_scale"] for s in pg["sessions"]] == pytest.approx([0.8, 0.7, 0.6])
+    assert [s["mean_k_scale"] for s in pg["sessions"]] == pytest.approx([0.8, 0.7, 0.6, 0.5, 0.4])
+    assert pg["sessions"][0]["exercise_kinds"] == ["reach"]
+    assert pg["sessions"][0]["exercise_modes"] == ["assist_as_needed"]
+    assert "95 % confidence interval" in pg["trend_method"]
+    assert pg["min_sessions_for_trend"] == 5
     trends = {t["measure"]: t for t in pg["trends"]}
     mt = trends["movement_time_s"]
     expected = []
-    for duration_s in (1.2, 1.0, 0.8):
+    for duration_s, _ in plan:
         on_s, _ = _mj_speed_crossings_s(duration_s, SEGMENTATION_V1.onset_speed_m_per_s)
         _, off_s = _mj_speed_crossings_s(duration_s, SEGMENTATION_V1.offset_speed_m_per_s)
         expected.append(off_s - on_s)
-    slope = float(np.polyfit([0, 1, 2], expected, 1)[0])
+    slope = float(np.polyfit(range(5), expected, 1)[0])
     assert mt["slope_per_session"] == pytest.approx(slope, abs=2.0 / FS_HZ)
-    assert mt["n"] == 3
+    assert mt["n"] == 5
     assert mt["improving"] is True
+    assert mt["trend_label"] == "improving"
+    low, high = mt["slope_ci95_per_session"]
+    assert low < mt["slope_per_session"] < high < 0
     assert mt["unit"] == "s"
     assert mt["mean_k_scale_slope_per_session"] == pytest.approx(-0.1, abs=1e-6)
     assert mt["gain_with_more_help"] is False  # the help went down
@@ -309,7 +317,7 @@ def test_progress_trends_csv_and_fhir_over_three_sessions(app: TestClient) -> No
     assert {row["patient_id"] for row in rows} == {code}
     assert "private" not in r.text
     assert float(rows[0]["workspace_area_cm2"]) == pytest.approx(18.0, rel=1e-3)
-    assert [float(row["mean_k_scale"]) for row in rows] == pytest.approx([0.8, 0.7, 0.6])
+    assert [float(row["mean_k_scale"]) for row in rows] == pytest.approx([0.8, 0.7, 0.6, 0.5, 0.4])
     assert rows[0]["exercise"].startswith("reach, 2 targets")
 
     r = c.get(f"/api/sessions/{sids[0]}/fhir", headers=researcher)
@@ -380,3 +388,51 @@ def test_an_exercise_left_open_by_a_crash_is_closed_at_the_next_start(
         assert run["end_reason"].startswith("interrupted")
         events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
         assert events[-1]["message"].startswith("exercise ended: interrupted")
+
+
+def test_progress_filters_and_leaves_out_aborted_and_short_sessions(app: TestClient) -> None:
+    from backend.app.db.models import SessionState, TherapySession
+
+    c = app
+    h = add_user(c, "ther_f", "therapist")
+    pid = new_patient(c, h)
+    new_prescription(c, h, pid)
+    trace_spec = ExerciseSpec(
+        kind=ExerciseKind.TRACE,
+        mode=ExerciseMode.PASSIVE,
+        centre_m=(0.12, 0.34),
+        path=PathShape.CIRCLE,
+        size_m=0.04,
+    )
+    kinds = {}
+    for name, spec, rows in (
+        ("reach", REACH_SPEC, _reach_recording(1.0, 0.8, t0_s=100.0)),
+        ("trace", trace_spec, _trace_recording(trace_spec, 0.005, t0_s=200.0)),
+        ("aborted", REACH_SPEC, _reach_recording(1.0, 0.8, t0_s=300.0)),
+    ):
+        sid = _session(c, h, pid)
+        _record(c, h, sid, spec, rows)
+        _end(c, h, sid)
+        kinds[name] = sid
+    with _db(c).writer() as s:
+        row = s.get(TherapySession, uuid.UUID(kinds["aborted"]))
+        assert row is not None
+        row.state = SessionState.ABORTED
+
+    def ids(**params: Any) -> list[str]:
+        r = c.get(f"/api/patients/{pid}/progress", params=params, headers=h)
+        assert r.status_code == 200, r.text
+        return [x["session_id"] for x in r.json()["sessions"]]
+
+    assert ids() == [kinds["reach"], kinds["trace"]]  # a traced lap is one movement: kept
+    pg = c.get(f"/api/patients/{pid}/progress", headers=h).json()
+    assert [(x["session_id"], x["reason"]) for x in pg["excluded"]] == [
+        (kinds["aborted"], "aborted")
+    ]
+    assert ids(include_short="true") == [kinds["reach"], kinds["trace"], kinds["aborted"]]
+    assert ids(kind="trace") == [kinds["trace"]]
+    assert ids(mode="passive") == [kinds["trace"]]
+    assert ids(kind="reach", mode="passive") == []
+    assert c.get(f"/api/patients/{pid}/progress?kind=juggling", headers=h).status_code == 422
+    r = c.get(f"/api/patients/{pid}/progress.csv", params={"kind": "reach"}, headers=h)
+    assert [row["session_id"] for row in csv.DictReader(io.StringIO(r.text))] == [kinds["reach"]]

@@ -65,7 +65,7 @@ def test_map_accepts_an_ellipse_and_reports_violations(client: TestClient) -> No
         "joint": 1,
         "value": 9.0,
         "bound": 5.0,
-        "unit": "N m s/rad",
+        "unit": "N·m·s/rad",
         "message": kd["message"],
     }
 

@@ -80,6 +80,18 @@ def test_passive_reference_reaches_every_target_and_logs_events() -> None:
     assert all(c.assisted for c in cmds if c.trial_index is not None)
 
 
+def test_a_passive_trial_is_graded_by_completion() -> None:
+    """Moved by the arm (assisted all the time), a completed passive figure-eight is a
+    completed trial, not the patient's failure."""
+    ex = trace(figure_eight_path(CENTRE, 0.05), workspace_ok=everywhere, speed_m_per_s=0.1)
+    runner = ExerciseRunner(ex, Prescription(mode=ExerciseMode.PASSIVE), limits=LIMITS)
+    ended = events(run_kinematic(runner, "follows"), EventKind.TRIAL_ENDED)
+    assert ended
+    assert all(e.success for e in ended)
+    assert all(e.reason == "completed" for e in ended)
+    assert all(e.assisted_share == pytest.approx(1.0) for e in ended)
+
+
 def test_active_reference_is_the_nearest_path_point() -> None:
     """Hand held 3 cm beside the first leg: the spring pulls only sideways, not along."""
     ex = trace(line_path((0.0, 0.4), (0.2, 0.4)), workspace_ok=everywhere, lead_in_s=0.5)

@@ -18,6 +18,7 @@ from backend.outcomes import (
     UCUM_SYSTEM,
     Measure,
     SessionSummary,
+    TrendLabel,
     fhir_bundle,
     linear_trend,
     progress,
@@ -56,17 +57,53 @@ def test_linear_trend() -> None:
     assert linear_trend([0], [1.0]) is None
 
 
+def test_the_slope_has_a_95_percent_interval() -> None:
+    """Worked by hand: slope 0.8, residual variance 3.6 / 3, standard error sqrt(1.2 / 10),
+    t(0.975; 3) = 3.182."""
+    trend = linear_trend([0, 1, 2, 3, 4], [1.0, 3.0, 2.0, 5.0, 4.0])
+    assert trend is not None
+    assert trend.slope_per_session == pytest.approx(0.8)
+    assert trend.slope_ci95_per_session is not None
+    half = 3.182 * math.sqrt(1.2 / 10)
+    assert trend.slope_ci95_per_session == pytest.approx((0.8 - half, 0.8 + half))
+    assert not trend.significant
+    two = linear_trend([0, 1], [1.0, 2.0])
+    assert two is not None
+    assert two.slope_ci95_per_session is None
+
+
+def test_a_trend_is_named_only_with_five_sessions_and_a_clear_slope() -> None:
+    # Three sessions falling steadily: too few to call it a trend.
+    few = [_summary(k, mt_s=2.0 - 0.2 * k, share=0.3, k_scale=0.5) for k in range(3)]
+    mt = {r.measure: r for r in progress(few)}[Measure.MOVEMENT_TIME]
+    assert mt.label is TrendLabel.TOO_FEW_SESSIONS
+    assert mt.improving is None
+    # Five noisy sessions whose slope's interval includes 0: no clear change.
+    noisy = [_summary(k, mt_s=v, share=0.3, k_scale=0.5)
+             for k, v in enumerate([2.0, 1.6, 2.1, 1.7, 1.9])]  # fmt: skip
+    mt = {r.measure: r for r in progress(noisy)}[Measure.MOVEMENT_TIME]
+    assert mt.label is TrendLabel.NO_CLEAR_CHANGE
+    assert mt.improving is None
+    # Five sessions getting slower: named, the other way.
+    slower = [_summary(k, mt_s=1.0 + 0.2 * k + 0.01 * (-1) ** k, share=0.3, k_scale=0.5)
+              for k in range(5)]  # fmt: skip
+    mt = {r.measure: r for r in progress(slower)}[Measure.MOVEMENT_TIME]
+    assert mt.label is TrendLabel.GETTING_WORSE
+    assert mt.improving is False
+
+
 def test_progress_puts_assistance_beside_performance() -> None:
     # Movement time falls 0.2 s per session; assistance falls too: a real gain.
     less_help = [_summary(k, mt_s=2.0 - 0.2 * k, share=0.5 - 0.1 * k, k_scale=0.8 - 0.1 * k)
-                 for k in range(4)]  # fmt: skip
+                 for k in range(6)]  # fmt: skip
     rows = {r.measure: r for r in progress(list(reversed(less_help)))}  # order by date
     mt = rows[Measure.MOVEMENT_TIME]
     assert mt.trend is not None
     assert mt.trend.slope_per_session == pytest.approx(-0.2)
     assert mt.first == 2.0
-    assert mt.last == pytest.approx(1.4)
+    assert mt.last == pytest.approx(1.0)
     assert mt.improving is True
+    assert mt.label is TrendLabel.IMPROVING
     assert mt.gain_with_more_help is False
     assert mt.assisted_share_trend is not None
     assert mt.assisted_share_trend.slope_per_session == pytest.approx(-0.1)
@@ -74,7 +111,7 @@ def test_progress_puts_assistance_beside_performance() -> None:
     assert Measure.LDLJ not in rows  # only non-finite values
     # The same gain with rising assistance is flagged.
     more_help = [_summary(k, mt_s=2.0 - 0.2 * k, share=0.2 + 0.1 * k, k_scale=0.5)
-                 for k in range(4)]  # fmt: skip
+                 for k in range(6)]  # fmt: skip
     assert {r.measure: r for r in progress(more_help)}[Measure.MOVEMENT_TIME].gain_with_more_help
 
 

@@ -148,7 +148,7 @@ def test_each_violation_names_limit_value_and_bound() -> None:
     assert {x.joint for x in v} == {1, 2}
     assert v[0].bound == 50.0
     assert v[0].value == pytest.approx(r.k_theta_nm_per_rad[0])
-    assert "exceeds the limit 50.0 N m/rad" in v[0].message
+    assert "exceeds the limit 50.0 N·m/rad" in v[0].message
     # torque at the predicted displacement over a continuous limit
     cont = MotorLimits(torque_continuous_nm=1.0)
     r = map_stiffness(G, q0, k, [0, 0.03], Method.PAPER, motors=(cont, cont))

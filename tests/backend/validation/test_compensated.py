@@ -92,7 +92,7 @@ def test_stiffness_beyond_the_motor_or_the_transmission_is_infeasible_with_a_rea
     assert kp_limit
     assert kp_limit[0].joint == 1
     assert "through its transmission" in kp_limit[0].message
-    assert "above the limit 500.0 N m/rad" in kp_limit[0].message
+    assert "above the limit 500.0 N·m/rad" in kp_limit[0].message
     soft = Transmission((JointTransmission(1.0 / 300.0), JointTransmission(1.0 / 300.0)))
     m = map_compensated(G, (0.0, 0.0), k_high, (0.03, 0.0), soft, path_s_m=np.zeros(1))
     reasons = [v.message for v in m.violations if v.limit is LimitKind.JOINT_STIFFNESS_MAX]

@@ -10,15 +10,23 @@ from __future__ import annotations
 
 import json
 import uuid
+from dataclasses import dataclass, field
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Query, Response
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.app import audit
 from backend.app.access import not_found, patient_for, session_for
 from backend.app.context import AppContext
-from backend.app.db.models import ExerciseRun, Patient, SessionOutcome, TherapySession
+from backend.app.db.models import (
+    ExerciseRun,
+    Patient,
+    SessionOutcome,
+    SessionState,
+    TherapySession,
+)
 from backend.app.deps import Clinical, CtxDep, ReadDb
 from backend.app.exercise_runs import describe, spec_from_json
 from backend.app.outcome_measures import (
@@ -31,7 +39,7 @@ from backend.app.outcome_measures import (
 )
 from backend.app.schemas.common import errors
 from backend.app.schemas.exercises import ProgressOut, SessionMeasuresOut
-from backend.exercises import ExerciseError
+from backend.exercises import ExerciseError, ExerciseKind, ExerciseMode
 from backend.outcomes import SessionSummary, fhir_bundle, progress, sessions_csv
 
 router = APIRouter(tags=["outcomes"])
@@ -51,12 +59,52 @@ def _exercise_names(db: Session, session_id: uuid.UUID) -> str:
     return "; ".join(names)
 
 
+MIN_MOVEMENTS = 2
+"""Fewest measured movements of a session counted in progress by default (a reach out and
+back; a traced lap is one movement, so a session with a trace needs one): the measures of a
+single reach say little (a session stopped at once)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ProgressFilter:
+    """Which ended sessions progress counts: those with an exercise of ``kind`` and one in
+    ``mode`` (None: any), and, unless ``include_short``, not aborted and with at least
+    :data:`MIN_MOVEMENTS` movements."""
+
+    kind: ExerciseKind | None = None
+    mode: ExerciseMode | None = None
+    include_short: bool = False
+
+
+@dataclass(slots=True)
+class Counted:
+    """The sessions progress counts, their exercises, and the ones it left out (and why)."""
+
+    summaries: list[SessionSummary] = field(default_factory=list)
+    outcomes: list[SessionOutcome] = field(default_factory=list)
+    exercises: dict[str, tuple[list[str], list[str]]] = field(default_factory=dict)
+    excluded: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _runs(db: Session, session_id: uuid.UUID) -> tuple[list[str], list[str]]:
+    """The kinds and modes of a session's exercise runs, each once, in order."""
+    kinds: list[str] = []
+    modes: list[str] = []
+    for run in db.scalars(select(ExerciseRun).where(ExerciseRun.session_id == session_id)):
+        spec = run.spec or {}
+        for seen, value in ((kinds, spec.get("kind")), (modes, spec.get("mode"))):
+            if isinstance(value, str) and value not in seen:
+                seen.append(value)
+    return kinds, modes
+
+
 def _summaries(
-    ctx: AppContext, db: Session, patient: Patient
-) -> tuple[list[SessionSummary], list[SessionOutcome]]:
-    """Every ended session of the patient that has measures (computed now where missing)."""
-    summaries: list[SessionSummary] = []
-    outcomes: list[SessionOutcome] = []
+    ctx: AppContext, db: Session, patient: Patient, f: ProgressFilter | None = None
+) -> Counted:
+    """The ended sessions of the patient that have measures (computed now where missing) and
+    pass ``f`` (default: none aborted or very short)."""
+    f = f or ProgressFilter()
+    out = Counted()
     rows = db.scalars(
         select(TherapySession)
         .where(TherapySession.patient_id == patient.id, TherapySession.state.in_(ENDED))
@@ -66,9 +114,45 @@ def _summaries(
         outcome = db.get(SessionOutcome, row.id) or store_outcome(ctx.db, row.id)
         if outcome is None:
             continue
-        summaries.append(session_summary(outcome, row, patient, _exercise_names(db, row.id)))
-        outcomes.append(outcome)
-    return summaries, outcomes
+        kinds, modes = _runs(db, row.id)
+        if (f.kind is not None and f.kind.value not in kinds) or (
+            f.mode is not None and f.mode.value not in modes
+        ):
+            continue
+        n_moves = len(outcome.movements or [])
+        reason = None
+        if row.state is SessionState.ABORTED:
+            reason = "aborted"
+        elif n_moves < (1 if ExerciseKind.TRACE.value in kinds else MIN_MOVEMENTS):
+            reason = f"only {n_moves} movement{'' if n_moves == 1 else 's'}"
+        if reason is not None and not f.include_short:
+            out.excluded.append(
+                {"session_id": row.id, "started_at": row.started_at, "reason": reason}
+            )
+            continue
+        summary = session_summary(outcome, row, patient, _exercise_names(db, row.id))
+        out.summaries.append(summary)
+        out.outcomes.append(outcome)
+        out.exercises[summary.session_id] = (kinds, modes)
+    return out
+
+
+def _filter(
+    kind: ExerciseKind | None, mode: ExerciseMode | None, include_short: bool
+) -> ProgressFilter:
+    return ProgressFilter(kind=kind, mode=mode, include_short=include_short)
+
+
+KindQuery = Annotated[
+    ExerciseKind | None, Query(description="only sessions with an exercise of this kind")
+]
+ModeQuery = Annotated[
+    ExerciseMode | None, Query(description="only sessions with an exercise in this mode")
+]
+ShortQuery = Annotated[
+    bool,
+    Query(description=f"also aborted sessions and those with fewer than {MIN_MOVEMENTS} movements"),
+]
 
 
 @router.get(
@@ -94,15 +178,33 @@ def session_measures(
     responses=errors(401, 403, 404, 422),
     summary="The patient's progress: measures per ended session and their trends",
 )
-def patient_progress(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> ProgressOut:
-    """One entry per ended session with measures, in time order, and a trend (least-squares
-    slope per session) per measure with the assistance trends beside it:
-    ``gain_with_more_help`` flags an improvement that came with rising assistance."""
+def patient_progress(
+    patient_id: uuid.UUID,
+    p: Clinical,
+    ctx: CtxDep,
+    db: ReadDb,
+    kind: KindQuery = None,
+    mode: ModeQuery = None,
+    include_short: ShortQuery = False,
+) -> ProgressOut:
+    """One entry per counted session with measures, in time order, and a trend (least-squares
+    slope per session, with its 95 % interval) per measure with the assistance trends beside
+    it: ``gain_with_more_help`` flags an improvement that came with rising assistance. A
+    trend is named (``label``) by ``trend_method``. Aborted and very short sessions are left
+    out unless ``include_short`` (``excluded`` lists them with the reason)."""
     patient = patient_for(ctx, db, p, patient_id)
-    summaries, outcomes = _summaries(ctx, db, patient)
-    return ProgressOut.model_validate(
-        progress_json(patient.id, summaries, outcomes, progress(summaries))
-    )
+    c = _summaries(ctx, db, patient, _filter(kind, mode, include_short))
+    out = progress_json(patient.id, c.summaries, c.outcomes, progress(c.summaries))
+    for row in out["sessions"]:
+        row["exercise_kinds"], row["exercise_modes"] = c.exercises[row["session_id"]]
+    out["excluded"] = c.excluded
+    out["filters"] = {
+        "kind": kind,
+        "mode": mode,
+        "include_short": include_short,
+        "min_movements": MIN_MOVEMENTS,
+    }
+    return ProgressOut.model_validate(out)
 
 
 @router.get(
@@ -117,9 +219,18 @@ def patient_progress(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb
     },
     summary="The patient's measures per session as CSV",
 )
-def patient_progress_csv(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> Response:
+def patient_progress_csv(
+    patient_id: uuid.UUID,
+    p: Clinical,
+    ctx: CtxDep,
+    db: ReadDb,
+    kind: KindQuery = None,
+    mode: ModeQuery = None,
+    include_short: ShortQuery = False,
+) -> Response:
+    """The sessions the progress view counts with the same filters."""
     patient = patient_for(ctx, db, p, patient_id)
-    summaries, _outcomes = _summaries(ctx, db, patient)
+    summaries = _summaries(ctx, db, patient, _filter(kind, mode, include_short)).summaries
     audit.record_now(
         ctx.db, p, action="outcomes.export", patient_id=patient.id, target="progress.csv"
     )
