@@ -690,8 +690,10 @@ class Supervisor:
             )
         self._emit(
             EventKind.PRESCRIPTION,
-            f"{p.method} prescription: Kp {p.kp_nm_per_rad} N·m/rad, Kd {p.kd_nms_per_rad} "
-            f"N·m·s/rad about q0 {p.q0_rad} rad",
+            f"{p.method} prescription: joint stiffness {p.kp_nm_per_rad[0]:.1f} / "
+            f"{p.kp_nm_per_rad[1]:.1f} N·m/rad, damping {p.kd_nms_per_rad[0]:.2f} / "
+            f"{p.kd_nms_per_rad[1]:.2f} N·m·s/rad, reference pose θ1 "
+            f"{math.degrees(p.q0_rad[0]):.1f}°, θ2 {math.degrees(p.q0_rad[1]):.1f}°",
             now_s,
         )
 
@@ -822,7 +824,7 @@ class Supervisor:
                 )
                 return
         self.limits = new
-        self._emit(EventKind.LIMITS, f"patient limits applied: {new}", now_s)
+        self._emit(EventKind.LIMITS, f"patient limits applied: {_limits_text(new)}", now_s)
 
     # ------------------------------------------------------------------ events
 
@@ -870,3 +872,21 @@ def prescription_problem(p: Prescription, limits: SafetyLimits) -> str | None:
         if not limits.q_min_rad[i] <= p.q0_rad[i] <= limits.q_max_rad[i]:
             return f"q0 of joint {i + 1} lies outside the virtual walls"
     return None
+
+
+def _limits_text(lim: SafetyLimits) -> str:
+    """``lim`` in words for the event list (degrees and units, rounded for people)."""
+
+    def pair(v: tuple[float, float], digits: int) -> str:
+        return f"{v[0]:.{digits}f} / {v[1]:.{digits}f}"
+
+    walls = " and ".join(
+        f"θ{i + 1} {math.degrees(lim.q_min_rad[i]):.0f}° to {math.degrees(lim.q_max_rad[i]):.0f}°"
+        for i in (0, 1)
+    )
+    return (
+        f"torque up to {pair(lim.tau_max_nm, 1)} N·m, joint stiffness up to "
+        f"{pair(lim.kp_max_nm_per_rad, 0)} N·m/rad, damping up to "
+        f"{pair(lim.kd_max_nms_per_rad, 2)} N·m·s/rad, walls {walls}, hand speed up to "
+        f"{lim.endpoint_speed_max_m_per_s:.2f} m/s, force up to {lim.force_max_n:.0f} N"
+    )

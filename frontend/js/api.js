@@ -8,14 +8,32 @@ export class ApiError extends Error {
   }
 }
 
+// Field names of the service's requests in the words of the page (the value's unit is SI).
+const FIELD_WORDS = {
+  kx_n_per_m: "k_x", ky_n_per_m: "k_y", kxy_n_per_m: "k_xy", k_major_n_per_m: "major stiffness",
+  k_minor_n_per_m: "minor stiffness", angle_rad: "major axis angle", q_rad: "reference pose",
+  displacement_m: "predicted move", username: "user name", new_password: "new password",
+  current_password: "current password",
+};
+const UNIT_WORDS = { m: "m", s: "s", rad: "rad", n: "N", n_per_m: "N/m", m_per_s: "m/s", hz: "Hz" };
+
+/** A request field as words: "distance_m" → "distance (m)", "kx_n_per_m" → "k_x". */
+function fieldWords(name) {
+  if (FIELD_WORDS[name]) return FIELD_WORDS[name];
+  const m = /^(.*?)_(n_per_m|m_per_s|rad|hz|m|s|n)$/.exec(name);
+  return m ? `${m[1].replaceAll("_", " ")} (${UNIT_WORDS[m[2]]})` : name.replaceAll("_", " ");
+}
+
 /** Turn FastAPI's `detail` (a string, or pydantic's list of errors) into one readable message. */
 export function describeDetail(detail) {
   if (typeof detail === "string") return detail;
   if (Array.isArray(detail)) {
     return detail
       .map((e) => {
-        const where = (e.loc || []).filter((p) => p !== "body").join(".");
-        return where ? `${where}: ${e.msg}` : e.msg;
+        const parts = (e.loc || []).filter((p) => p !== "body" && p !== "query" && typeof p === "string");
+        const where = parts.length ? fieldWords(parts[parts.length - 1]) : "";
+        const msg = String(e.msg || "").replace(/^Input should be /, "must be ").replace(/^Value error, /, "");
+        return where ? `${where}: ${msg}` : msg;
       })
       .join("; ");
   }

@@ -57,7 +57,8 @@ function niceTicks(lo, hi, n = 5) {
 }
 
 /** Line plot. series: [{x:[], y:[], color, label, dashed, points}]; xInteger: whole-number x ticks. */
-export function drawLinePlot(canvas, series, { xlabel = "", ylabel = "", xlim = null, ylim = null, xInteger = false } = {}) {
+// xTicks: explicit x-axis ticks [{ at, label }] (e.g. session dates) instead of numbers.
+export function drawLinePlot(canvas, series, { xlabel = "", ylabel = "", xlim = null, ylim = null, xInteger = false, xTicks = null } = {}) {
   const dpr = window.devicePixelRatio || 1;
   const w = canvas.clientWidth || 480;
   const h = canvas.clientHeight || 260;
@@ -81,9 +82,10 @@ export function drawLinePlot(canvas, series, { xlabel = "", ylabel = "", xlim = 
   const px = (x) => pad.l + ((x - x0) / (x1 - x0)) * (w - pad.l - pad.r);
   const py = (y) => h - pad.b - ((y - y0) / (y1 - y0)) * (h - pad.t - pad.b);
   g.strokeStyle = "#e3e8ee"; g.fillStyle = "#5b6877"; g.font = "12px sans-serif"; g.lineWidth = 1;
-  for (const t of niceTicks(x0, x1).filter((v) => !xInteger || Number.isInteger(v))) {
-    g.beginPath(); g.moveTo(px(t), pad.t); g.lineTo(px(t), h - pad.b); g.stroke();
-    g.fillText(String(t), px(t) - 10, h - pad.b + 16);
+  const ticks = xTicks || niceTicks(x0, x1).filter((v) => !xInteger || Number.isInteger(v)).map((t) => ({ at: t, label: String(t) }));
+  for (const t of ticks) {
+    g.beginPath(); g.moveTo(px(t.at), pad.t); g.lineTo(px(t.at), h - pad.b); g.stroke();
+    g.fillText(t.label, px(t.at) - g.measureText(t.label).width / 2, h - pad.b + 16);
   }
   g.textAlign = "right";
   for (const t of niceTicks(y0, y1)) {

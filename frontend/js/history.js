@@ -5,6 +5,7 @@
 import { get } from "./api.js";
 import { drawLinePlot } from "./draw.js";
 import { html, setHtml } from "./html.js";
+import { renderProgress } from "./progress.js";
 import { fmt, fmtPct, measureUnit } from "./units.js";
 
 function duration(s) {
@@ -61,15 +62,14 @@ export async function renderHistory(root, patientId) {
     <h2 id="pg-title">Progress over sessions</h2>
     <p class="muted">Each measure per session (upper chart) with the assistance it had (lower chart:
       mean stiffness scale and share of time assisted). A gain that came with more help is flagged.</p>
-    <p class="row"><a class="button" id="pg-csv" href="/api/patients/${patientId}/progress.csv" download="progress-${patient.code}.csv">Download progress (CSV)</a></p>
-    <div id="pg-body"><p class="muted">Loading…</p></div>
+    <div id="pg-root"></div>
   </section>`);
   root.querySelectorAll("[data-plot]").forEach((b) => b.addEventListener("click", () => plot(root, b.dataset.plot)));
   root.querySelectorAll("[data-measures]").forEach((b) => b.addEventListener("click", () => {
     const s = sessions.find((x) => x.id === b.dataset.measures);
     showMeasures(root, b.dataset.measures, s ? new Date(s.created_at).toLocaleString() : "");
   }));
-  await showProgress(root, patientId);
+  await renderProgress(root.querySelector("#pg-root"), patientId, { code: patient.code });
 }
 
 let measuresAsked = 0; // the latest request wins when two are out
@@ -101,71 +101,6 @@ async function showMeasures(root, sessionId, when) {
       return html`<tr data-measure="${v.measure}"><td>${v.label}</td>
         <td class="num">${fmt(v.value === null ? null : v.value * u.factor, u.digits)}</td><td>${u.unit || "none"}</td></tr>`;
     })}</tbody></table>`);
-}
-
-const fmtSlope = (slope, ucum, measure) => {
-  const u = measureUnit(ucum, measure);
-  if (slope === null || slope === undefined) return "—";
-  const v = slope * u.factor;
-  return `${v >= 0 ? "+" : "−"}${Math.abs(v).toFixed(u.digits + 1)}${u.unit ? ` ${u.unit}` : ""} per session`;
-};
-const fmtPctSlope = (slope) => slope === null || slope === undefined ? "—"
-  : `${slope >= 0 ? "+" : "−"}${Math.abs(slope * 100).toFixed(1)} % per session`;
-
-async function showProgress(root, patientId) {
-  const body = root.querySelector("#pg-body");
-  let pg;
-  try {
-    pg = await get(`/api/patients/${patientId}/progress`);
-  } catch (err) {
-    setHtml(body, html`<p class="error-text">${err.message}</p>`);
-    return;
-  }
-  const sessions = [...pg.sessions].sort((a, b) => new Date(a.started_at) - new Date(b.started_at));
-  const trends = pg.trends.filter((t) => t.n > 0);
-  if (!sessions.length || !trends.length) {
-    setHtml(body, html`<p class="muted">No measured session yet: run an exercise in a session to see progress here.</p>`);
-    return;
-  }
-  const xs = sessions.map((_, i) => i + 1);
-  setHtml(body, html`<p id="pg-n">${sessions.length} measured session${sessions.length === 1 ? "" : "s"}; ${trends.length} measures.</p>
-    <div class="trends">${trends.map((t, i) => html`
-    <article class="trend" data-trend="${t.measure}" aria-labelledby="pg-t${i}">
-      <h3 id="pg-t${i}">${t.label}${measureUnit(t.unit, t.measure).unit && html` <span class="muted">(${measureUnit(t.unit, t.measure).unit})</span>`}</h3>
-      <canvas id="pg-c${i}" aria-label="${t.label} per session"></canvas>
-      <canvas id="pg-h${i}" class="help" aria-label="assistance per session for ${t.label}"></canvas>
-      <div class="legend" aria-hidden="true"><span><span class="swatch" style="background:#1f5fa8"></span>measure</span>
-        <span><span class="swatch" style="background:#d9480f"></span>stiffness scale</span>
-        <span><span class="swatch" style="background:#1d7a3a"></span>time assisted</span></div>
-      <p data-slope>Slope: <strong>${t.slope_per_session === null ? "needs two sessions" : fmtSlope(t.slope_per_session, t.unit, t.measure)}</strong>
-        over ${t.n} session${t.n === 1 ? "" : "s"}${t.improving === true ? " · improving" : t.improving === false ? " · not improving" : ""}</p>
-      <p class="muted" data-help>Assistance over the same sessions: stiffness scale ${fmtPctSlope(t.mean_k_scale_slope_per_session)},
-        time assisted ${fmtPctSlope(t.assisted_share_slope_per_session)}</p>
-      ${t.gain_with_more_help && html`<p class="warning" data-warning>Caution: this gain came with more help (the assistance rose over the same sessions).</p>`}
-    </article>`)}</div>`);
-  trends.forEach((t, i) => {
-    const u = measureUnit(t.unit, t.measure);
-    const ys = sessions.map((s) => (s.values[t.measure] === undefined || s.values[t.measure] === null ? NaN : s.values[t.measure] * u.factor));
-    const series = [{ x: xs, y: ys, color: "#1f5fa8", label: t.label, points: true }];
-    if (t.slope_per_session !== null) {
-      const have = xs.filter((_, k) => Number.isFinite(ys[k]));
-      const mx = have.reduce((a, b) => a + b, 0) / have.length;
-      const my = ys.filter(Number.isFinite).reduce((a, b) => a + b, 0) / have.length;
-      const slope = t.slope_per_session * u.factor;
-      series.push({ x: [xs[0], xs[xs.length - 1]], y: [my + slope * (xs[0] - mx), my + slope * (xs[xs.length - 1] - mx)], color: "#1f5fa8", dashed: true, label: "trend" });
-    }
-    // The value axis spans at least 20 % of the mean: a tiny change must not look like a big one.
-    const finite = ys.filter(Number.isFinite);
-    let lo = Math.min(...finite), hi = Math.max(...finite);
-    const minSpan = 0.2 * Math.abs(finite.reduce((a, b) => a + b, 0) / finite.length) || 1;
-    if (hi - lo < minSpan) { const mid = (hi + lo) / 2; lo = mid - minSpan / 2; hi = mid + minSpan / 2; }
-    drawLinePlot(root.querySelector(`#pg-c${i}`), series, { xlabel: "session (dashed: trend)", ylabel: u.unit || "no unit",
-      xlim: [1, Math.max(2, xs.length)], ylim: [lo, hi], xInteger: true });
-    drawLinePlot(root.querySelector(`#pg-h${i}`), [
-      { x: xs, y: sessions.map((s) => (s.mean_k_scale === null ? NaN : s.mean_k_scale * 100)), color: "#d9480f", label: "stiffness scale", points: true },
-      { x: xs, y: sessions.map((s) => (s.assisted_share === null ? NaN : s.assisted_share * 100)), color: "#1d7a3a", label: "assisted", points: true, dashed: true },
-    ], { xlabel: "session", ylabel: "help (%)", xlim: [1, Math.max(2, xs.length)], ylim: [0, 100], xInteger: true });
-  });
 }
 
 async function plot(root, sessionId) {

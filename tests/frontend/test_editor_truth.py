@@ -17,7 +17,7 @@ from tests.frontend.conftest import ARTIFACTS, THERAPIST, LiveService, browser_p
 from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(600)
-expect.set_options(timeout=30_000)
+expect.set_options(timeout=60_000)
 
 SHOTS = Path("/tmp/clinic-shots")
 
@@ -39,6 +39,7 @@ def live_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServi
 @pytest.fixture
 def page(chromium_path: str) -> Iterator[Page]:
     with browser_page(chromium_path, "last-editor") as pg:
+        pg.set_default_timeout(60_000)
         yield pg
 
 

@@ -84,7 +84,9 @@ def _reaching_session(page: Page, n: int) -> None:
         page.fill("#ex-dist", "40")
         page.click("#ex-start")
         expect(page.locator("#ex-msg")).to_have_class("error-text")
-        expect(page.locator("#ex-msg")).to_contain_text("distance_m")
+        expect(page.locator("#ex-msg")).to_contain_text(
+            "distance (m): must be less than or equal to 0.3"
+        )
         page.fill("#ex-dist", str(DISTANCE_CM))
     expect(page.locator("#ex-start")).to_be_enabled()
     page.click("#ex-start")

@@ -260,9 +260,9 @@ class SessionMachine:
             st = r.latest()
             if st is not None and st.alarms:
                 raise SessionConflictError(
-                    "faults are latched: "
-                    + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
-                    + " — acknowledge them first (POST /api/sessions/{id}/recover)"
+                    "the motors cannot be armed while an alarm is active ("
+                    + "; ".join(a.message for a in st.alarms)
+                    + "): acknowledge the alarms first"
                 )
             cid = r.arm(c.token)
             wait((cid,), t, lambda st: st.armed, "the control process refused to arm")
