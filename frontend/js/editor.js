@@ -65,6 +65,13 @@ export function verdict(res) {
     text: `The motors can render it, but ${where}.${along ? " The hybrid method renders every direction." : ""}` };
 }
 
+/** An ellipse in words; a round one (axes within 1 %) has no direction to name. */
+function ellipseText(e) {
+  const size = `${fmt(e.k_major_n_per_m, 0)} × ${fmt(e.k_minor_n_per_m, 0)} N/m`;
+  const round = Math.abs(e.k_major_n_per_m - e.k_minor_n_per_m) <= 0.01 * Math.abs(e.k_major_n_per_m);
+  return round ? `${size}, the same in every direction` : `${size} at ${fmt(radToDeg(e.angle_rad), 0)}°`;
+}
+
 /** A service message as a sentence (capital first letter, full stop). */
 function sentence(text) {
   const t = String(text || "").trim();
@@ -203,8 +210,8 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
       <dt>joint 1 stiffness</dt><dd id="ed-kt1">${fmt(kt[0], 1, "N·m/rad")}</dd>
       <dt>joint 2 stiffness</dt><dd id="ed-kt2">${fmt(kt[1], 1, "N·m/rad")}</dd>
       <dt>damping</dt><dd>${fmt(res.kd_nms_per_rad[0], 2)} / ${fmt(res.kd_nms_per_rad[1], 2)} N·m·s/rad</dd>
-      <dt>requested</dt><dd>${fmt(req.k_major_n_per_m, 0)} × ${fmt(req.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(req.angle_rad), 0)}°</dd>
-      <dt>achieved</dt><dd>${ach ? html`${fmt(ach.k_major_n_per_m, 0)} × ${fmt(ach.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(ach.angle_rad), 0)}°` : "cannot be computed here"}</dd>
+      <dt>requested</dt><dd>${ellipseText(req)}</dd>
+      <dt>achieved</dt><dd>${ach ? ellipseText(ach) : "cannot be computed here"}</dd>
       <dt>worst direction error</dt><dd>${res.worst_error === null ? "—" : fmt(100 * res.worst_error, 1, "%")}</dd>
       <dt>predicted joint move</dt><dd>${fmt(radToDeg(res.delta_q_rad[0]), 1)}° / ${fmt(radToDeg(res.delta_q_rad[1]), 1)}°</dd>`);
     const p = res.force_profile;

@@ -134,6 +134,7 @@ def test_accounts_from_the_first_start_on(browser: Browser, service: tuple[str, 
     _change_password(ther, THERAPIST_TEMP, THERAPIST_OWN)
     expect(ther.locator("h1")).to_have_text("Patients")
     expect(ther.locator("body")).not_to_contain_text("may not do this")
+    expect(ther.locator("#pt-rows")).not_to_contain_text("Loading")  # its request is done
     ther.click("#my-password")
     expect(ther.locator("h1")).to_have_text("Change my password")
     expect(ther.locator("#pw-forced")).to_have_count(0)

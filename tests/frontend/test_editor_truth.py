@@ -60,6 +60,7 @@ def test_the_calculator_says_how_accurate_and_shows_nothing_stale(
     page.fill("#login-pass", password)
     page.click("#login-go")
     expect(page.locator("h1")).to_have_text("Patients")
+    expect(page.locator("#pt-rows")).not_to_contain_text("Loading")  # its request is done
     page.goto(live_service.base_url + "/#/calculator")
 
     # Hybrid by default: exact in every direction.
@@ -91,7 +92,8 @@ def test_the_calculator_says_how_accurate_and_shows_nothing_stale(
     expect(page.get_by_test_id("mapper-error")).to_contain_text("outside")
     expect(page.locator("#ed-result")).to_be_hidden()
     expect(page.locator("#ed-profile-panel")).to_be_hidden()
-    expect(page.get_by_text("requested", exact=True)).to_be_hidden()
+    expect(page.locator("#ed-numbers")).to_be_hidden()
+    expect(page.locator("#ed-svg")).to_be_hidden()
     _shot(page, "editor-3-unreachable")
 
     # Back in reach: the results come back, for these inputs.
@@ -112,3 +114,29 @@ def test_the_calculator_says_how_accurate_and_shows_nothing_stale(
     expect(feas).to_have_attribute("data-verdict", re.compile("approximate|far"))
     expect(feas).to_contain_text("exact only along the predicted movement")
     expect(page.locator("#ed-result")).to_be_visible()
+
+
+def test_the_patient_page_fits_a_768_px_tablet(page: Page, live_service: LiveService) -> None:
+    """Every column of the prescriptions table, the Activate button included, is on screen."""
+    user, password = live_service.therapist
+    page.set_viewport_size({"width": 768, "height": 1024})
+    page.goto(live_service.base_url + "/#/login")
+    page.fill("#login-user", user)
+    page.fill("#login-pass", password)
+    page.click("#login-go")
+    expect(page.locator("h1")).to_have_text("Patients")
+    page.click("#pt-new")
+    page.click("#pt-save")
+    expect(page.locator("h1")).to_contain_text("Patient P-")
+    expect(page.locator("#ed-feas")).to_have_attribute("data-verdict", "exact")
+    page.click("#ed-draft")
+    expect(page.locator("#ed-save-msg")).to_have_text("Saved as draft.")
+    activate = page.locator("#rx-rows [data-activate]")
+    expect(activate).to_have_count(1)
+    saved = page.locator("table[aria-label=prescriptions] th", has_text="Saved")
+    for element in (saved, activate):
+        box = element.bounding_box()
+        assert box is not None
+        assert box["x"] >= 0
+        assert box["x"] + box["width"] <= 768, box
+    _shot(page, "layout-768-patient")
