@@ -153,7 +153,8 @@ def _check_workspace(paths: Sequence[Path], workspace_ok: WorkspaceCheck) -> Non
         for x, y in path.points_m:
             if not workspace_ok(float(x), float(y)):
                 raise ExerciseError(
-                    f"{path.name} path point ({x:.4f}, {y:.4f}) m is outside the workspace"
+                    f"the {path.name} path point (x {100 * x:.1f} cm, y {100 * y:.1f} cm) is "
+                    "outside the workspace"
                 )
 
 

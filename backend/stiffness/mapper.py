@@ -219,8 +219,9 @@ def map_stiffness(
     if not bool(joint.reachable):
         p1 = forward_kinematics(geometry, q0) + d
         raise OutsideWorkspaceError(
-            f"the predicted endpoint ({p1[0]:.4f}, {p1[1]:.4f}) m lies outside the reachable "
-            f"workspace ({geometry.r_min_m:.3f} m <= r <= {geometry.r_max_m:.3f} m)"
+            f"the predicted endpoint (x {100 * p1[0]:.1f} cm, y {100 * p1[1]:.1f} cm) is "
+            f"outside the workspace (the arm reaches {100 * geometry.r_min_m:.1f} to "
+            f"{100 * geometry.r_max_m:.1f} cm from its base)"
         )
     k_theta = joint.k_theta_nm_per_rad
     finite = bool(np.all(np.isfinite(k_theta)))

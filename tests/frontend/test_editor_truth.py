@@ -89,7 +89,7 @@ def test_the_calculator_says_how_accurate_and_shows_nothing_stale(
 
     # A predicted endpoint out of reach: the error, and no result of the earlier input.
     page.fill("#ed-dx", "300")
-    expect(page.get_by_test_id("mapper-error")).to_contain_text("outside")
+    expect(page.get_by_test_id("mapper-error")).to_contain_text("is outside the workspace")
     expect(page.locator("#ed-result")).to_be_hidden()
     expect(page.locator("#ed-profile-panel")).to_be_hidden()
     expect(page.locator("#ed-numbers")).to_be_hidden()

@@ -100,7 +100,7 @@ def test_a_still_joint_is_reported_not_divided_by_zero(client: TestClient) -> No
         ({"kxy_n_per_m": 2000.0}, "not positive definite"),
         ({"q_rad": [0.1]}, "at least 2"),
         ({"q_rad": [0.1, 0.2, 0.3]}, "at most 2"),
-        ({"displacement_m": [0.6, 0.0]}, "outside the reachable workspace"),
+        ({"displacement_m": [0.6, 0.0]}, "outside the workspace"),
         ({"displacement_m": [0.0, 0.0]}, "must not be zero"),
         ({"q_rad": [math.pi / 2, 0.0]}, "singular"),
         ({"method": "magic"}, "'paper', 'secant' or 'hybrid'"),
