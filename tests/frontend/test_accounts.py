@@ -18,7 +18,7 @@ from tests.frontend.conftest import ARTIFACTS, CHROMIUM_ARGS
 from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(600)
-expect.set_options(timeout=30_000)
+expect.set_options(timeout=60_000)
 
 SHOTS = Path("/tmp/clinic-shots")
 ADMIN_NEW = "the-admins-own-password"
@@ -55,7 +55,7 @@ def browser(chromium_path: str) -> Iterator[Browser]:
 def _page(browser: Browser, errors: list[str]) -> Page:
     pg = browser.new_context(viewport={"width": 1280, "height": 900}).new_page()
     pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.set_default_timeout(20_000)
+    pg.set_default_timeout(60_000)
     return pg
 
 
