@@ -674,7 +674,7 @@ def _check_armable(st: RobotState | None) -> None:
         )
     if st.alarms:
         raise SessionConflictError(
-            "faults are latched: "
-            + "; ".join(f"{a.code}: {a.message}" for a in st.alarms)
-            + " — acknowledge them first (POST /api/sessions/{id}/recover)"
+            "the motors cannot be armed while an alarm is active ("
+            + "; ".join(a.message for a in st.alarms)
+            + "): acknowledge the alarms first"
         )
