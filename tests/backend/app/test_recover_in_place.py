@@ -147,19 +147,19 @@ def test_an_estop_in_a_running_exercise_stops_and_the_same_session_resumes(
 
     # Motion, the gap, motion again: the runs of armed/disarmed cycles in the one recording
     # (the cycles' own order, not their time stamps: the simulator's clock is its cycles).
-    runs: list[tuple[bool, int]] = []
+    stretches: list[tuple[bool, int]] = []
     for r in rows:
         a = armed(r)
-        if runs and runs[-1][0] == a:
-            runs[-1] = (a, runs[-1][1] + 1)
+        if stretches and stretches[-1][0] == a:
+            stretches[-1] = (a, stretches[-1][1] + 1)
         else:
-            runs.append((a, 1))
-    while runs and not runs[0][0]:  # calibrated, not yet armed
-        runs.pop(0)
-    while runs and not runs[-1][0]:  # "end" disarmed
-        runs.pop()
-    assert [a for a, _ in runs] == [True, False, True], runs
-    assert runs[1][1] >= 10, runs  # the 0.5 s without motion, recorded
+            stretches.append((a, 1))
+    while stretches and not stretches[0][0]:  # calibrated, not yet armed
+        stretches.pop(0)
+    while stretches and not stretches[-1][0]:  # "end" disarmed
+        stretches.pop()
+    assert [a for a, _ in stretches] == [True, False, True], stretches
+    assert stretches[1][1] >= 10, stretches  # the 0.5 s without motion, recorded
 
 
 def test_the_lease_lost_still_aborts_a_stopped_session(sim: TestClient) -> None:

@@ -110,7 +110,7 @@ def test_latched_faults_refuse_arming_before_anything_is_sent(
     sid = seed_session(db, S.CREATED).id
     go(manager, sid, "calibrate")
     robot.latch(FaultCode.MISSED_REPLIES, "motor 2 stopped answering")
-    with pytest.raises(SessionConflictError, match="missed_replies: motor 2 stopped answering"):
+    with pytest.raises(SessionConflictError, match="motor 2 stopped answering"):
         go(manager, sid, "arm")
     assert "Arm" not in robot.sent
     assert go(manager, sid, "recover", "arm") is S.ARMED

@@ -27,5 +27,6 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("users") as batch:
-        batch.drop_column("password_change_required")
+    # A plain DROP COLUMN too (SQLite >= 3.35): a batch copy would drop and re-create the
+    # users table, which the other tables' foreign keys forbid, and lose 0003's index.
+    op.drop_column("users", "password_change_required")
