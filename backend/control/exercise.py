@@ -227,9 +227,12 @@ class ExerciseController:
                         text += f" ({ev.reason})"
                 else:
                     verdict = "succeeded" if ev.success else "did not succeed"
+                    share = f"assisted {100 * (ev.assisted_share or 0.0):.0f} % of the time"
+                    # The reason may already say the share (too much assistance): once only.
                     text = (
-                        f"trial{trial} {verdict}: assisted "
-                        f"{100 * (ev.assisted_share or 0.0):.0f} % of the time ({ev.reason})"
+                        f"trial{trial} {verdict}: {ev.reason}"
+                        if ev.reason.startswith("assisted")
+                        else f"trial{trial} {verdict}: {ev.reason} ({share})"
                     )
                 self.pending_events.append((ExercisePhase.TRIAL_ENDED, text))
             elif kind is RunnerEvent.ASSISTANCE_ADAPTED:

@@ -9,6 +9,7 @@ import csv
 import io
 import json
 import math
+import re
 import time
 import uuid
 from collections.abc import Iterator
@@ -204,10 +205,11 @@ def test_assist_as_needed_reach_with_a_virtual_patient_measures_and_progress(
     events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
     control = [e["message"] for e in events if e["source"] == "control" and e["kind"] == "exercise"]
     assert control[0].startswith("exercise started: reach, assist_as_needed, 8 trials")
-    assert sum(m.startswith("trial") and " ended: " in m for m in control) == 8
+    ended = re.compile(r"^trial \d+ (succeeded|did not succeed): ")
+    assert sum(bool(ended.match(m)) for m in control) == 8, control
     adaptations = [m for m in control if m.startswith("assistance adapted after trial")]
     assert adaptations, control
-    assert all("k_scale" in m for m in adaptations), control
+    assert all("of the prescription" in m for m in adaptations), control  # the scale in words
     service = [e["message"] for e in events if e["source"] == "service" and e["kind"] == "exercise"]
     assert service[0].startswith("exercise started by ther_ex: reach, 4 targets")
     assert service[-1].startswith("exercise ended: exercise finished")

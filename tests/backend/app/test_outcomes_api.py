@@ -198,7 +198,7 @@ def test_reach_measures_have_the_known_answers_and_are_stored_at_the_end(
     sid = _session(c, h, pid)
     r = c.get(f"/api/sessions/{sid}/measures", headers=h)
     assert r.status_code == 409
-    assert "no exercise" in r.json()["detail"]
+    assert "no recording yet" in r.json()["detail"]
     duration_s = 1.0
     _record(c, h, sid, REACH_SPEC, _reach_recording(duration_s, 0.8, t0_s=1000.0))
     live = c.get(f"/api/sessions/{sid}/measures", headers=h).json()  # not ended: computed now
@@ -387,7 +387,8 @@ def test_an_exercise_left_open_by_a_crash_is_closed_at_the_next_start(
         assert run["ended_at"] is not None
         assert run["end_reason"].startswith("interrupted")
         events = c.get(f"/api/sessions/{sid}/events", headers=h).json()
-        assert events[-1]["message"].startswith("exercise ended: interrupted")
+        # (the start also ends the session nobody calibrated: its own event comes after)
+        assert any(e["message"].startswith("exercise ended: interrupted") for e in events), events
 
 
 def test_progress_filters_and_leaves_out_aborted_and_short_sessions(app: TestClient) -> None:

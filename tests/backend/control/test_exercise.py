@@ -4,6 +4,7 @@ performs them on the simulated arm, and every refusal leaves the arm as it was."
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -155,7 +156,8 @@ def test_assist_as_needed_reach_with_a_virtual_patient_end_to_end() -> None:
         rows = drain_rows(client)
         log = messages(events, m.EventKind.EXERCISE)
         assert log[0].startswith("exercise started: reach, assist_as_needed, 4 trials")
-        assert sum("ended:" in x for x in log) == 4
+        ended = re.compile(r"^trial \d+ (succeeded|did not succeed): ")
+        assert sum(bool(ended.match(x)) for x in log) == 4, log
         assert "exercise finished" in log
         adaptations = [x for x in log if x.startswith("assistance adapted")]
         assert len(adaptations) >= 1, log  # every trial's verdict moves the scale (0.8 start)
