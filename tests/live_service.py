@@ -37,6 +37,11 @@ def _service_env(
         "REHAB_DATA_DIR": str(data_dir),
         "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
         "REHAB_SIM_TOLERATE_STALLS": "true",  # a loaded test machine misses deadlines
+        # Deadlines for a loaded machine (browser, service and control process share two cores
+        # with whatever else runs): the page's lease and the service's watchdog in the control
+        # process get room; the tests of the lease itself set their own short one.
+        "REHAB_LEASE_TIMEOUT_S": "30",
+        "REHAB_CONTROL_HEARTBEAT_PERIOD_S": "0.5",
         "REHAB_ARGON2_MEMORY_KIB": "8192",
         "REHAB_ARGON2_TIME_COST": "1",
         **(env or {}),

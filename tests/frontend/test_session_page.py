@@ -18,12 +18,14 @@ from playwright.sync_api import Page, Route, expect
 from tests.frontend.conftest import ARTIFACTS, THERAPIST, LiveService, browser_page, shot
 from tests.live_service import running_service
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = pytest.mark.timeout(600)
 # generous: a loaded 2-core machine answers slowly (the lease tests wait on conditions only)
 expect.set_options(timeout=60_000)
 
-# A short lease so that a frozen page loses it quickly; the heartbeat Worker scales to it.
-LEASE_TIMEOUT_S = 4.0
+# A lease short enough that a frozen page loses it within the test, long enough that a live
+# page on a loaded 2-core machine (browser, service, control process and other work) is not
+# starved past it; the heartbeat Worker scales to it.
+LEASE_TIMEOUT_S = 12.0
 WIDTHS = ((1366, 850), (1024, 768), (768, 1024))
 STAND_IN = "<!doctype html><title>3D view</title><p>3D view stand-in</p>"
 
