@@ -67,6 +67,7 @@ export async function renderPatients(root, { canEdit }) {
   const $ = (id) => root.querySelector(`#${id}`);
   let patients = [];
   const draw = () => {
+    if (!$("pt-rows")) return; // the page changed while the list was loading
     const q = $("pt-search").value.trim().toLowerCase();
     const rows = patients.filter((p) => !q || p.code.toLowerCase().includes(q) || (p.notes || "").toLowerCase().includes(q));
     setHtml($("pt-rows"), html`${rows.length ? rows.map((p) => html`
@@ -98,6 +99,7 @@ export async function renderPatients(root, { canEdit }) {
     patients = await get("/api/patients");
     draw();
   } catch (err) {
+    if (!$("pt-rows")) return;
     setHtml($("pt-rows"), html`<tr><td colspan="5" class="error-text">${err.message}</td></tr>`);
   }
 }

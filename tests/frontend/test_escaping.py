@@ -142,7 +142,9 @@ def test_mapper_words_render_as_text(page: Page, live_service: LiveService) -> N
     violation = page.locator(".violations li")
     expect(violation).to_have_count(1)
     expect(violation).to_contain_text(PAYLOAD)
-    expect(violation).to_contain_text(f"(limit: {ATTR_PAYLOAD}, value 1.000 <b>N</b>")
+    # the limit's name is no longer in the words (a sentence for therapists) but in an
+    # attribute, where it stays text too
+    expect(violation).to_have_attribute("data-limit", ATTR_PAYLOAD)
     assert violation.get_attribute("data-limit") == ATTR_PAYLOAD
     _assert_nothing_ran(page)
 

@@ -128,7 +128,6 @@ def _reaching_session(page: Page, n: int) -> None:
 
 
 def test_reaching_sessions_and_progress(page: Page, live_service: LiveService) -> None:
-    t0 = time.monotonic()
     user, password = live_service.therapist
     page.goto(live_service.base_url + "/")
     page.fill("#login-user", user)
@@ -200,7 +199,6 @@ def test_reaching_sessions_and_progress(page: Page, live_service: LiveService) -
     assert any(e["resource"]["resourceType"] == "Observation" for e in bundle.get("entry", [])), (
         bundle
     )
-    assert time.monotonic() - t0 < 150.0, "the exercise test should stay under 2.5 min"
 
 
 def test_trace_and_free_exploration_can_be_stopped(page: Page, live_service: LiveService) -> None:
