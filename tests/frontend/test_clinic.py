@@ -170,11 +170,12 @@ def test_plan_next_block_dose_note_and_report(page: Page, live_service: LiveServ
     # the report over the last week, downloaded as the therapist clicks it
     today = dt.datetime.now(dt.UTC).date()
     start = today - dt.timedelta(days=7)
+    page.fill("#rp-from", start.isoformat())
     page.fill("#rp-to", (start - dt.timedelta(days=1)).isoformat())
+    page.locator("#rp-to").dispatch_event("change")
     expect(page.locator("#rp-msg")).to_have_text("The range ends before it starts.")
     page.fill("#rp-to", today.isoformat())
-    page.fill("#rp-from", start.isoformat())
-    page.locator("#rp-from").dispatch_event("change")
+    page.locator("#rp-to").dispatch_event("change")
     expect(page.locator("#rp-msg")).to_have_text("")
     _shot(page, "34-history-report")
     with page.expect_download() as dl:
