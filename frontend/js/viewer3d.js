@@ -108,8 +108,11 @@ export function mountViewer(root, { prescription, linkLengthsM, isActive }) {
     lazy.observe(panel);
   }
 
-  fetch("/viewer/", { credentials: "same-origin" }).then((res) => {
-    if (!res.ok || closed || !isActive()) return;
+  // Is the 3D view offered (and this log-in allowed to see it)? A HEAD that does not follow
+  // the proxy's redirect to its page: the probe loads nothing of the 3D view itself.
+  fetch("/viewer/", { method: "HEAD", credentials: "same-origin", redirect: "manual" }).then((res) => {
+    const offered = res.ok || res.type === "opaqueredirect";
+    if (!offered || closed || !isActive()) return;
     panel.hidden = false;
     const gl = webglRenderer();
     if (gl.software) show2d(gl); else show3dWhenNear();
