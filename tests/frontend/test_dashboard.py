@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import re
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -114,6 +115,11 @@ def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> 
     expect(arm).to_be_disabled()
     expect(resume).to_be_disabled()
     shot(page, "06-session-estopped")
+    # the patient lets go of the limp arm, and it comes to rest, before the therapist goes on
+    # (the simulated hand's push is a constant force: on a limp arm it would keep accelerating)
+    page.fill("#ss-push", "0")
+    page.click("#ss-push-go")
+    _until_still(page)
     ack.click()
     expect(page.locator("#ss-state")).to_have_text("calibrated", timeout=30_000)
     expect(page.locator("#ss-stopped")).to_contain_text("Alarm acknowledged: arm to continue.")
@@ -203,3 +209,17 @@ def test_validation_run_from_the_dashboard(page: Page, live_service: LiveService
     report.wait_for_load_state()
     assert "data:image/png;base64," in report.content()
     report.screenshot(path=str(ARTIFACTS / "11-validation-report.png"), full_page=True)
+
+
+def _until_still(page: Page, timeout_s: float = 60.0) -> None:
+    """Wait until the endpoint reading stays the same over half a second (a deadline, not a
+    speed)."""
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        now = page.locator("#ss-p").inner_text()
+        if now == last:
+            return
+        last = now
+        page.wait_for_timeout(500)
+    raise AssertionError("the arm did not come to rest")
