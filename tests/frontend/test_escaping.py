@@ -156,7 +156,7 @@ def test_mapper_words_render_as_text(page: Page, live_service: LiveService) -> N
         ),
     )
     page.fill("#ed-kx", "1400")
-    expect(page.locator("[data-testid=mapper-error]")).to_have_text(PAYLOAD)
+    expect(page.locator("[data-testid=mapper-error]")).to_have_text(PAYLOAD + ".")  # a sentence
     _assert_nothing_ran(page)
     shot(page, "13-escaped-mapper-error")
 

@@ -98,7 +98,16 @@ def test_software_webgl_shows_the_2d_view_and_never_loads_the_3d_view(
     api = _api(live_service)
     sid = _new_session(api)
     viewer_requests: list[str] = []
-    page.on("request", lambda r: viewer_requests.append(r.url) if "/viewer/view" in r.url else None)
+    # (a page of the 3D view loaded anywhere, e.g. into its iframe; the panel's availability
+    # probe is a HEAD of /viewer/ that does not follow its redirect)
+    page.on(
+        "request",
+        lambda r: (
+            viewer_requests.append(r.url)
+            if "/viewer/view" in r.url and r.resource_type == "document"
+            else None
+        ),
+    )
     _open_session(page, live_service, sid)
     renderer = page.evaluate(
         """() => { const gl = document.createElement('canvas').getContext('webgl');
