@@ -9,9 +9,18 @@ from numpy.typing import NDArray
 from sqlalchemy.orm import Session, object_session
 
 from backend.app.context import AppContext
-from backend.app.db.models import ExerciseRun, Patient, Prescription, Role, TherapySession, User
+from backend.app.db.models import (
+    ApiToken,
+    ExerciseRun,
+    Patient,
+    Prescription,
+    Role,
+    TherapySession,
+    User,
+)
 from backend.app.exercise_runs import status_json
 from backend.app.principals import Principal
+from backend.app.schemas.accounts import ApiTokenPublic
 from backend.app.schemas.clinical import (
     PatientCaps,
     PatientPublic,
@@ -205,4 +214,16 @@ def mapping_public(r: MappingResult) -> MapResponse:
             )
             for v in r.violations
         ],
+    )
+
+
+def token_public(t: ApiToken) -> ApiTokenPublic:
+    """An API token as the API shows it (never its secret)."""
+    return ApiTokenPublic(
+        id=t.id,
+        name=t.name,
+        scopes=t.scopes.split(","),
+        created_at=t.created_at,
+        expires_at=t.expires_at,
+        revoked=t.revoked,
     )

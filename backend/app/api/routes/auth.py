@@ -14,6 +14,7 @@ from sqlalchemy import func, select
 
 from backend.app import audit
 from backend.app.access import not_found
+from backend.app.api.convert import token_public as _token_public
 from backend.app.db.models import ApiToken, AuthSession, User, utcnow
 from backend.app.deps import (
     COOKIE_NAME,
@@ -227,17 +228,6 @@ def change_password(request: Request, body: PasswordChange, p: SelfService, ctx:
             to_value={"was_required": was_required, "other_logins_ended": ended},
         )
     return Message(message="Your password has been changed.")
-
-
-def _token_public(t: ApiToken) -> ApiTokenPublic:
-    return ApiTokenPublic(
-        id=t.id,
-        name=t.name,
-        scopes=t.scopes.split(","),
-        created_at=t.created_at,
-        expires_at=t.expires_at,
-        revoked=t.revoked,
-    )
 
 
 @router.post(

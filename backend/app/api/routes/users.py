@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 
 from backend.app import audit
 from backend.app.access import not_found
+from backend.app.api.convert import token_public as _token_public
 from backend.app.db.models import ApiToken, AuthSession, Role, User
 from backend.app.deps import Admin, AdminRead, CtxDep, ReadDb, short_read
 from backend.app.schemas.accounts import ApiTokenPublic, UserCreate, UserPublic, UserUpdate
@@ -160,17 +161,6 @@ def revoke_user_api_tokens(user_id: uuid.UUID, p: Admin, ctx: CtxDep) -> Message
         )
         name = u.username
     return Message(message=f"revoked {n} API token(s) of {name}")
-
-
-def _token_public(t: ApiToken) -> ApiTokenPublic:
-    return ApiTokenPublic(
-        id=t.id,
-        name=t.name,
-        scopes=t.scopes.split(","),
-        created_at=t.created_at,
-        expires_at=t.expires_at,
-        revoked=t.revoked,
-    )
 
 
 @router.get(
