@@ -100,6 +100,11 @@ def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> 
 
     # e-stop from the keyboard: the arm is in the safe state, the session stopped, and the page
     # says what to do, with the way back's buttons enabled one at a time, in order
+    # (the simulated hand lets go first: its push is a constant force, which on the limp arm
+    # after an e-stop would carry it past its virtual walls, where arming is refused)
+    page.fill("#ss-push", "0")
+    page.click("#ss-push-go")
+    expect(page.locator("#ss-f")).not_to_contain_text("-15.", timeout=30_000)
     page.keyboard.press("Escape")
     expect(page.locator("#ss-state")).to_have_text("stopped (motion ended)")
     expect(page.locator("#ss-mode")).to_have_attribute("data-mode", "safe", timeout=30_000)
@@ -115,10 +120,6 @@ def test_therapist_session_end_to_end(page: Page, live_service: LiveService) -> 
     expect(arm).to_be_disabled()
     expect(resume).to_be_disabled()
     shot(page, "06-session-estopped")
-    # the patient lets go of the limp arm, and it comes to rest, before the therapist goes on
-    # (the simulated hand's push is a constant force: on a limp arm it would keep accelerating)
-    page.fill("#ss-push", "0")
-    page.click("#ss-push-go")
     _until_still(page)
     ack.click()
     expect(page.locator("#ss-state")).to_have_text("calibrated", timeout=30_000)
