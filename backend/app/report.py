@@ -33,7 +33,12 @@ from backend.app.doses import in_range, patient_dose_json, session_day
 from backend.app.outcome_measures import ENDED, session_summary, store_outcome
 from backend.outcomes import MEASURE_INFO, Measure, SessionSummary, progress, to_edge
 
-__all__ = ["ReportInput", "render_pdf", "report_html"]
+__all__ = ["ReportInput", "ReportUnavailableError", "render_pdf", "report_html"]
+
+
+class ReportUnavailableError(RuntimeError):
+    """The PDF cannot be made on this machine (a system library is missing)."""
+
 
 _KIND = {"reach": "Reaching", "trace": "Tracing a path", "free_exploration": "Free exploration"}
 _METHOD = {"paper": "paper", "secant": "secant", "hybrid": "hybrid", "compensated": "compensated"}
@@ -358,8 +363,15 @@ def report_html(database: Database, db: Session, r: ReportInput) -> str:
 def render_pdf(document_html: str) -> bytes:
     """The PDF of ``document_html`` (WeasyPrint; nothing is fetched)."""
     # imported here: WeasyPrint's start-up (fonts, pango) is paid only when a report is asked
-    from weasyprint import HTML
-    from weasyprint.urls import URLFetcher
+    try:
+        from weasyprint import HTML
+        from weasyprint.urls import URLFetcher
+    except OSError as exc:  # WeasyPrint loads pango when imported
+        raise ReportUnavailableError(
+            "the PDF report cannot be made on this machine: the system's text layout library "
+            "(pango) is missing; IT can install Debian's libpango-1.0-0 and libpangoft2-1.0-0 "
+            "(see the README)"
+        ) from exc
 
     class NoFetch(URLFetcher):  # type: ignore[misc]
         """Refuses every URL: the report is self-contained."""

@@ -14,6 +14,7 @@ exception                          status  ``detail``
 ``NoMovementError``                409     ``no outcome measures: ... (run an exercise first)``
 ``InvalidInputError``              422     its message
 ``RobotUnavailableError``          503     its message
+``ReportUnavailableError``         503     its message
 =================================  ======  ===========================================
 
 :func:`message_of` says the same for a person in one line (the 3D view's panel).
@@ -25,6 +26,7 @@ from fastapi import FastAPI, HTTPException, Request, status
 from fastapi.responses import JSONResponse
 
 from backend.app.outcome_measures import NoMovementError
+from backend.app.report import ReportUnavailableError
 from backend.app.robot import RobotUnavailableError
 from backend.app.services.errors import (
     InfeasiblePrescriptionError,
@@ -44,6 +46,7 @@ DOMAIN_ERRORS: dict[type[Exception], int] = {
     NoMovementError: status.HTTP_409_CONFLICT,
     InvalidInputError: status.HTTP_422_UNPROCESSABLE_CONTENT,
     RobotUnavailableError: status.HTTP_503_SERVICE_UNAVAILABLE,
+    ReportUnavailableError: status.HTTP_503_SERVICE_UNAVAILABLE,
 }
 """Each domain exception and its HTTP status."""
 
