@@ -24,7 +24,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -37,8 +36,12 @@ from typing import Any
 import httpx
 from websockets.sync.client import connect
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: tests.*
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from service import python_speed_ms  # the sibling benchmark (a script, not a package)
+
+from tests.live_service import free_port
+from tests.processes import children
 
 ROOT = Path(__file__).resolve().parents[1]
 ADMIN_PASSWORD = "admin-password-for-benchmarks"
@@ -53,26 +56,8 @@ PRESCRIPTION = {
 }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
 def _control_pid(service_pid: int) -> int | None:
-    for pid in _children(service_pid):
+    for pid in children(service_pid):
         try:
             if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
                 return pid
@@ -160,7 +145,7 @@ def main() -> None:
     ap.add_argument("--stable-s", type=float, default=3.0, help="a stable run resets it")
     args = ap.parse_args()
     print(f"  a fixed Python workload (python_speed_ms): {python_speed_ms():.1f} ms at the start")
-    port = _free_port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
         env = {

@@ -8,24 +8,15 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 from playwright.sync_api import Page, expect
 
-from tests.frontend.conftest import ARTIFACTS, THERAPIST, LiveService, browser_page
+from tests.frontend.conftest import THERAPIST, LiveService, browser_page, shot
 from tests.live_service import running_service
 
 pytestmark = pytest.mark.timeout(600)
 expect.set_options(timeout=60_000)
-
-SHOTS = Path("/tmp/clinic-shots")
-
-
-def _shot(page: Page, name: str) -> None:
-    for folder in (ARTIFACTS, SHOTS):
-        folder.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(folder / f"{name}.png"), full_page=True)
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +60,7 @@ def test_the_calculator_says_how_accurate_and_shows_nothing_stale(
     expect(feas).to_have_attribute("data-verdict", "exact")
     expect(feas).to_contain_text("Feasible")
     expect(feas).to_contain_text("exactly in every direction")
-    _shot(page, "editor-1-hybrid-exact")
+    shot(page, "editor-1-hybrid-exact")
 
     # paper, an ellipse 2500 x 600 N/m at 45 deg: far from what was asked in most directions.
     page.select_option("#ed-method", "paper")
@@ -85,7 +76,7 @@ def test_the_calculator_says_how_accurate_and_shows_nothing_stale(
         f"exact only along the predicted movement: up to {pct} % off in other directions"
     )
     expect(feas).to_contain_text("The hybrid method renders every direction.")
-    _shot(page, "editor-2-paper-far")
+    shot(page, "editor-2-paper-far")
 
     # A predicted endpoint out of reach: the error, and no result of the earlier input.
     page.fill("#ed-dx", "300")
@@ -94,7 +85,7 @@ def test_the_calculator_says_how_accurate_and_shows_nothing_stale(
     expect(page.locator("#ed-profile-panel")).to_be_hidden()
     expect(page.locator("#ed-numbers")).to_be_hidden()
     expect(page.locator("#ed-svg")).to_be_hidden()
-    _shot(page, "editor-3-unreachable")
+    shot(page, "editor-3-unreachable")
 
     # Back in reach: the results come back, for these inputs.
     page.fill("#ed-dx", "0")
@@ -139,4 +130,4 @@ def test_the_patient_page_fits_a_768_px_tablet(page: Page, live_service: LiveSer
         assert box is not None
         assert box["x"] >= 0
         assert box["x"] + box["width"] <= 768, box
-    _shot(page, "layout-768-patient")
+    shot(page, "layout-768-patient")
