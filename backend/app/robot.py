@@ -194,6 +194,8 @@ class RobotPort(Protocol):
 
     def disarm(self, token: str) -> CommandId: ...
 
+    def release(self, token: str) -> CommandId: ...
+
     def set_prescription(self, token: str, prescription: RobotPrescription) -> CommandId: ...
 
     def estop(self, token: str, source: str) -> CommandId: ...
@@ -247,7 +249,7 @@ class DisabledRobot:
         raise RobotUnavailableError("the robot is disabled in this installation")
 
     heartbeat = confirm_calibration = arm = hold = disarm = recover = stop_exercise = _no
-    set_limits = set_prescription = estop = set_external_force = start_exercise = _no
+    set_limits = set_prescription = estop = set_external_force = start_exercise = release = _no
 
     def latest(self) -> RobotState | None:
         return None
@@ -396,6 +398,11 @@ class ControlRobot:
         from backend.control import messages as m
 
         return self._send(m.Disarm(session_token=token))
+
+    def release(self, token: str) -> CommandId:
+        from backend.control import messages as m
+
+        return self._send(m.ReleaseLease(session_token=token))
 
     def set_prescription(self, token: str, prescription: RobotPrescription) -> CommandId:
         from backend.control import Prescription

@@ -91,6 +91,13 @@ class Heartbeat(_CommandBase):
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class ReleaseLease(_CommandBase):
+    """Give the control lease of ``session_token`` back at once (the session ended or was
+    aborted), so the next session can take it without waiting for the watchdog. Disarms
+    first when armed; calibration and latched faults are kept."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Arm(_CommandBase):
     """Enable the motors and HOLD the current pose (ramped from zero). Needs the lease, no
     latched fault, a valid reading and a pose inside the virtual walls."""
@@ -215,6 +222,7 @@ class InjectFault(_CommandBase):
 
 Command = (
     Heartbeat
+    | ReleaseLease
     | Arm
     | Disarm
     | Hold

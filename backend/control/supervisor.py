@@ -83,6 +83,7 @@ from backend.control.messages import (
     LatchedFault,
     Recover,
     Refusal,
+    ReleaseLease,
     SetLimits,
     SetPrescription,
     StartExercise,
@@ -579,12 +580,16 @@ class Supervisor:
         if isinstance(cmd, Heartbeat):
             self._heartbeat(cmd, now_s)
             return
+        if isinstance(cmd, ReleaseLease) and not self._holds_lease(cmd):
+            return  # already gone (expired, or released): giving it back twice is no error
         if not self._holds_lease(cmd):
             self._reject(
                 cmd, Refusal.NO_LEASE, "the session does not hold the control lease", now_s
             )
             return
-        if isinstance(cmd, Arm):
+        if isinstance(cmd, ReleaseLease):
+            self._release(cmd, now_s)
+        elif isinstance(cmd, Arm):
             self._arm(cmd, state, now_s)
         elif isinstance(cmd, Disarm):
             if self.armed:
@@ -658,6 +663,17 @@ class Supervisor:
             self._lease.renewed_s = now_s
         else:
             self._reject(cmd, Refusal.LEASE_TAKEN, "another session holds the control lease", now_s)
+
+    def _release(self, cmd: ReleaseLease, now_s: float) -> None:
+        """The holder gives the lease back: safe first if armed; calibration and latched
+        faults stay (they belong to the arm, not to the session)."""
+        if self.armed:
+            self._enter_safe(
+                now_s, "the session released the robot", since_s=cmd.issued_monotonic_s
+            )
+            self._emit(EventKind.DISARMED, "disarmed", now_s)
+        self._lease = None
+        self._emit(EventKind.LEASE_RELEASED, "lease released by the session", now_s)
 
     def _arm(self, cmd: Arm, state: ArmState, now_s: float) -> None:
         refusal: tuple[Refusal, str] | None = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -9,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import Page, sync_playwright
 
 from tests.live_service import running_service
@@ -67,8 +69,30 @@ def browser_page(chromium_path: str, last_shot: str) -> Iterator[Page]:
             yield pg
         finally:
             pg.screenshot(path=str(ARTIFACTS / f"{last_shot}.png"), full_page=True)
+            end_held_session(pg)
             browser.close()
         assert errors == [], errors
+
+
+END_HELD_SESSION = """async () => {
+  const robot = await fetch("/api/robot", {credentials: "same-origin"});
+  if (!robot.ok) return "no robot status: " + robot.status;
+  const id = (await robot.json()).active_session_id;
+  if (!id) return "none held";
+  const r = await fetch(`/api/sessions/${id}/end`, {method: "POST", credentials: "same-origin",
+    headers: {Accept: "application/json"}});
+  return `session ${id}: ${r.status}`;
+}"""
+
+
+def end_held_session(page: Page) -> None:
+    """End the session this page's login holds, as the therapist would before leaving: the
+    next test's session takes the robot at once instead of after the lease timeout. A page
+    that never logged in, or holds nothing, is left as it is."""
+    if page.is_closed() or not page.url.startswith("http"):
+        return
+    with contextlib.suppress(PlaywrightError):  # gone or navigating: its lease runs out
+        page.evaluate(END_HELD_SESSION)
 
 
 def shot(page: Page, name: str) -> None:

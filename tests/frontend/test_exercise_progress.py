@@ -126,11 +126,6 @@ def _reaching_session(page: Page, n: int) -> None:
     expect(page.locator("#ex-start")).to_be_disabled()
 
 
-@pytest.mark.xfail(
-    reason="open (issue 14): after the previous session ends, the next session's calibrate "
-    "is sometimes refused (409) while the robot is still released; cause not found yet",
-    strict=False,
-)
 def test_reaching_sessions_and_progress(page: Page, live_service: LiveService) -> None:
     user, password = live_service.therapist
     page.goto(live_service.base_url + "/")

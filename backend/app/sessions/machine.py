@@ -18,6 +18,7 @@ Every request that changes the session holding the robot holds :attr:`SessionMac
 from __future__ import annotations
 
 import logging
+import math
 import secrets
 import threading
 import time
@@ -292,13 +293,22 @@ class SessionMachine:
             c.renew(self._settings.lease_timeout_s, time.monotonic())
             return self._settings.lease_timeout_s
 
+    def _in_use_message(self, c: Holding) -> str:
+        """Why another session cannot take the robot, in the therapist's words."""
+        with self._db.reader() as s:
+            patient = s.get(Patient, c.patient_id)
+        who = "another session" if patient is None else f"the session of patient {patient.code}"
+        left_s = c.lease_expires_s - time.monotonic()
+        return (
+            f"the robot is in use by {who}: end that session first; if its page was closed, "
+            f"the robot is released within {max(1, math.ceil(left_s))} s"
+        )
+
     def _calibrate(
         self, session_id: uuid.UUID, patient: Patient, *, holder: str, user_id: uuid.UUID
     ) -> Holding:
         if self._current is not None:
-            raise SessionConflictError(
-                f"the robot is in use by session {self._current.session_id}: end it first"
-            )
+            raise SessionConflictError(self._in_use_message(self._current))
         if not self._robot.available:
             raise RobotUnavailableError("the control process is not running")
         token = secrets.token_urlsafe(24)
@@ -555,13 +565,17 @@ class SessionMachine:
         _log.warning("session %s aborted: %s", c.session_id, reason)
 
     def release_locked(self, c: Holding) -> None:
-        """Stop controlling: flush the recording, stop heartbeating (the lease runs out)."""
+        """Stop controlling: flush the recording, stop heartbeating and give the lease back
+        (the next session takes the robot at once, not after the control process's own
+        heartbeat watchdog)."""
         if self._current is not c:
             return
         self._recorder.finish(c.session_id, c.recording)
         if self._robot.simulated:
             with Quiet():  # the virtual patient's hand lets go with the session
                 self._robot.set_external_force(c.token, (0.0, 0.0))
+        with Quiet():
+            self._robot.release(c.token)
         self._current = None
         self._last_holder = c.session_id
 

@@ -205,3 +205,26 @@ def test_a_session_without_samples_says_so_and_offers_no_export(sim: TestClient)
         assert r.status_code == 409, (path, r.text)
         assert r.json()["detail"].startswith("no recording yet"), r.text
     assert c.get(f"/api/sessions/{sid}/recording/metadata", headers=h).status_code == 200
+
+
+def test_the_next_session_takes_the_robot_as_soon_as_the_last_one_ends(sim: TestClient) -> None:
+    """Ending a session gives the control lease back: the next session calibrates at once
+    (before, it was refused until the control process's own heartbeat watchdog ran out).
+    While a session holds the robot, another's calibrate names the patient, not an id."""
+    c = sim
+    h = add_user(c, "ther_next", "therapist")
+    _pid, first = _new_session(c, h)
+    _calibrate(c, h, f"/api/sessions/{first}")
+    for action in ("recover", "arm"):
+        _post(c, h, f"/api/sessions/{first}/{action}")
+    code = c.get(f"/api/patients/{_pid}", headers=h).json()["code"]
+    _pid2, second = _new_session(c, h)
+    r = c.post(f"/api/sessions/{second}/calibrate", headers=h)
+    assert r.status_code == 409, r.text
+    detail = r.json()["detail"]
+    assert f"in use by the session of patient {code}: end that session first" in detail, detail
+    assert first not in detail
+    _post(c, h, f"/api/sessions/{first}/end")
+    _post(c, h, f"/api/sessions/{second}/calibrate")  # at once: no wait for a watchdog
+    assert c.get(f"/api/sessions/{second}", headers=h).json()["holds_robot"] is True
+    _post(c, h, f"/api/sessions/{second}/end")

@@ -107,6 +107,31 @@ def test_arm_needs_the_lease_and_ramps_hold_from_zero() -> None:
     assert d.command.kp_nm_per_rad == (20.0, 15.0)
 
 
+def test_a_released_lease_is_free_at_once_and_release_disarms_first() -> None:
+    """The session gives the lease back: the next session's heartbeat takes it in the next
+    cycle (no watchdog wait); a release while armed goes safe; calibration stays; a release
+    by a token that does not hold the lease changes nothing and is no error."""
+    r = Rig()
+    r.armed()
+    r.step(m.ReleaseLease(session_token="other", issued_monotonic_s=r.t))
+    assert r.sup.armed
+    assert r.sup.lease_token == "tok"
+    d = r.step(r.cmd(m.ReleaseLease))
+    assert d.action is Action.SAFE_STATE
+    assert not r.sup.armed
+    assert r.sup.lease_token is None
+    assert r.sup.calibrated
+    assert not r.sup.latched
+    kinds = [e.kind for e in r.events[-2:]]
+    assert kinds == [m.EventKind.DISARMED, m.EventKind.LEASE_RELEASED], r.events[-2:]
+    r.step(m.Heartbeat(session_token="next", issued_monotonic_s=r.t))
+    assert r.sup.lease_token == "next"
+    before = len(r.events)
+    r.step(r.cmd(m.ReleaseLease))  # the old token again: nothing, no refusal
+    assert r.sup.lease_token == "next"
+    assert all(e.kind is not m.EventKind.COMMAND_REJECTED for e in r.events[before:])
+
+
 def test_estop_acts_in_the_same_cycle_and_discards_queued_commands() -> None:
     r = Rig()
     r.armed()

@@ -196,6 +196,21 @@ class ScriptedControl:
             self.refuse.setdefault("Arm", (Refusal.FAULTS_LATCHED, "faults are latched"))
         return self._command("Arm", token, EventKind.ARMED, armed=True, mode=ControlMode.HOLD)
 
+    def release(self, token: str) -> CommandId:
+        if token != self.lease:
+            return new_command_id()  # as the control process: already gone is no error
+        cid = self._command(
+            "ReleaseLease",
+            token,
+            EventKind.LEASE_RELEASED,
+            armed=False,
+            mode=ControlMode.SAFE,
+            lease_held=False,
+        )
+        if token == self.lease:
+            self.lease = None
+        return cid
+
     def hold(self, token: str) -> CommandId:
         return self._command("Hold", token, EventKind.MODE, mode=ControlMode.HOLD)
 

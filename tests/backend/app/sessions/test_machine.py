@@ -78,7 +78,7 @@ def test_each_transition_sends_its_command_and_the_session_follows(
     assert go(manager, sid, "arm", "start", "pause", "resume") is S.RUNNING
     assert commands(robot)[2:] == ["Arm", "SetPrescription", "Hold", "SetPrescription"]
     assert go(manager, sid, "end") is S.ENDED
-    assert robot.sent[-1] == "Disarm"
+    assert robot.sent[-2:] == ["Disarm", "ReleaseLease"]  # safe, then the lease back
     assert manager.control() is None
     assert manager.last_holder() == sid
     assert stored(db, sid).state is S.ENDED
@@ -146,7 +146,7 @@ def test_the_pump_heartbeats_while_the_lease_runs_and_aborts_when_it_ran_out(
     assert robot.sent.count("Heartbeat") == n_beats + 1
     c.lease_expires_s = time.monotonic() - 0.01
     manager.machine.tick()
-    assert robot.sent[-1] == "Disarm"
+    assert robot.sent[-2:] == ["Disarm", "ReleaseLease"]
     row = stored(db, sid)
     assert row.state is S.ABORTED
     assert row.abort_reason is not None
