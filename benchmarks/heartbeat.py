@@ -19,6 +19,7 @@ import argparse
 import itertools
 import json
 import re
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,9 +27,13 @@ from typing import Any
 
 from playwright.sync_api import Page, Route, sync_playwright
 
-from tests.frontend.conftest import CHROMIUM, CHROMIUM_ARGS, THERAPIST, LiveService
-from tests.frontend.test_session_page import _new_session, _run, _session_json, _stand_in_viewer
-from tests.live_service import running_service
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from tests.frontend.conftest import CHROMIUM, CHROMIUM_ARGS, THERAPIST, LiveService  # noqa: E402 - after the path
+from tests.frontend.test_session_page import _new_session, _run, _session_json, _stand_in_viewer  # noqa: E402 - after the path
+from tests.live_service import running_service  # noqa: E402 - after the path
 
 # The design before issue 14: a main-thread setInterval that renews the lease every second.
 MAIN_THREAD_HEARTBEAT = """id => { window.__hb = setInterval(() => fetch(

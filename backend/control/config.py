@@ -245,6 +245,9 @@ class SupervisorConfig:
             reading, so a joint off by a whole turn can never be confirmed. None: no check.
         calibration_tolerance_rad: allowed distance from the reference per joint, rad (default
             13.5 deg: three quarters of half a motor turn at 10:1).
+        arm_max_speed_rad_s: arming is refused while a joint moves faster than this, rad/s
+            (default 0.35, 20 deg/s): HOLD would catch a moving arm at once and jerk the
+            patient's arm to a stop.
     """
 
     safe_state: SafeStateKind = SafeStateKind.LIMP
@@ -258,9 +261,11 @@ class SupervisorConfig:
     auto_confirm_calibration: bool = False
     calibration_reference_rad: Pair | None = None
     calibration_tolerance_rad: float = 0.75 * math.pi / 10.0
+    arm_max_speed_rad_s: float = 0.35
 
     def __post_init__(self) -> None:
         _finite("damped_kd_nms_per_rad", *self.damped_kd_nms_per_rad)
+        _positive("arm_max_speed_rad_s", self.arm_max_speed_rad_s)
         if min(self.damped_kd_nms_per_rad) < 0:
             raise ValueError("damped_kd_nms_per_rad must be non-negative")
         _positive("heartbeat_timeout_s", self.heartbeat_timeout_s)

@@ -369,6 +369,8 @@ class Refusal(enum.StrEnum):
     FAULTS_LATCHED = "faults_latched"
     NO_FRESH_READING = "no_fresh_reading"
     OUTSIDE_WALLS = "outside_walls"
+    ARM_MOVING = "arm_moving"
+    """Arming while a joint moves faster than the configured speed."""
     NOT_CALIBRATED = "not_calibrated"
     """Calibration is not confirmed for this power cycle."""
     CALIBRATION_WHILE_ARMED = "calibration_while_armed"

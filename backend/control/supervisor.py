@@ -696,6 +696,14 @@ class Supervisor:
             )
         ):
             refusal = (Refusal.OUTSIDE_WALLS, "the arm is outside its virtual walls")
+        elif moving := [  # (a NaN speed is refused too)
+            abs(v) for v in state.qd_rad_per_s if not abs(v) <= self._sup.arm_max_speed_rad_s
+        ]:
+            refusal = (
+                Refusal.ARM_MOVING,
+                f"the arm is moving ({math.degrees(moving[0]):.0f} deg/s, at most "
+                f"{math.degrees(self._sup.arm_max_speed_rad_s):.0f} deg/s to arm)",
+            )
         if refusal is not None:
             self._reject(cmd, *refusal, now_s)
             return

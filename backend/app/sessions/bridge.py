@@ -27,7 +27,14 @@ from backend.app.robot import (
 )
 from backend.app.sessions.errors import SessionConflictError
 
-__all__ = ["WAIT_S", "CommandRefusedError", "ControlBridge", "Quiet"]
+__all__ = [
+    "REFUSAL_WORDS",
+    "WAIT_S",
+    "CommandRefusedError",
+    "ControlBridge",
+    "Quiet",
+    "refusal_words",
+]
 
 WAIT_S = 3.0
 """How long the control process may take to answer a command."""
@@ -184,9 +191,43 @@ def _refusal(events: list[RobotEvent], commands: Collection[CommandId]) -> Robot
     return refused[-1] if refused else None
 
 
+REFUSAL_WORDS: dict[Refusal, str] = {
+    Refusal.NO_LEASE: "this session no longer holds the robot",
+    Refusal.LEASE_TAKEN: "another session holds the robot",
+    Refusal.NOT_ARMED: "the motors are not armed: arm them first",
+    Refusal.ALREADY_ARMED: "the motors are already armed",
+    Refusal.FAULTS_LATCHED: "an alarm is still latched: acknowledge it first",
+    Refusal.NO_FRESH_READING: (
+        "the motors are not answering: check the robot's power and its cable"
+    ),
+    Refusal.OUTSIDE_WALLS: (
+        "the arm is outside the patient's range of motion: guide it back inside first"
+    ),
+    Refusal.NOT_CALIBRATED: "the robot is not calibrated: calibrate first",
+    Refusal.CALIBRATION_WHILE_ARMED: "calibrate with the motors disarmed",
+    Refusal.EXERCISE_RUNNING: "an exercise is running: stop it first",
+    Refusal.NO_EXERCISE: "no exercise is running",
+    Refusal.NO_STIFFNESS: "start the therapy (stiffness) before an exercise",
+}
+"""What the therapist reads for a refusal; the others carry the control process's own
+sentence, which already names the reading or the limit (e.g. the arm's speed, a joint's
+angle off its calibration reference, the device e-stop)."""
+
+
+def refusal_words(e: RobotEvent) -> str:
+    """The refusal in the therapist's words (without the command's class name)."""
+    if e.refusal is not None and e.refusal in REFUSAL_WORDS:
+        return REFUSAL_WORDS[e.refusal]
+    head, sep, rest = e.message.partition(": ")
+    return rest if sep and head.isidentifier() and head[:1].isupper() else e.message
+
+
 def _refused(what: str, e: RobotEvent, command_id: CommandId) -> CommandRefusedError:
+    words = refusal_words(e)
+    if e.refusal is Refusal.ARM_MOVING:
+        words += ": let the arm come to rest, then arm"
     return CommandRefusedError(
-        f"{what}: {e.message}",
+        f"{what}: {words}",
         command_id=command_id,
         refusal=Refusal.UNKNOWN_COMMAND if e.refusal is None else e.refusal,
     )

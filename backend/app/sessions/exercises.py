@@ -20,7 +20,7 @@ from backend.app.db import Database
 from backend.app.db.models import ExerciseRun, SessionState
 from backend.app.exercise_runs import describe, spec_to_json, virtual_patient_to_json
 from backend.app.robot import STIFFNESS_MODES, CommandId, EventKind, ExercisePhase, Refusal
-from backend.app.sessions.bridge import CommandRefusedError, ControlBridge, Quiet
+from backend.app.sessions.bridge import CommandRefusedError, ControlBridge, Quiet, refusal_words
 from backend.app.sessions.errors import SessionConflictError
 from backend.app.sessions.runs import ExerciseRuns, note_status
 from backend.exercises import ExerciseSpec, VirtualPatientParams
@@ -171,7 +171,7 @@ class Exercises:
             for e in self._bridge.events_since(t_sent):
                 if e.kind is EventKind.COMMAND_REJECTED and e.answers(cid):
                     raise CommandRefusedError(
-                        f"the control process refused the exercise: {e.message}",
+                        f"the robot refused the exercise: {refusal_words(e)}",
                         command_id=cid,
                         refusal=Refusal.UNKNOWN_COMMAND if e.refusal is None else e.refusal,
                     )

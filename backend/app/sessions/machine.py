@@ -372,7 +372,7 @@ class SessionMachine:
         if action is T.ARM:
             _check_armable(r.latest())
             cid = r.arm(c.token)
-            wait((cid,), t, lambda st: st.armed, "the control process refused to arm")
+            wait((cid,), t, lambda st: st.armed, "the robot refused to arm")
             return "armed"
         if action in (T.START, T.RESUME):
             if rx is None:

@@ -99,7 +99,7 @@ class PrescriptionChange:
                 t = time.monotonic()
                 cid = self._bridge.robot.set_prescription(c.token, robot_prescription(new))
                 self._bridge.await_ack(
-                    cid, t, EventKind.PRESCRIPTION, "the control process refused the prescription"
+                    cid, t, EventKind.PRESCRIPTION, "the robot refused the prescription"
                 )
             try:
                 previous = self._write(

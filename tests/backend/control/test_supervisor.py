@@ -132,6 +132,28 @@ def test_a_released_lease_is_free_at_once_and_release_disarms_first() -> None:
     assert all(e.kind is not m.EventKind.COMMAND_REJECTED for e in r.events[before:])
 
 
+@pytest.mark.parametrize(
+    ("qd", "arms"),
+    [((0.1, -0.3), True), ((0.0, 0.5), False), ((-0.4, 0.0), False), ((math.nan, 0.0), False)],
+)
+def test_arming_a_moving_arm_is_refused_with_its_speed(qd: tuple[float, float], arms: bool) -> None:
+    """HOLD would catch a moving arm at once: arming waits until it is (nearly) at rest."""
+    r = Rig()
+    r.step(r.cmd(m.Heartbeat))
+    s = ArmState(
+        r.t, Q, qd, (0.0, 0.0), (0.1, 0.3), (0.0, 0.0), (0.0, 0.0), ForceSource.SENSOR, True, True
+    )
+    r.step(r.cmd(m.Arm), s=s)
+    assert r.sup.armed is arms
+    rejected = [e for e in r.events if e.kind is m.EventKind.COMMAND_REJECTED]
+    if arms:
+        assert rejected == []
+    else:
+        assert rejected[-1].refusal is m.Refusal.ARM_MOVING
+        assert "the arm is moving" in rejected[-1].message
+        assert "at most 20 deg/s to arm" in rejected[-1].message
+
+
 def test_estop_acts_in_the_same_cycle_and_discards_queued_commands() -> None:
     r = Rig()
     r.armed()

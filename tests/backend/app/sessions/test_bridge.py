@@ -20,7 +20,7 @@ from backend.app.robot import (
 )
 from backend.app.sessions import CommandRefusedError, SessionConflictError
 from backend.app.sessions import bridge as bridge_module
-from backend.app.sessions.bridge import ControlBridge
+from backend.app.sessions.bridge import ControlBridge, _refused, refusal_words
 from backend.control.messages import new_command_id
 from tests.backend.app.sessions import helpers
 
@@ -100,10 +100,10 @@ def test_a_refusal_of_the_command_raises_with_its_id_enum_and_message() -> None:
     t = time.monotonic()
     cid = robot.arm("tok")
     with pytest.raises(CommandRefusedError) as e:
-        bridge.await_state((cid,), t, lambda st: st.armed, "the control process refused to arm")
+        bridge.await_state((cid,), t, lambda st: st.armed, "the robot refused to arm")
     assert (e.value.command_id, e.value.refusal) == (cid, Refusal.FAULTS_LATCHED)
-    assert str(e.value) == (
-        "the control process refused to arm: Arm: faults are latched: acknowledge (RECOVER) first"
+    assert (
+        str(e.value) == "the robot refused to arm: an alarm is still latched: acknowledge it first"
     )
     assert isinstance(e.value, SessionConflictError)  # a 409 for the routes
 
@@ -124,7 +124,7 @@ def test_another_commands_refusal_never_fails_the_wait() -> None:
     robot, bridge = make(answer)
     t = time.monotonic()
     cid = robot.arm("tok")
-    bridge.await_state((cid,), t, lambda st: st.armed, "the control process refused to arm")
+    bridge.await_state((cid,), t, lambda st: st.armed, "the robot refused to arm")
 
 
 def test_a_fault_fails_the_wait_and_silence_times_out(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -135,7 +135,7 @@ def test_a_fault_fails_the_wait_and_silence_times_out(monkeypatch: pytest.Monkey
     t = time.monotonic()
     cid = robot.arm("tok")
     with pytest.raises(SessionConflictError, match="refused to arm: fault e-stop from key") as e:
-        bridge.await_state((cid,), t, lambda st: st.armed, "the control process refused to arm")
+        bridge.await_state((cid,), t, lambda st: st.armed, "the robot refused to arm")
     assert not isinstance(e.value, CommandRefusedError)
     monkeypatch.setattr(bridge_module, "WAIT_S", 0.2)
     robot, bridge = make(lambda name, cid: ([], None))
@@ -211,3 +211,34 @@ def test_drained_events_reach_the_listeners_and_stay_for_the_waits() -> None:
     assert bridge.events_since(time.monotonic() + 1.0) == []
     assert [e.command_id for e in bridge.events_since(t)] == [cid]  # kept, not drained twice
     assert len(seen) == 1
+
+
+def test_refusals_read_in_the_therapists_words() -> None:
+    """A refusal the service has words for is said in them; the others keep the control
+    process's own sentence without the command's class name; the moving arm says what to do."""
+    latched = event(
+        EventKind.COMMAND_REJECTED,
+        "Arm: faults are latched: acknowledge (RECOVER) first",
+        refusal=Refusal.FAULTS_LATCHED,
+    )
+    assert refusal_words(latched) == "an alarm is still latched: acknowledge it first"
+    off = event(
+        EventKind.COMMAND_REJECTED,
+        "ConfirmCalibration: calibration refused: joint 1 reads 40.0 deg, more than 13.5 deg "
+        "from its reference 0.0 deg; bring the arm to the reference pose",
+        refusal=Refusal.OFF_CALIBRATION_REFERENCE,
+    )
+    assert refusal_words(off).startswith("calibration refused: joint 1 reads 40.0 deg")
+    for e in (latched, off):
+        assert "RECOVER" not in refusal_words(e)
+        assert not refusal_words(e).startswith(("Arm", "ConfirmCalibration"))
+    moving = event(
+        EventKind.COMMAND_REJECTED,
+        "Arm: the arm is moving (29 deg/s, at most 20 deg/s to arm)",
+        refusal=Refusal.ARM_MOVING,
+    )
+    err = _refused("the robot refused to arm", moving, new_command_id())
+    assert str(err) == (
+        "the robot refused to arm: the arm is moving (29 deg/s, at most 20 deg/s to arm): "
+        "let the arm come to rest, then arm"
+    )

@@ -94,7 +94,8 @@ def test_a_refused_command_is_a_409_with_its_reason_and_changes_nothing(
         go(manager, sid, "arm")
     assert e.value.refusal is Refusal.NO_FRESH_READING
     assert str(e.value) == (
-        "the control process refused to arm: Arm: no fresh reading from both motors"
+        "the robot refused to arm: the motors are not answering: check the robot's power "
+        "and its cable"
     )
     assert stored(db, sid).state is S.CALIBRATED
     view = manager.control()
