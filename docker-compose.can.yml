@@ -19,6 +19,7 @@ services:
   proxy:
     environment:
       REHAB_UPSTREAM: 172.28.0.1:8000
+      REHAB_GATE_UPSTREAM: 172.28.0.1:8001
   db:
     ports:
       - "127.0.0.1:5432:5432"

@@ -57,8 +57,13 @@ services:
       REHAB_COOKIE_SECURE: "true"
       REHAB_ALLOWED_ORIGINS: https://${REHAB_SITE:-localhost}
       REHAB_TRUSTED_PROXIES: 172.28.0.0/24
+      # The e-stop gate (its own process, out of the web service's way): the proxy routes
+      # /gate/* to it, so browsers reach it at their own origin.
+      REHAB_GATE_PORT: "8001"
+      REHAB_GATE_URL: /gate/estop
     expose:
       - "8000"
+      - "8001"
     volumes:
       - servicedata:/data
     healthcheck:

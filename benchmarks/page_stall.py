@@ -147,6 +147,7 @@ def _start_service(data: Path, heartbeat_log: Path) -> tuple[subprocess.Popen[by
         **os.environ,
         "PYTHONPATH": str(ROOT),
         "REHAB_PORT": str(port),
+        "REHAB_GATE_PORT": str(_free_port()),
         "REHAB_DATA_DIR": str(data),
         "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
         # What is measured is the page: a control-loop deadline missed on this shared machine
@@ -298,9 +299,12 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=300.0, help="measured window (s)")
     parser.add_argument(
         "--view",
-        choices=("auto", "3d"),
+        choices=("auto", "3d", "window"),
         default="auto",
-        help="auto: the page's own choice; 3d: ask for the in-page 3D view anyway",
+        help=(
+            "auto: the page's own choice; 3d: ask for the in-page 3D view anyway; window: "
+            "open the 3D view in its own window beside the session page"
+        ),
     )
     parser.add_argument("--serve", metavar="HEARTBEAT_LOG", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -330,8 +334,14 @@ def main() -> None:
                   return x ? gl.getParameter(x.UNMASKED_RENDERER_WEBGL) : 'unknown'; }"""
             )
             page.locator("#ss-viewer-panel").wait_for(state="attached")
+            popup = None
             if args.view == "3d":
                 page.click("#ss-viewer-3d-anyway", timeout=60_000)
+            elif args.view == "window":
+                with context.expect_page(timeout=60_000) as opened:
+                    page.click("#ss-viewer-3d-window", timeout=60_000)
+                popup = opened.value  # the 3D view renders there, in its own process
+                popup.wait_for_load_state("domcontentloaded", timeout=180_000)
             print(
                 f"session page with the 3D view panel in sight, {seconds:.0f} s, headless "
                 f"Chromium --disable-gpu (WebGL renderer: {renderer}), {os.cpu_count()} CPUs, "
@@ -355,6 +365,9 @@ def main() -> None:
             t1 = time.monotonic()
             figures = {f.url: _figures(f) for f in page.frames}
             state_on_page = page.locator("#ss-state").inner_text()
+            if popup is not None:
+                drawn = popup.get_by_text("E-STOP — stop the arm").first.is_visible()
+                print(f"the 3D view's own window: {popup.url} (its E-STOP drawn: {drawn})")
             browser.close()
         state, reason = _service_state(api, sid)
         n_hb, hb_gap_s = _heartbeat_gaps(heartbeat_log, t0, t1)

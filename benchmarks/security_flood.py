@@ -30,7 +30,12 @@ session's e-stop. It reports per condition:
 
 Targets (issue 15): e-stop latched p99 < 10 ms, no session aborted, stream >= 45 Hz.
 
-Run: ``.venv/bin/python benchmarks/security_flood.py [--cycles 8] [--hold 2] [--viewers 4]``.
+With the e-stop gate (``--via both``, the default), two more conditions send the e-stop as the
+session page does, to the gate and to the route at once (the gate's answer and the latch are
+timed), and the flood adds forged capabilities sent to the gate itself.
+
+Run: ``.venv/bin/python benchmarks/security_flood.py [--cycles 8] [--hold 2] [--viewers 4]
+[--via route|gate|both]``.
 """
 
 from __future__ import annotations
@@ -91,6 +96,8 @@ class FloodJob:
     """A researcher's bearer token (logged-in flood: maps, WebSockets)."""
     seconds: float
     max_requests: int
+    gate_port: int | None = None
+    """The e-stop gate's port: junk capabilities are sent there too (the gate condition)."""
 
 
 def _req(method: str, path: str, host: str, headers: dict[str, str], body: bytes = b"") -> bytes:
@@ -231,6 +238,29 @@ async def _flood(job: FloodJob) -> dict[str, collections.Counter[str]]:  # noqa:
     async def ws_auth(kind: str) -> None:
         await sockets(kind, auth)
 
+    gate_junk = b"eyJhbGciOiJIUzI1NiJ9." + b"x" * 600 + b".forged"
+
+    async def gate(kind: str) -> None:
+        sent[0] += 1
+        try:
+            r, w = await asyncio.open_connection(job.host, job.gate_port)
+        except OSError as exc:
+            counts[kind][type(exc).__name__] += 1
+            await asyncio.sleep(0.05)
+            return
+        try:
+            w.write(_req("POST", "/gate/estop", host, {"Content-Type": "text/plain"}, gate_junk))
+            await w.drain()
+            counts[kind][str(await _status(r))] += 1
+        except (OSError, asyncio.IncompleteReadError, TimeoutError) as exc:
+            counts[kind][type(exc).__name__] += 1
+        finally:
+            w.close()
+
+    gate_workers = (
+        [] if job.gate_port is None else [worker("forged capability at the gate", gate, 8)]
+    )
+
     async def ws_anon(kind: str) -> None:
         await sockets(kind, {})
 
@@ -244,6 +274,7 @@ async def _flood(job: FloodJob) -> dict[str, collections.Counter[str]]:  # noqa:
         worker("slow client", slow, 40),
         worker("live WebSocket, logged in", ws_auth, 20),
         worker("live WebSocket, anonymous", ws_anon, 10),
+        *gate_workers,
     )
     return counts
 
@@ -260,15 +291,21 @@ def flood_main(job: FloodJob, results: Any) -> None:
 # --------------------------------------------------------------------------- the cycles
 
 
-async def _cycle(
-    c: httpx.AsyncClient, url: str, h: dict[str, str], pid: str, rx_id: str, args: Any
+async def _cycle(  # noqa: C901 - benchmark script, read top to bottom
+    c: httpx.AsyncClient,
+    url: str,
+    h: dict[str, str],
+    pid: str,
+    rx_id: str,
+    args: Any,
+    gate: dict[str, Any] | None = None,
 ) -> Cycle:
     r = await c.post(f"/patients/{pid}/sessions", json={"prescription_id": rx_id}, headers=h)
     cy = Cycle(sid=r.raise_for_status().json()["id"])
     for action in ("calibrate", "recover", "arm", "start"):
         for _ in range(5):
             r = await c.post(f"/sessions/{cy.sid}/{action}", headers=h)
-            if r.status_code == 200 or "no fresh reading" not in r.text:
+            if r.status_code == 200 or "not answering" not in r.text:  # (no fresh reading)
                 break
             await asyncio.sleep(0.3)
         if r.status_code != 200:
@@ -303,9 +340,18 @@ async def _cycle(
     win.t0_wall_s = time.time()
     await asyncio.sleep(args.hold)
     win.t1_wall_s = time.time()
-    cy.t_estop_sent_s = time.monotonic()
-    r = await c.post(f"/sessions/{cy.sid}/estop", headers=h)
-    cy.estop_answer_s, cy.estop_status = time.monotonic() - cy.t_estop_sent_s, r.status_code
+    if gate is None:
+        cy.t_estop_sent_s = time.monotonic()
+        r = await c.post(f"/sessions/{cy.sid}/estop", headers=h)
+        cy.estop_answer_s, cy.estop_status = time.monotonic() - cy.t_estop_sent_s, r.status_code
+    else:  # as the session page: the gate and the route at once; the gate's answer timed
+        host = url.removeprefix("http://").split(":")[0]
+        async with httpx.AsyncClient(timeout=60) as g:
+            cy.t_estop_sent_s = time.monotonic()
+            route = asyncio.create_task(c.post(f"/sessions/{cy.sid}/estop", headers=h))
+            r = await g.post(f"http://{host}:{gate['port']}/gate/estop", content=gate["capability"])
+            cy.estop_answer_s, cy.estop_status = time.monotonic() - cy.t_estop_sent_s, r.status_code
+            await route
     stop.set()
     await hb
     await asyncio.sleep(0.5)
@@ -360,21 +406,35 @@ async def _run(args: argparse.Namespace, url: str) -> None:
         r = await c.post(f"/patients/{pid}/prescriptions", json=PRESCRIPTION, headers=h)
         rx_id = r.raise_for_status().json()["id"]
         results: dict[str, tuple[list[Cycle], Any]] = {}
-        for name in ("baseline", "flood"):
+        gate = (await c.get("/robot", headers=h)).raise_for_status().json()["estop_gate"]
+        names = ["baseline", "flood"]
+        if gate is not None and args.via in ("gate", "both"):
+            names += ["baseline, e-stop via the gate", "flood, e-stop via the gate"]
+        if args.via == "gate":
+            names = names[2:]
+        for name in names:
+            via_gate = name.endswith("via the gate")
             flood = None
-            if name == "flood":
+            if name.startswith("flood"):
                 mp = multiprocessing.get_context("spawn")
                 q: Any = mp.Queue()
                 host, port = url.removeprefix("http://").split(":")
                 seconds = args.cycles * (args.hold + 4.0)
-                job = FloodJob(host, int(port), token, seconds, args.max_flood_requests)
+                job = FloodJob(
+                    host,
+                    int(port),
+                    token,
+                    seconds,
+                    args.max_flood_requests,
+                    gate_port=gate["port"] if via_gate and gate is not None else None,
+                )
                 flood = (mp.Process(target=flood_main, args=(job, q)), q)
                 flood[0].start()
                 await asyncio.sleep(2.0)  # the flood is under way
             cycles = []
             t0 = time.monotonic()
             for _ in range(args.cycles):
-                cycles.append(await _cycle(c, url, h, pid, rx_id, args))
+                cycles.append(await _cycle(c, url, h, pid, rx_id, args, gate if via_gate else None))
             wall = time.monotonic() - t0
             counts = None
             if flood is not None:
@@ -435,6 +495,12 @@ def main() -> None:
     ap.add_argument("--viewers", type=int, default=4, help="live viewers per session (1-8)")
     ap.add_argument(
         "--max-flood-requests", type=int, default=20_000, help="the flood's bound on requests"
+    )
+    ap.add_argument(
+        "--via",
+        choices=("route", "gate", "both"),
+        default="both",
+        help="the e-stop's path: the service's route, the e-stop gate, or each in turn",
     )
     args = ap.parse_args()
     args.cycles = min(max(args.cycles, 1), 50)

@@ -108,6 +108,7 @@ def running_service(
     env = {
         **os.environ,
         "REHAB_PORT": str(port),
+        "REHAB_GATE_PORT": str(_free_port()),
         "REHAB_DATA_DIR": str(data_dir),
         "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
         "REHAB_CONTROL_RATE_HZ": f"{rate_hz:g}",

@@ -151,6 +151,7 @@ def main() -> None:
         env = {
             **os.environ,
             "REHAB_PORT": str(port),
+            "REHAB_GATE_PORT": str(free_port()),
             "REHAB_DATA_DIR": tmp,
             "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
             "REHAB_SIM_TOLERATE_STALLS": "true",

@@ -34,6 +34,7 @@ def _service_env(
     full_env = {
         **os.environ,
         "REHAB_PORT": str(port),
+        "REHAB_GATE_PORT": str(free_port()),  # the e-stop gate: a free port of its own
         "REHAB_DATA_DIR": str(data_dir),
         "REHAB_ADMIN_PASSWORD": ADMIN_PASSWORD,
         "REHAB_SIM_TOLERATE_STALLS": "true",  # a loaded test machine misses deadlines

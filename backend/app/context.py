@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from backend.app.live import LiveHub
     from backend.app.principals import PrincipalCache
     from backend.app.sessions import SessionManager
+    from backend.gate.process import Gate
 
 __all__ = ["AppContext", "Viewer", "lifespan_context"]
 
@@ -63,6 +64,8 @@ class AppContext:
     live: LiveHub
     validation: ValidationRuns
     viewer: Viewer | None = None
+    gate: Gate | None = None
+    """The e-stop gate's process (None: disabled, or no control process)."""
     principals: PrincipalCache = field(default_factory=lambda: _principal_cache())
     live_connections: dict[uuid.UUID, int] = field(default_factory=dict)
     """Open live-stream WebSockets per user (backend.app.access.open_live)."""
@@ -72,6 +75,38 @@ def _principal_cache() -> PrincipalCache:
     from backend.app.principals import PrincipalCache
 
     return PrincipalCache()
+
+
+def _start_gate(settings: Settings, secret: str, robot: RobotPort) -> Gate | None:
+    """Start the e-stop gate beside the control process (None: disabled or no robot).
+
+    Raises:
+        GateError: it could not listen (the service does not start; the message says why).
+    """
+    from backend.gate import gate_key
+    from backend.gate.app import GateConfig
+    from backend.gate.process import Gate
+
+    flag = robot.estop_flag()
+    if not settings.gate_enabled or flag is None:
+        return None
+    gate = Gate(
+        GateConfig(
+            host=settings.host,
+            port=settings.resolved_gate_port(),
+            key=gate_key(secret),
+            allowed_origins=settings.own_origins(),
+            prefix="/gate",
+            nice=settings.gate_nice,
+        ),
+        flag,
+    )
+    try:
+        gate.start()
+    except BaseException:
+        robot.stop()
+        raise
+    return gate
 
 
 def _secret_key(settings: Settings) -> str:
@@ -228,6 +263,7 @@ async def lifespan_context(
     mark_interrupted(db)
     robot = make_robot(settings)
     robot.start()
+    gate = _start_gate(settings, secret, robot)
     try:
         manager = SessionManager(settings, db, robot)
         manager.start()
@@ -250,6 +286,7 @@ async def lifespan_context(
                     live=hub,
                     validation=validation,
                     viewer=viewer,
+                    gate=gate,
                 )
                 if viewer is not None:
                     viewer.start(ctx)
@@ -264,5 +301,7 @@ async def lifespan_context(
         finally:
             manager.stop()
     finally:
+        if gate is not None:
+            gate.stop()
         robot.stop()
         db.dispose()

@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from multiprocessing.connection import wait
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the control package is imported only when a watch is built
     from backend.control import ControlClient, ControlConfig
@@ -180,11 +180,22 @@ class ControlWatch:
         *,
         make_client: Callable[[ControlConfig], ControlClient] | None = None,
     ) -> None:
+        import multiprocessing
+
         from backend.control import ControlClient
 
         self._config = config
         self._backoff = backoff
-        self._make_client = ControlClient if make_client is None else make_client
+        self.estop_flag: Any = multiprocessing.get_context("spawn").Event()
+        """The control processes' shared e-stop flag, one for all of them (the e-stop gate
+        sets it): an e-stop sent while one is replaced latches in its successor."""
+        if make_client is None:
+            flag = self.estop_flag
+
+            def make_client(cfg: ControlConfig) -> ControlClient:
+                return ControlClient(cfg, estop_flag=flag)
+
+        self._make_client = make_client
         self._client: ControlClient = self._make_client(config)
         self._link = RobotLink(LinkState.STOPPED)
         self._listeners: list[Listener] = []

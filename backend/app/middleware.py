@@ -42,7 +42,12 @@ def install_middleware(app: FastAPI, settings: Settings) -> None:
     # add_middleware puts each one outside the ones added before: add innermost first.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(OriginCheck, allowed_origins=settings.own_origins())
-    app.add_middleware(SecurityHeaders, hsts=settings.cookie_secure)
+    gate_port = (
+        settings.resolved_gate_port()
+        if settings.gate_enabled and settings.gate_url is None
+        else None
+    )
+    app.add_middleware(SecurityHeaders, hsts=settings.cookie_secure, gate_port=gate_port)
     from backend.app.throttle import install_public_budget
 
     install_public_budget(app, settings)
@@ -127,7 +132,7 @@ def _has_cookie(headers: Headers) -> bool:
 
 _CSP = (
     "default-src 'self'; script-src 'self'{hashes}; style-src 'self' 'unsafe-inline'; "
-    "img-src 'self' data: blob:; font-src 'self' data:; connect-src 'self'; "
+    "img-src 'self' data: blob:; font-src 'self' data:; connect-src 'self'{connect}; "
     "frame-src 'self'; worker-src 'self' blob:; object-src 'none'; base-uri 'self'; "
     "form-action 'self'; frame-ancestors 'self'"
 )
@@ -135,13 +140,32 @@ _INLINE_SCRIPT = re.compile(rb"<script(?![^>]*\bsrc=)[^>]*>(.*?)</script>", re.S
 _HASHED_HTML_MAX_BYTES = 256 * 1024
 
 
-def content_security_policy(inline_scripts: Collection[bytes] = ()) -> str:
+def content_security_policy(
+    inline_scripts: Collection[bytes] = (), connect: Collection[str] = ()
+) -> str:
     """The service's CSP; ``inline_scripts`` (their exact text) are allowed by their hashes,
-    and nothing else inline is."""
+    and nothing else inline is; ``connect``: origins beyond this one that pages may fetch from
+    (the e-stop gate on its own port)."""
     hashes = "".join(
         f" 'sha256-{base64.b64encode(hashlib.sha256(s).digest()).decode()}'" for s in inline_scripts
     )
-    return _CSP.format(hashes=hashes)
+    return _CSP.format(hashes=hashes, connect="".join(f" {c}" for c in connect))
+
+
+_HOSTNAME = re.compile(r"^(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9.-]+)(:\d+)?$")
+
+
+def _gate_origin(scope: Scope, gate_port: int | None) -> tuple[str, ...]:
+    """The e-stop gate's origin as the page reaches it: the request's own host name (from the
+    Host header, checked to be a plain host name) on the gate's port."""
+    if gate_port is None:
+        return ()
+    host = Headers(scope=scope).get("host", "")
+    m = _HOSTNAME.match(host)
+    if m is None:
+        return ()
+    scheme = "https" if scope.get("scheme") == "https" else "http"
+    return (f"{scheme}://{m.group(1)}:{gate_port}",)
 
 
 class SecurityHeaders:
@@ -157,13 +181,16 @@ class SecurityHeaders:
     version cannot silently break it, and an injected script has another hash).
     """
 
-    def __init__(self, app: ASGIApp, *, hsts: bool) -> None:
+    def __init__(self, app: ASGIApp, *, hsts: bool, gate_port: int | None = None) -> None:
         self.app = app
         self.hsts = hsts
+        self.gate_port = gate_port
 
-    def _add(self, headers: MutableHeaders, inline: Collection[bytes]) -> None:
+    def _add(
+        self, headers: MutableHeaders, inline: Collection[bytes], connect: Collection[str] = ()
+    ) -> None:
         defaults = {
-            "content-security-policy": content_security_policy(inline),
+            "content-security-policy": content_security_policy(inline, connect),
             "x-frame-options": "SAMEORIGIN",
             "x-content-type-options": "nosniff",
             "referrer-policy": "same-origin",
@@ -181,6 +208,7 @@ class SecurityHeaders:
             return
         held: Message | None = None
         body = bytearray()
+        connect = _gate_origin(scope, self.gate_port)
 
         async def send_with_headers(message: Message) -> None:
             nonlocal held
@@ -191,14 +219,14 @@ class SecurityHeaders:
                 if html and 0 < length <= _HASHED_HTML_MAX_BYTES:
                     held = message  # the body's inline scripts decide the CSP
                     return
-                self._add(headers, ())
+                self._add(headers, (), connect)
                 await send(message)
                 return
             if held is not None and message["type"] == "http.response.body":
                 body.extend(message.get("body", b""))
                 if message.get("more_body", False):
                     return
-                self._add(MutableHeaders(scope=held), _INLINE_SCRIPT.findall(bytes(body)))
+                self._add(MutableHeaders(scope=held), _INLINE_SCRIPT.findall(bytes(body)), connect)
                 await send(held)
                 held = None
                 await send({"type": "http.response.body", "body": bytes(body)})

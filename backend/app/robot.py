@@ -223,6 +223,11 @@ class RobotPort(Protocol):
 
     def versions(self) -> dict[str, str]: ...
 
+    def estop_flag(self) -> Any:
+        """The control processes' shared e-stop flag for the e-stop gate (None: no control
+        process in this installation, or a test double)."""
+        ...
+
     def link(self) -> RobotLink:
         """The link to the control process now (health, live stream)."""
         ...
@@ -265,6 +270,9 @@ class DisabledRobot:
 
     def link(self) -> RobotLink:
         return RobotLink(LinkState.DISABLED)
+
+    def estop_flag(self) -> Any:
+        return None
 
     def watch_link(self, listener: Callable[[RobotLink], None]) -> None:
         return None
@@ -314,6 +322,9 @@ class ControlRobot:
         if not self._started:
             return RobotLink(LinkState.STOPPED)
         return self._watch.link()
+
+    def estop_flag(self) -> Any:
+        return self._watch.estop_flag
 
     def watch_link(self, listener: Callable[[RobotLink], None]) -> None:
         self._watch.listen(listener)

@@ -59,6 +59,16 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=1, le=65535)
 
+    # The e-stop gate (backend.gate): the software e-stop on a process and port of its own.
+    gate_enabled: bool = True
+    gate_port: int | None = Field(default=None, ge=1, le=65535)
+    """Where the gate listens (on ``host``); default: the service's port + 1."""
+    gate_url: str | None = None
+    """The gate's e-stop URL as browsers reach it, when a proxy routes it (e.g. ``/gate/estop``
+    behind the clinic's TLS proxy); default: the page's own host, port ``gate_port``."""
+    gate_nice: int = Field(default=-10, ge=-20, le=19)
+    """The gate's niceness (below 0 needs CAP_SYS_NICE; refused: normal priority)."""
+
     # Robot.
     robot: RobotMode = RobotMode.SIM
     can_interface: str = "socketcan"
@@ -232,6 +242,10 @@ class Settings(BaseSettings):
             hosts = {self.host}
         own = tuple(f"http://{h}:{self.port}" for h in sorted(hosts))
         return own + tuple(o.rstrip("/") for o in self.allowed_origins)
+
+    def resolved_gate_port(self) -> int:
+        """The gate's port: ``gate_port``, or the service's port + 1."""
+        return self.gate_port if self.gate_port is not None else self.port % 65535 + 1
 
     def geometry(self) -> ArmGeometry:
         """The arm geometry these settings describe."""

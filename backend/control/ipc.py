@@ -55,6 +55,9 @@ class ControlClient:
             (tests; the loop's timing then shares this process's GIL).
         max_events / max_blackbox_batches: client-side buffer bounds (drop-oldest).
         start_timeout_s: how long :meth:`start` waits for the loop to run.
+        estop_flag: the shared e-stop flag (a spawn-context ``Event``) to give the loop, when
+            it must outlive this client (the service's flag, also set by the e-stop gate,
+            :mod:`backend.gate`); default: one of its own.
     """
 
     def __init__(
@@ -65,6 +68,7 @@ class ControlClient:
         max_events: int = 10_000,
         max_blackbox_batches: int = 1_200,
         start_timeout_s: float = 30.0,
+        estop_flag: Any = None,
     ) -> None:
         import multiprocessing
 
@@ -72,6 +76,7 @@ class ControlClient:
         self.in_process = in_process
         self._ctx = multiprocessing.get_context("spawn")
         self._start_timeout_s = start_timeout_s
+        self._estop_flag = estop_flag
         self._events: collections.deque[Event] = collections.deque(maxlen=max_events)
         self._blackbox: collections.deque[np.ndarray] = collections.deque(
             maxlen=max_blackbox_batches
@@ -110,7 +115,7 @@ class ControlClient:
             blackbox=ctx.Queue(_OUT_QUEUE),
             ready=ctx.Event(),
             stop=ctx.Event(),
-            estop=ctx.Event(),
+            estop=ctx.Event() if self._estop_flag is None else self._estop_flag,
             failed=ctx.Event(),
         )
         self._channels = ch

@@ -8,7 +8,7 @@ import { exercisePanelHtml, mountExercise } from "./exercise.js";
 import { html, setHtml, setHtmlIfChanged } from "./html.js";
 import { mountPlanStep, planStepHtml } from "./plan_step.js";
 import { startHeartbeat } from "./lease.js";
-import { installEstopKey, padForBar, sessionBarHtml } from "./session_bar.js";
+import { gateEstop, installEstopKey, padForBar, sessionBarHtml } from "./session_bar.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
 import { mountViewer, viewerPanelHtml } from "./viewer3d.js";
 
@@ -70,6 +70,7 @@ export function leaveSession() {
   if (active.viewer) active.viewer.close();
   if (active.unkey) active.unkey();
   if (active.unpad) active.unpad();
+  clearInterval(active.gatePoll);
   active = null;
 }
 
@@ -150,7 +151,7 @@ export async function renderSession(root, id, { canControl }) {
     <ol id="ss-events" class="events" aria-live="polite"><li class="muted">Loading…</li></ol></section>`);
   const $ = (x) => root.querySelector(`#${x}`);
   const state = { session, last: null, hist: [], conn: { open: false, everOpen: false } };
-  active = { ws: null, lease: null, poll: null, raf: 0, unkey: null, unpad: null, viewer: null };
+  active = { ws: null, lease: null, poll: null, raf: 0, unkey: null, unpad: null, viewer: null, gatePoll: null };
   const mine = active;
 
   function setMsg(text, isError = false) {
@@ -211,11 +212,22 @@ export async function renderSession(root, id, { canControl }) {
     loadEvents();
   }
 
+  // The e-stop gate's capability, fetched again now and then (a restarted service signs new
+  // ones when it has no fixed secret key).
+  let gate = robot.estop_gate;
+  mine.gatePoll = setInterval(async () => {
+    try { gate = (await get("/api/robot")).estop_gate; } catch { /* the last one is kept */ }
+  }, 600_000);
+
   async function estop() {
+    const viaGate = gateEstop(gate); // at once, beside the route: whichever is first stops
     try {
       state.session = await post(`/api/sessions/${id}/estop`);
       setMsg("E-stop sent: the arm is going to the safe state.");
-    } catch (err) { setMsg(`E-stop failed: ${err.message}. Use the hardware e-stop.`, true); }
+    } catch (err) {
+      if (await viaGate) setMsg(`E-stop sent through the e-stop gate: the arm is going to the safe state. The service answered: ${err.message}`, true);
+      else setMsg(`E-stop failed: ${err.message}. Use the hardware e-stop.`, true);
+    }
     drawActions();
   }
   $("ss-estop").addEventListener("click", estop);

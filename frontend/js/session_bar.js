@@ -43,3 +43,27 @@ export function installEstopKey(estop) {
   window.addEventListener("keydown", onKey, { capture: true });
   return () => window.removeEventListener("keydown", onKey, { capture: true });
 }
+
+/** The e-stop gate's URL (the service gives it when a proxy routes it; else this host). */
+function gateUrl(gate) {
+  return gate.url || `${location.protocol}//${location.hostname}:${gate.port}/gate/estop`;
+}
+
+/**
+ * The e-stop through the e-stop gate, a small process of the service's on a port of its own
+ * that a flood of requests to the service does not delay (issue 15). The page sends it beside
+ * the service's own e-stop route, never instead of it. A text body keeps the request "simple"
+ * (no CORS preflight). Resolves to whether the gate stopped the arm; never throws.
+ */
+export async function gateEstop(gate) {
+  if (!gate) return false;
+  try {
+    const res = await fetch(gateUrl(gate), {
+      method: "POST", body: gate.capability, headers: { "Content-Type": "text/plain" },
+      credentials: "omit", cache: "no-store", keepalive: true,
+    });
+    return res.ok;
+  } catch {
+    return false;
+  }
+}

@@ -52,6 +52,8 @@ export function viewerPanelHtml() {
         <span><span class="swatch" style="background:#d9480f"></span>achieved stiffness (dashed)</span>
         <span><span class="swatch" style="background:#2b8a3e"></span>patient's force</span>
       </div>
+      <p class="small"><button type="button" class="secondary" id="ss-viewer-3d-window">Open the 3D view in its own window</button>
+        <span class="muted">A window of its own does not slow this page (Esc in it stops the arm too).</span></p>
       <p class="small"><button type="button" class="secondary" id="ss-viewer-3d-anyway">Show the 3D view here anyway</button>
         <span class="muted">It may freeze this page for many seconds; a page frozen for 5 s loses
           control of the robot and the arm goes to its safe state.</span></p>
@@ -93,6 +95,11 @@ export function mountViewer(root, { prescription, linkLengthsM, isActive }) {
       linkLengthsM,
       p0M: prescription.result.p0_m,
       ellipses: prescription.result.ellipse || {},
+    });
+    // A window of its own, without an opener: the browser gives it a renderer process of its
+    // own, so its software-drawn frames never block this page's main thread (and heartbeat).
+    $("ss-viewer-3d-window").addEventListener("click", () => {
+      window.open("/viewer/", "rehab-3d-view", "noopener");
     });
     $("ss-viewer-3d-anyway").addEventListener("click", () => {
       $("ss-viewer-title").textContent = "3D view";

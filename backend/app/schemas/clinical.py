@@ -232,6 +232,18 @@ class PatientExport(BaseModel):
     events: dict[str, list[SessionEventPublic]]
 
 
+class EStopGate(BaseModel):
+    """Where this page may send its e-stop besides the service's route (issue 15)."""
+
+    url: str | None = Field(
+        description="the gate's e-stop URL when a proxy routes it; null: this host, `port`"
+    )
+    port: int = Field(description="the gate's port on the service's host")
+    capability: str = Field(
+        description="POST it as the text body: it stops the arm, and grants nothing else"
+    )
+
+
 class RobotStatus(BaseModel):
     available: bool
     simulated: bool
@@ -241,4 +253,7 @@ class RobotStatus(BaseModel):
     robot_in_use: bool
     link_lengths_m: list[float] = Field(
         description="the arm's link 1 (shoulder to elbow) and link 2 (elbow to endpoint), m"
+    )
+    estop_gate: EStopGate | None = Field(
+        default=None, description="the e-stop gate (null: not running in this installation)"
     )

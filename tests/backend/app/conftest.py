@@ -64,6 +64,7 @@ def make_settings(tmp_path: Path, **kw: Any) -> Settings:
     base: dict[str, Any] = {
         "data_dir": tmp_path,
         "robot": RobotMode.DISABLED,
+        "gate_enabled": False,  # the e-stop gate has tests of its own (test_gate.py)
         "secret_key": secrets.token_urlsafe(48),
         "admin_password": ADMIN_PASSWORD,
         "login_attempts_per_minute": 1000,

@@ -89,6 +89,9 @@ def test_only_the_tls_proxy_is_published() -> None:
     )
     assert s.own_origins() == ("https://rehab.clinic.example",)
     assert s.cookie_secure
+    # The e-stop gate: behind the proxy's /gate/ path, on the compose network only.
+    assert (env["REHAB_GATE_PORT"], env["REHAB_GATE_URL"]) == ("8001", "/gate/estop")
+    assert "8001" in [str(p) for p in services["service"]["expose"]]
 
 
 def test_the_can_override_keeps_the_service_behind_the_proxy() -> None:
@@ -101,6 +104,7 @@ def test_the_can_override_keeps_the_service_behind_the_proxy() -> None:
     assert gateway.startswith("172.28.0.")
     assert gateway != "0.0.0.0"
     assert cfg["services"]["proxy"]["environment"]["REHAB_UPSTREAM"] == f"{gateway}:8000"
+    assert cfg["services"]["proxy"]["environment"]["REHAB_GATE_UPSTREAM"] == f"{gateway}:8001"
     db_ports = cfg["services"]["db"]["ports"]
     assert all(
         p.get("host_ip") == "127.0.0.1" if isinstance(p, dict) else p.startswith("127.0.0.1:")
@@ -113,6 +117,7 @@ def test_caddyfile_terminates_tls_with_hsts() -> None:
     assert "tls {$REHAB_TLS:internal}" in text
     assert 'Strict-Transport-Security "max-age=31536000"' in text
     assert "reverse_proxy {$REHAB_UPSTREAM:service:8000}" in text
+    assert "handle /gate/* {\n\t\treverse_proxy {$REHAB_GATE_UPSTREAM:service:8001}" in text
     assert "redir https://" in text
 
 

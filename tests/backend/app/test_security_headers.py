@@ -4,6 +4,7 @@ inline script does not run, framing only by this origin, nosniff, Referrer-Polic
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 from fastapi.testclient import TestClient
 
@@ -75,3 +76,28 @@ def test_hsts_behind_https(tmp_path: object) -> None:
     assert isinstance(tmp_path, Path)
     with TestClient(create_app(make_settings(tmp_path, cookie_secure=True))) as c:
         assert c.get("/api/health").headers["strict-transport-security"].startswith("max-age=")
+
+
+def _connect_src(csp: str) -> str:
+    (directive,) = [d.strip() for d in csp.split(";") if d.strip().startswith("connect-src")]
+    return directive
+
+
+def test_pages_may_reach_the_estop_gate_on_their_own_host_only(tmp_path: Path) -> None:
+    """With the e-stop gate on (its own port), connect-src adds exactly that port on the host
+    the page was loaded from; a Host header that is not a plain host name adds nothing; with
+    the gate behind a proxy path (``gate_url``) or off, connect-src is this origin only."""
+    from backend.app.main import create_app
+    from tests.backend.app.conftest import make_settings
+
+    def src(c: TestClient, host: str = "testserver") -> str:
+        return _connect_src(c.get("/", headers={"Host": host}).headers["content-security-policy"])
+
+    # (no lifespan: headers only)
+    on = TestClient(create_app(make_settings(tmp_path / "a", gate_enabled=True, gate_port=8123)))
+    assert src(on, "rehab.clinic.lan:8000") == "connect-src 'self' http://rehab.clinic.lan:8123"
+    assert src(on, "evil.example/x y") == "connect-src 'self'"
+    off = TestClient(create_app(make_settings(tmp_path / "b", gate_enabled=False)))
+    assert src(off) == "connect-src 'self'"
+    proxied = make_settings(tmp_path / "c", gate_enabled=True, gate_url="/gate/estop")
+    assert src(TestClient(create_app(proxied))) == "connect-src 'self'"

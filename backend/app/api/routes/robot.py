@@ -8,8 +8,9 @@ from fastapi.concurrency import run_in_threadpool
 from backend.app.access import StopCaller
 from backend.app.db.models import Patient, Role, TherapySession
 from backend.app.deps import AnyUser, CtxDep, ReadDb, short_read
-from backend.app.schemas.clinical import RobotStatus
+from backend.app.schemas.clinical import EStopGate, RobotStatus
 from backend.app.schemas.common import errors
+from backend.gate import gate_key, issue_capability
 
 router = APIRouter(prefix="/robot", tags=["robot"])
 
@@ -28,6 +29,21 @@ def _status(ctx: CtxDep, db: ReadDb, p: AnyUser) -> RobotStatus:
         active_session_id=mine,
         robot_in_use=ctl is not None,
         link_lengths_m=[ctx.settings.l1_m, ctx.settings.l2_m],
+        estop_gate=_gate(ctx, p),
+    )
+
+
+def _gate(ctx: CtxDep, p: AnyUser) -> EStopGate | None:
+    """The e-stop gate for this user: anyone logged in may stop the arm (as through the
+    robot-wide e-stop route), so anyone logged in gets a capability."""
+    if ctx.gate is None or not ctx.gate.alive:
+        return None
+    return EStopGate(
+        url=ctx.settings.gate_url,
+        port=ctx.settings.resolved_gate_port(),
+        capability=issue_capability(
+            gate_key(ctx.secret_key), user_id=p.user_id, username=p.username
+        ),
     )
 
 

@@ -174,6 +174,9 @@ class ScriptedControl:
     def link(self) -> RobotLink:
         return self._link
 
+    def estop_flag(self) -> None:
+        return None
+
     def watch_link(self, listener: Callable[[RobotLink], None]) -> None:
         self._link_listeners.append(listener)
 
