@@ -40,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from service import python_speed_ms  # the sibling benchmark (a script, not a package)
 
+from backend.gate.app import PROCESS_NAME
 from tests.live_service import free_port
 from tests.processes import children
 
@@ -59,8 +60,9 @@ PRESCRIPTION = {
 def _control_pid(service_pid: int) -> int | None:
     for pid in children(service_pid):
         try:
-            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
-                return pid
+            spawned = b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
+            if spawned and Path(f"/proc/{pid}/comm").read_bytes().strip() != PROCESS_NAME:
+                return pid  # (the other spawned child is the e-stop gate)
         except OSError:
             continue
     return None

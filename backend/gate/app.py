@@ -17,6 +17,7 @@ itself is cheap to absorb; there is nothing to validate beyond a token.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import multiprocessing
@@ -30,7 +31,7 @@ from typing import Any, Protocol
 
 from backend.gate.capability import MAX_TOKEN_BYTES, CapabilityError, verify_capability
 
-__all__ = ["GateApp", "GateConfig", "StopFlag", "gate_main"]
+__all__ = ["PROCESS_NAME", "GateApp", "GateConfig", "StopFlag", "gate_main"]
 
 _log = logging.getLogger(__name__)
 
@@ -191,6 +192,20 @@ def _ask_priority(nice: int) -> str | None:
     return None
 
 
+PROCESS_NAME = b"rehab-gate"
+"""The gate process's name in ``ps``/``top`` (``/proc/<pid>/comm``), beside the control
+process (a plain Python): operators and the tests tell them apart by it."""
+
+
+def _name_process() -> None:
+    import ctypes
+    import ctypes.util
+
+    with contextlib.suppress(OSError, AttributeError):  # not Linux: the name is cosmetic
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        libc.prctl(15, ctypes.c_char_p(PROCESS_NAME), 0, 0, 0)  # PR_SET_NAME
+
+
 def _exit_with_parent() -> None:
     parent = multiprocessing.parent_process()
     if parent is None:
@@ -210,6 +225,7 @@ def gate_main(cfg: GateConfig, flag: StopFlag, ready: Any = None) -> None:
     import uvicorn
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the service stops it, not the terminal
+    _name_process()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s gate %(levelname)s %(message)s")
     _exit_with_parent()
     refused = _ask_priority(cfg.nice)

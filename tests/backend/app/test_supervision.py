@@ -26,6 +26,7 @@ import pytest
 import yaml  # type: ignore[import-untyped]  # (schemathesis brings PyYAML)
 from websockets.sync.client import ClientConnection, connect
 
+from backend.gate.app import PROCESS_NAME
 from tests.backend.app.conftest import PRESCRIPTION
 from tests.live_service import ROOT, free_port, running_service
 from tests.processes import children, end_service, spawn_service
@@ -58,9 +59,17 @@ def control_pid(service_pid: int) -> int | None:
             cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
         except OSError:
             continue
-        if b"spawn_main" in cmd:
+        if b"spawn_main" in cmd and not _is_gate(pid):
             return pid
     return None
+
+
+def _is_gate(pid: int) -> bool:
+    """The e-stop gate, the service's other spawned child (it names itself)."""
+    try:
+        return Path(f"/proc/{pid}/comm").read_bytes().strip() == PROCESS_NAME
+    except OSError:
+        return False
 
 
 def service_pid(url: str) -> int:
