@@ -275,7 +275,7 @@ def _legend_line(name: str, drawing: EllipseDrawing | None) -> str:
         flags.append("drawn off scale")
     extra = f" ({'; '.join(flags)})" if flags else ""
     return (
-        f"**{name}**: {e.k_major_n_per_m:,.0f} / {e.k_minor_n_per_m:,.0f} N/m "
+        f"**{name}**: {e.k_major_n_per_m:.0f} / {e.k_minor_n_per_m:.0f} N/m "
         f"at {math.degrees(e.angle_rad):+.0f}°{extra}"
     )
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -101,7 +102,8 @@ def test_ellipses_equal_the_mappers_numbers(method: Method) -> None:
         basis = drawing.semi_axes_m / np.linalg.norm(drawing.semi_axes_m, axis=1)[:, None]
         coords = rel @ basis.T / np.linalg.norm(drawing.semi_axes_m, axis=1)
         np.testing.assert_allclose(np.sum(coords**2, axis=1), 1.0, atol=1e-9)
-        assert f"{expected.k_major_n_per_m:,.0f}" in scene.legend_md
+        assert f"{expected.k_major_n_per_m:.0f}" in scene.legend_md
+        assert not re.search(r"\d,\d", scene.legend_md)  # "1200 N/m", as on the page
     assert (scene.displacement is not None) == (method is not Method.HYBRID)
     if scene.displacement is not None:
         np.testing.assert_allclose(scene.displacement.end_m - scene.displacement.start_m, d)
