@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import uuid
 from typing import Any
 
 import numpy as np
@@ -15,12 +16,14 @@ from backend.app.db.models import (
     Patient,
     Prescription,
     Role,
+    SessionNote,
     TherapySession,
     User,
 )
 from backend.app.exercise_runs import status_json
 from backend.app.principals import Principal
 from backend.app.schemas.accounts import ApiTokenPublic
+from backend.app.schemas.clinic import SessionNoteOut
 from backend.app.schemas.clinical import (
     PatientCaps,
     PatientPublic,
@@ -226,4 +229,17 @@ def token_public(t: ApiToken) -> ApiTokenPublic:
         created_at=t.created_at,
         expires_at=t.expires_at,
         revoked=t.revoked,
+    )
+
+
+def note_public(db: Session, session_id: uuid.UUID, note: SessionNote | None) -> SessionNoteOut:
+    """A session's note as the API shows it (empty when there is none)."""
+    if note is None:
+        return SessionNoteOut(session_id=session_id, text="", updated_at=None, updated_by=None)
+    author = db.get(User, note.updated_by)
+    return SessionNoteOut(
+        session_id=session_id,
+        text=note.text,
+        updated_at=note.updated_at,
+        updated_by=None if author is None else author.username,
     )

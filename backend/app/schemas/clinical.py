@@ -9,6 +9,7 @@ from typing import Annotated, Any, Self
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
 from backend.app.db.models import AffectedSide, PrescriptionStatus, SessionState
+from backend.app.schemas.clinic import PlanOut, SessionNoteOut
 from backend.app.schemas.common import AnglePair, Positive
 from backend.app.schemas.stiffness import MapRequest, MapResponse
 
@@ -230,6 +231,11 @@ class PatientExport(BaseModel):
     prescriptions: list[PrescriptionPublic]
     sessions: list[SessionPublic]
     events: dict[str, list[SessionEventPublic]]
+    plans: list[PlanOut] = Field(description="the patient's therapy plans, archived ones too")
+    notes: list[SessionNoteOut] | None = Field(
+        description="the therapist's notes on the sessions (null for a reader who may not "
+        "read them: researchers never see free text)"
+    )
 
 
 class EStopGate(BaseModel):

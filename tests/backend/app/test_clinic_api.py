@@ -328,3 +328,30 @@ def test_erasing_a_patient_erases_their_notes_plans_and_doses(app: TestClient) -
     assert [count(m) for m in (SessionNote, TherapyPlan, SessionDose, ExerciseRun)] == [1, 1, 1, 1]
     assert c.delete(f"/api/patients/{pid}", headers=h).status_code == 204
     assert [count(m) for m in (SessionNote, TherapyPlan, SessionDose, ExerciseRun)] == [0, 0, 0, 0]
+
+
+def test_the_patient_export_carries_the_plans_and_the_notes_for_their_readers(
+    app: TestClient,
+) -> None:
+    """A patient's export holds everything of theirs: prescriptions, sessions, events, plans
+    and the therapist's notes; a researcher's export has the plans but no free text."""
+    c = app
+    h = add_user(c, "ther_x", "therapist")
+    researcher = add_user(c, "res_x", "researcher")
+    pid = new_patient(c, h)
+    rx = new_prescription(c, h, pid)
+    r = c.post(f"/api/patients/{pid}/sessions", json={"prescription_id": rx["id"]}, headers=h)
+    sid = r.json()["id"]
+    text = "Tired today; fewer blocks."
+    assert c.put(f"/api/sessions/{sid}/note", json={"text": text}, headers=h).status_code == 200
+    plan = c.post(f"/api/patients/{pid}/plans", json=PLAN, headers=h).json()
+
+    out = c.get(f"/api/patients/{pid}/export", headers=h).json()
+    assert [p["id"] for p in out["plans"]] == [plan["id"]]
+    assert [(n["session_id"], n["text"]) for n in out["notes"]] == [(sid, text)]
+    assert out["notes"][0]["updated_by"] == "ther_x"
+
+    theirs = c.get(f"/api/patients/{pid}/export", headers=researcher).json()
+    assert [p["id"] for p in theirs["plans"]] == [plan["id"]]
+    assert theirs["notes"] is None
+    assert text not in str(theirs)

@@ -12,7 +12,8 @@ from sqlalchemy import select
 
 from backend.app import audit
 from backend.app.access import may_read_notes, patient_for, session_for
-from backend.app.db.models import SessionNote, TherapySession, User, utcnow
+from backend.app.api.convert import note_public
+from backend.app.db.models import SessionNote, TherapySession, utcnow
 from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite
 from backend.app.schemas.clinic import SessionNoteIn, SessionNoteOut
 from backend.app.schemas.common import errors
@@ -22,18 +23,6 @@ router = APIRouter(tags=["notes"])
 _NOT_YOURS = HTTPException(
     status.HTTP_403_FORBIDDEN, detail="notes are for the patient's therapist only"
 )
-
-
-def _public(db: ReadDb, session_id: uuid.UUID, note: SessionNote | None) -> SessionNoteOut:
-    if note is None:
-        return SessionNoteOut(session_id=session_id, text="", updated_at=None, updated_by=None)
-    author = db.get(User, note.updated_by)
-    return SessionNoteOut(
-        session_id=session_id,
-        text=note.text,
-        updated_at=note.updated_at,
-        updated_by=None if author is None else author.username,
-    )
 
 
 @router.get(
@@ -46,7 +35,7 @@ def read_note(session_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) -> Se
     row = session_for(ctx, db, p, session_id)
     if not may_read_notes(p, row.patient.therapist_id):
         raise _NOT_YOURS
-    return _public(db, row.id, db.get(SessionNote, row.id))
+    return note_public(db, row.id, db.get(SessionNote, row.id))
 
 
 @router.put(
@@ -82,7 +71,7 @@ def write_note(
             to_value={"note": "changed" if text else "removed", "characters": len(text)},
         )
         s.flush()
-        return _public(s, row.id, note)
+        return note_public(s, row.id, note)
 
 
 @router.get(
@@ -103,4 +92,4 @@ def patient_notes(
         .where(TherapySession.patient_id == patient.id)
         .order_by(TherapySession.created_at)
     )
-    return [_public(db, n.session_id, n) for n in notes]
+    return [note_public(db, n.session_id, n) for n in notes]

@@ -14,11 +14,25 @@ from fastapi import APIRouter, HTTPException, Response, status
 from sqlalchemy import select
 
 from backend.app import audit
-from backend.app.access import patient_for
-from backend.app.api.convert import patient_public, prescription_public, session_public
+from backend.app.access import may_read_notes, patient_for
+from backend.app.api.convert import (
+    note_public,
+    patient_public,
+    prescription_public,
+    session_public,
+)
 from backend.app.context import AppContext
-from backend.app.db.models import Patient, Role, SessionEvent, TherapySession, utcnow
+from backend.app.db.models import (
+    Patient,
+    Role,
+    SessionEvent,
+    SessionNote,
+    TherapyPlan,
+    TherapySession,
+    utcnow,
+)
 from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite, short_read
+from backend.app.plans import plan_public
 from backend.app.schemas.clinical import (
     PatientCaps,
     PatientCreate,
@@ -239,6 +253,22 @@ def export_patient(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) 
             select(SessionEvent).where(SessionEvent.session_id == sess.id).order_by(SessionEvent.id)
         )
         events[str(sess.id)] = [SessionEventPublic.model_validate(e) for e in evs]
+    plans = db.scalars(
+        select(TherapyPlan)
+        .where(TherapyPlan.patient_id == row.id)
+        .order_by(TherapyPlan.archived, TherapyPlan.updated_at.desc())
+    )
+    notes = None
+    if may_read_notes(p, row.therapist_id):
+        notes = [
+            note_public(db, n.session_id, n)
+            for n in db.scalars(
+                select(SessionNote)
+                .join(TherapySession, TherapySession.id == SessionNote.session_id)
+                .where(TherapySession.patient_id == row.id)
+                .order_by(TherapySession.created_at)
+            )
+        ]
     audit.record_now(
         ctx.db, p, action="patient.export", patient_id=row.id, target=f"patient {row.id}"
     )
@@ -247,4 +277,6 @@ def export_patient(patient_id: uuid.UUID, p: Clinical, ctx: CtxDep, db: ReadDb) 
         prescriptions=[prescription_public(x) for x in row.prescriptions],
         sessions=[session_public(ctx, db, x) for x in sessions],
         events=events,
+        plans=[plan_public(db, x) for x in plans],
+        notes=notes,
     )
