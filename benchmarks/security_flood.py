@@ -133,6 +133,8 @@ async def _flood(job: FloodJob) -> dict[str, collections.Counter[str]]:  # noqa:
             counts[kind][type(exc).__name__] += 1
             return
         answer = asyncio.create_task(_status(r))
+        # (a reset after the server refused the body is the expected answer: retrieved here)
+        answer.add_done_callback(lambda t: t.cancelled() or t.exception())
         try:
             w.write(data)
             await w.drain()
@@ -355,6 +357,11 @@ async def _cycle(  # noqa: C901 - benchmark script, read top to bottom
     stop.set()
     await hb
     await asyncio.sleep(0.5)
+    # An e-stop stops the session (it could resume in place); this one ends it, so that the
+    # next cycle's session takes the robot at once.
+    s = (await c.get(f"/sessions/{cy.sid}", headers=h)).raise_for_status().json()
+    cy.ended = f"{s['state']}: {s.get('stop_reason') or s.get('abort_reason')}"
+    await c.post(f"/sessions/{cy.sid}/end", headers=h)
     done.set()
     for res in await asyncio.gather(*readers):
         cy.viewer_rates_hz.append(res.messages / (win.t1_wall_s - win.t0_wall_s))
@@ -374,8 +381,6 @@ async def _finish(c: httpx.AsyncClient, h: dict[str, str], cy: Cycle) -> None:
         and (e["t_monotonic_s"] or 0.0) >= cy.t_estop_sent_s
     ]
     cy.latched_s = (min(latched) - cy.t_estop_sent_s) if latched else None
-    s = (await c.get(f"/sessions/{cy.sid}", headers=h)).raise_for_status().json()
-    cy.ended = f"{s['state']}: {s['abort_reason']}"
 
 
 async def run(args: argparse.Namespace, data_dir: Path) -> None:
