@@ -36,6 +36,7 @@ from backend.app.api.routes import (
     stiffness,
     users,
     validation,
+    workspace,
 )
 from backend.app.context import lifespan_context
 from backend.app.errors import install_error_handlers
@@ -68,6 +69,7 @@ TAGS = [
     {"name": "outcomes", "description": "Outcome measures, progress, CSV and FHIR export."},
     {"name": "notes", "description": "Therapists' notes on sessions (audited)."},
     {"name": "plans", "description": "Therapy plans and the next block of a plan in a session."},
+    {"name": "workspace", "description": "The patient's workspace, recorded by hand."},
     {"name": "dose", "description": "Repetitions, moving and assisted time per session and week."},
     {"name": "reports", "description": "The printable progress report (PDF)."},
     {"name": "robot", "description": "Robot status and the software e-stop."},
@@ -125,6 +127,7 @@ def create_app(settings: Settings, *, freeze_heap: bool = False) -> FastAPI:
         outcomes,
         notes,
         plans,
+        workspace,
         doses,
         reports,
         robot,

@@ -378,6 +378,33 @@ class TherapyPlan(Base):
     updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
+class PatientWorkspace(Base):
+    """The region of the table a patient's hand reached, recorded by hand (the therapist guides
+    the hand around with the arm compliant): a polygon in the base frame (x, y metres), one
+    version per recording; exercises and prescriptions are placed inside the latest one.
+
+    ``polygon_m`` is the convex hull of the recorded hand positions, counter-clockwise, as a
+    list of [x, y]; ``samples`` how many positions it was made of; ``session_id`` the session
+    it was recorded in.
+    """
+
+    __tablename__ = "patient_workspaces"
+    __table_args__ = (UniqueConstraint("patient_id", "version"),)
+
+    id: Mapped[uuid.UUID] = mapped_column(Uuid, primary_key=True, default=uuid.uuid4)
+    patient_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("patients.id", ondelete="CASCADE"), index=True
+    )
+    version: Mapped[int] = mapped_column(Integer)
+    polygon_m: Mapped[list[list[float]]] = mapped_column(JSON)
+    samples: Mapped[int] = mapped_column(Integer)
+    session_id: Mapped[uuid.UUID | None] = mapped_column(
+        ForeignKey("therapy_sessions.id", ondelete="SET NULL")
+    )
+    created_by: Mapped[uuid.UUID] = mapped_column(ForeignKey("users.id"))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
 class SessionDose(Base):
     """A session's dose (repetitions, exercise, moving and assisted time per exercise run),
     computed from its recording once it has ended (SI; ``backend.outcomes.dose``)."""

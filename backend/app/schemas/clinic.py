@@ -188,3 +188,25 @@ class PatientDoseOut(BaseModel):
     dose_version: str
     method: str
     moving_speed_m_per_s: float
+
+
+class WorkspaceOut(BaseModel):
+    """A version of the patient's workspace, recorded by hand (base frame, metres)."""
+
+    patient_id: uuid.UUID
+    version: int
+    polygon_m: list[list[float]] = Field(
+        description="the region's corners [x, y], counter-clockwise (the hand positions' hull)"
+    )
+    area_m2: float
+    samples: int = Field(description="how many recorded hand positions it was made of")
+    session_id: uuid.UUID | None
+    created_at: dt.datetime
+    created_by: str | None
+
+
+class WorkspaceRecordingOut(BaseModel):
+    """A workspace recording in progress."""
+
+    session_id: uuid.UUID
+    recording: bool

@@ -217,3 +217,33 @@ class MapsResponse(BaseModel):
     unreachable: list[list[bool]]
     infeasible: list[list[bool]]
     ideal_worst_error: list[list[OptNum]] = Field(default_factory=list)
+
+
+class PoseRequest(BaseModel):
+    """A pose of the arm, given as the hand's position on the table or as joint angles."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    hand_m: Pair | None = Field(
+        default=None, description="the hand (endpoint) on the table (x, y), metres, base frame"
+    )
+    q_rad: AnglePair | None = Field(default=None, description="joint angles, radians")
+
+    @model_validator(mode="after")
+    def _one(self) -> Self:
+        if (self.hand_m is None) == (self.q_rad is None):
+            raise ValueError("give the hand's position or the joint angles (one of them)")
+        return self
+
+
+class PoseResponse(BaseModel):
+    """The pose both ways, on the arm's working elbow branch (cos(theta1 - theta2) >= 0)."""
+
+    hand_m: list[float] = Field(description="the hand (endpoint) position (x, y), metres")
+    q_rad: list[float] = Field(description="joint angles (theta1, theta2), radians")
+    singularity_margin_rad: float = Field(
+        description="angular distance from a singular pose (pi/2: links perpendicular)"
+    )
+    within_joint_limits: bool
+    reach_m: list[float] = Field(description="the hand's reach: smallest and largest radius, m")
+    link_lengths_m: list[float]

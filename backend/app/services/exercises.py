@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import uuid
 
+import numpy as np
 from sqlalchemy.orm import Session
 
 from backend.app.access import not_found, session_for
@@ -20,6 +21,7 @@ from backend.app.exercise_runs import (
 from backend.app.principals import Principal
 from backend.app.schemas.exercises import ExerciseCreate
 from backend.app.services.errors import InvalidInputError
+from backend.app.services.workspace import latest_region
 from backend.app.sessions import SessionConflictError
 from backend.exercises import ExerciseError, exercise_geometry
 
@@ -60,12 +62,24 @@ def start_exercise_run(
         virtual_patient = virtual_patient_from_request(body.virtual_patient)
     except (ExerciseError, ValueError) as exc:
         raise InvalidInputError(f"the exercise cannot run: {exc}") from exc
+    geometry = exercise_geometry(exercise)
+    region = latest_region(db, patient.id)
+    if region is not None:
+        targets: list[list[float]] = list(geometry["targets_m"])  # type: ignore[call-overload]
+        paths: list[list[list[float]]] = list(geometry["paths_m"])  # type: ignore[call-overload]
+        for what, points in (
+            ("a target", targets),
+            ("the path", [pt for path in paths for pt in path]),
+        ):
+            why = region.first_refusal(what, np.asarray(points, dtype=np.float64).reshape(-1, 2))
+            if why is not None:
+                raise InvalidInputError(f"the exercise cannot run: {why}")
     return ctx.sessions.start_exercise(
         row.id,
         holder=p.credential_id,
         user_id=p.user_id,
         actor=p.username,
         spec=spec,
-        geometry=exercise_geometry(exercise),
+        geometry=geometry,
         virtual_patient=virtual_patient,
     )

@@ -9,6 +9,8 @@ against the patient's workspace.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from backend.app.api.convert import mapping_public
@@ -16,6 +18,7 @@ from backend.app.db.models import Patient
 from backend.app.schemas.stiffness import MapRequest, MapResponse, ViolationOut
 from backend.app.services.errors import InvalidInputError
 from backend.app.settings import Settings
+from backend.app.workspace import Region
 from backend.stiffness import (
     ClinicCaps,
     CommandGrid,
@@ -70,9 +73,12 @@ def patient_caps(settings: Settings, patient: Patient) -> ClinicCaps:
     )
 
 
-def map_for_patient(settings: Settings, patient: Patient, body: MapRequest) -> MapResponse:
+def map_for_patient(
+    settings: Settings, patient: Patient, body: MapRequest, region: Region | None = None
+) -> MapResponse:
     """The mapper's result under the patient's caps, plus the patient's workspace check (a
-    reference pose outside it makes the result infeasible, with a violation per bound).
+    reference pose outside their joint ranges, or a reference point outside their recorded
+    workspace ``region``, makes the result infeasible, with a violation each).
 
     Raises:
         InvalidInputError: input the mapper cannot map.
@@ -85,6 +91,20 @@ def map_for_patient(settings: Settings, patient: Patient, body: MapRequest) -> M
             extra.append(_outside_workspace(i, q, patient.q_min_rad[i], "below"))
         if patient.q_max_rad is not None and q > patient.q_max_rad[i]:
             extra.append(_outside_workspace(i, q, patient.q_max_rad[i], "above"))
+    if region is not None:
+        p0 = (float(out.p0_m[0]), float(out.p0_m[1]))
+        why = region.refusal("the hand's reference point", p0)
+        if why is not None:
+            extra.append(
+                ViolationOut(
+                    limit="patient_region",
+                    joint=None,
+                    value=region.outside_by_m(p0),
+                    bound=0.0,
+                    unit="m",
+                    message=why,
+                )
+            )
     if extra:
         out = out.model_copy(update={"feasible": False, "violations": [*out.violations, *extra]})
     return out
@@ -97,6 +117,7 @@ def _outside_workspace(i: int, q: float, bound: float, side: str) -> ViolationOu
         value=q,
         bound=bound,
         unit="rad",
-        message=f"reference pose joint {i + 1} at {q:.4f} rad is {side} the patient's "
-        f"workspace bound {bound:.4f} rad",
+        message=f"joint {i + 1} of the reference pose at {math.degrees(q):.1f}° is {side} "
+        f"the patient's range of motion ({'from' if side == 'below' else 'up to'} "
+        f"{math.degrees(bound):.1f}°)",
     )

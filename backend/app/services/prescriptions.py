@@ -21,6 +21,7 @@ from backend.app.principals import Principal, may_control
 from backend.app.schemas.clinical import PrescriptionPublic, SessionPrescriptionCreate
 from backend.app.services.errors import InfeasiblePrescriptionError, NotPermittedError
 from backend.app.services.mapping import map_for_patient
+from backend.app.services.workspace import latest_region
 
 __all__ = ["change_session_prescription", "retire_active"]
 
@@ -57,9 +58,10 @@ def change_session_prescription(
     with ctx.db.reader() as s:
         row = session_for(ctx, s, p, session_id, write=True)
         patient = s.get(Patient, row.patient_id)
+        region = None if patient is None else latest_region(s, patient.id)
     if patient is None:
         raise not_found("session")
-    result = map_for_patient(ctx.settings, patient, body)
+    result = map_for_patient(ctx.settings, patient, body, region)
     if not result.feasible:
         raise InfeasiblePrescriptionError(
             "the prescription is infeasible under the patient's caps: nothing was changed",

@@ -189,6 +189,8 @@ class Holding:
     run: OpenRun = field(default_factory=OpenRun)
     needs_calibration: bool = False
     """The fault that stopped the session revoked calibration: calibrate before arming."""
+    workspace_since_s: float | None = None
+    """Recording the patient's workspace since then (the control process's clock), or None."""
 
     def holds(self, holder: str, now_s: float) -> bool:
         """Whether ``holder`` holds the lease at ``now_s`` (monotonic s)."""

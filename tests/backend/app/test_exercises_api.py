@@ -403,7 +403,7 @@ def test_a_refusal_of_the_control_process_is_a_409_with_its_reason(sim: TestClie
     assert r.status_code == 409, r.text
     detail = r.json()["detail"]
     assert "refused" in detail
-    assert "StartExercise:" in detail
+    assert detail.startswith("the robot refused the exercise: "), detail  # no class name
     assert "outside the workspace" in detail
     assert (_count(c, ExerciseRun), _count(c, AuditEntry)) == before
     assert _exercises(c, h, sid) == []

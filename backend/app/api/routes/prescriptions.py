@@ -23,6 +23,7 @@ from backend.app.schemas.stiffness import MapResponse
 from backend.app.services.errors import InfeasiblePrescriptionError
 from backend.app.services.mapping import map_for_patient
 from backend.app.services.prescriptions import retire_active
+from backend.app.services.workspace import latest_region
 
 router = APIRouter(tags=["prescriptions"])
 
@@ -45,7 +46,7 @@ def create_prescription(
 ) -> PrescriptionPublic:
     with ctx.db.writer() as s:
         patient = patient_for(ctx, s, p, patient_id, write=True)
-        result = map_for_patient(ctx.settings, patient, body)
+        result = map_for_patient(ctx.settings, patient, body, latest_region(s, patient.id))
         if body.activate and not result.feasible:
             raise _infeasible(result)
         version = (

@@ -1,4 +1,5 @@
-"""``POST /api/stiffness/map`` and ``POST /api/stiffness/maps`` (layer: backend app).
+"""``POST /api/stiffness/map``, ``POST /api/stiffness/maps`` and ``POST /api/stiffness/pose``
+(layer: backend app).
 
 Pure computation on no patient data: no authentication; bounded per client by
 :mod:`backend.app.throttle`. Bad input is a 422 with a message.
@@ -9,15 +10,24 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, status
 from fastapi.concurrency import run_in_threadpool
 
 from backend.app.api.convert import mapping_public, nullable
 from backend.app.deps import SettingsDep
-from backend.app.schemas.stiffness import MapRequest, MapResponse, MapsRequest, MapsResponse
+from backend.app.schemas.stiffness import (
+    MapRequest,
+    MapResponse,
+    MapsRequest,
+    MapsResponse,
+    PoseRequest,
+    PoseResponse,
+)
 from backend.app.services.mapping import map_request
 from backend.app.throttle import public_call, public_map_slot
 from backend.stiffness import grid_over_limits, workspace_map
+from hardware.arm import forward_kinematics, inverse_kinematics_masked, singularity_margin_rad
 
 router = APIRouter(prefix="/stiffness", tags=["stiffness"])
 
@@ -91,4 +101,42 @@ def maps(body: MapsRequest, settings: SettingsDep) -> MapsResponse:
         unreachable=m.unreachable.tolist(),
         infeasible=m.infeasible.tolist(),
         ideal_worst_error=nullable(m.worst_error_ideal),
+    )
+
+
+@router.post(
+    "/pose",
+    response_model=PoseResponse,
+    responses=_ERRORS,
+    summary="The arm's pose for a hand position on the table (or the hand for joint angles)",
+    dependencies=[Depends(public_call)],
+)
+def pose(body: PoseRequest, settings: SettingsDep) -> PoseResponse:
+    """The joint angles that put the hand at ``hand_m`` on the arm's working elbow branch, or
+    the hand's position for ``q_rad``. 422 when the hand position is out of the arm's reach
+    (the message gives the reach in cm)."""
+    g = settings.geometry()
+    r_min_m, r_max_m = abs(g.l1_m - g.l2_m), g.l1_m + g.l2_m
+    if body.hand_m is not None:
+        p = np.asarray(body.hand_m, dtype=np.float64)
+        q, ok = inverse_kinematics_masked(g, p, branch=1)
+        if not bool(ok):
+            r_cm = 100.0 * float(np.hypot(p[0], p[1]))
+            raise HTTPException(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                detail=f"the hand at ({100 * p[0]:.1f}, {100 * p[1]:.1f}) cm is {r_cm:.1f} cm "
+                f"from the shoulder; the arm reaches from {100 * r_min_m:.1f} to "
+                f"{100 * r_max_m:.1f} cm",
+            )
+    else:
+        q = np.asarray(body.q_rad, dtype=np.float64)
+        p = forward_kinematics(g, q)
+    within = bool(np.all(q >= np.asarray(g.q_min_rad)) and np.all(q <= np.asarray(g.q_max_rad)))
+    return PoseResponse(
+        hand_m=[float(p[0]), float(p[1])],
+        q_rad=[float(q[0]), float(q[1])],
+        singularity_margin_rad=float(singularity_margin_rad(q)),
+        within_joint_limits=within,
+        reach_m=[r_min_m, r_max_m],
+        link_lengths_m=[g.l1_m, g.l2_m],
     )
