@@ -1,11 +1,14 @@
-// The prescription editor: k_x, k_y (or an ellipse), method, pose, predicted displacement.
-// As the values change, the mapper API is asked and the page shows the requested and the
-// achieved ellipse, the joint stiffnesses, the force along the predicted path and feasibility.
+// The prescription editor: k_x, k_y (or an ellipse), method, where the hand rests on the table
+// (cm; the joint angles only under "Advanced"), predicted displacement. As the values change,
+// the mapper API is asked and the page shows the requested and the achieved ellipse, the joint
+// stiffnesses, the force along the predicted path and feasibility. With a patient, their
+// recorded workspace is drawn on the table and a hand position outside it is refused.
 
-import { post } from "./api.js";
+import { get, post } from "./api.js";
 import { drawEllipses, drawLinePlot } from "./draw.js";
 import { html, setHtml } from "./html.js";
-import { degToRad, fmt, mToMm, mmToM, radToDeg, readNumber } from "./units.js";
+import { cmToM, degToRad, fmt, mToCm, mToMm, mmToM, radToDeg, readNumber } from "./units.js";
+import { drawTable, outsideByM, TABLE_SPAN_M } from "./table.js";
 
 const DEFAULTS = { kx: 1500, ky: 1500, kxy: 0, t1: 30, t2: 30, dx: 0, dy: 30, method: "hybrid",
   shape: "axes", kmaj: 2000, kmin: 800, angle: 0 };
@@ -80,7 +83,7 @@ function sentence(text) {
   return /[.!?]$/.test(s) ? s : `${s}.`;
 }
 
-export function renderEditor(root, { initial = null, onSave = null } = {}) {
+export function renderEditor(root, { initial = null, onSave = null, patientId = null } = {}) {
   const f = fieldsFromPrescription(initial);
   setHtml(root, html`
   <div class="grid">
@@ -110,9 +113,18 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
         ${field("ed-angle", "major axis angle", "deg from +X", f.angle, html`step="5"`)}
       </div>
       <div class="row">
-        ${field("ed-t1", "reference θ1", "deg", f.t1, html`step="1"`)}
-        ${field("ed-t2", "reference θ2", "deg", f.t2, html`step="1"`)}
+        ${field("ed-hx", "hand position x (right of the shoulder)", "cm", "", html`step="0.5"`)}
+        ${field("ed-hy", "hand position y (away from the shoulder)", "cm", "", html`step="0.5"`)}
       </div>
+      <canvas id="ed-table" class="table-view" width="340" height="200" style="max-width:340px"
+        aria-label="the table seen from above: the arm, its reach, the patient's workspace and the hand; click to place the hand"></canvas>
+      <p class="muted small" id="ed-table-note">Click on the table to place the hand.</p>
+      <details id="ed-advanced"><summary>Advanced: joint angles</summary>
+        <div class="row">
+          ${field("ed-t1", "shoulder joint θ1", "deg", f.t1, html`step="1"`)}
+          ${field("ed-t2", "elbow link θ2", "deg", f.t2, html`step="1"`)}
+        </div>
+      </details>
       <div class="row">
         ${field("ed-dx", "predicted move x", "mm", f.dx, html`step="1"`)}
         ${field("ed-dy", "predicted move y", "mm", f.dy, html`step="1"`)}
@@ -171,7 +183,7 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     const positive = [];
     const check = (v, name) => { if (!Number.isFinite(v)) missing.push(name); };
     const stiffness = (v, name) => { check(v, name); if (Number.isFinite(v) && v <= 0) positive.push(name); };
-    check(body.q_rad[0], "reference θ1"); check(body.q_rad[1], "reference θ2");
+    check(body.q_rad[0], "shoulder joint θ1"); check(body.q_rad[1], "elbow link θ2");
     check(body.displacement_m[0], "predicted move x"); check(body.displacement_m[1], "predicted move y");
     if (body.ellipse) {
       stiffness(body.ellipse.k_major_n_per_m, "major stiffness"); stiffness(body.ellipse.k_minor_n_per_m, "minor stiffness");
@@ -231,6 +243,8 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
   async function update() {
     const body = request();
     const bad = invalidFields(body);
+    const pose = poseProblem();
+    if (pose && !bad.length) bad.push(pose);
     const feas = $("ed-feas");
     if (bad.length) {
       feas.className = "panel infeasible";
@@ -254,9 +268,83 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     updateActions();
   }
   const schedule = () => { clearTimeout(timer); timer = setTimeout(update, 150); };
-  root.querySelectorAll("input, select").forEach((node) => node.addEventListener("input", () => {
-    showShape(); schedule();
-  }));
+  const POSE_IDS = new Set(["ed-hx", "ed-hy", "ed-t1", "ed-t2"]);
+  root.querySelectorAll("input, select").forEach((node) => {
+    if (!POSE_IDS.has(node.id)) node.addEventListener("input", () => { showShape(); schedule(); });
+  });
+
+  // The pose: the hand on the table (cm) is what the therapist gives; the service solves the
+  // joint angles (the Advanced fields), and the other way round when those are typed.
+  let region = null; // the patient's recorded workspace, [[x, y], ...] m
+  let arm = null; // { linkLengthsM, reachM } from the pose answer
+  let poseError = null;
+  let poseSeq = 0;
+  let poseTimer = null;
+  function drawPose() {
+    const q = [degToRad(readNumber($("ed-t1"))), degToRad(readNumber($("ed-t2")))];
+    const hand = [cmToM(readNumber($("ed-hx"))), cmToM(readNumber($("ed-hy")))];
+    if (arm) drawTable($("ed-table"), { arm, q, hand, region });
+  }
+  async function solve(from) {
+    const mine = ++poseSeq;
+    const body = from === "hand"
+      ? { hand_m: [cmToM(readNumber($("ed-hx"))), cmToM(readNumber($("ed-hy")))] }
+      : { q_rad: [degToRad(readNumber($("ed-t1"))), degToRad(readNumber($("ed-t2")))] };
+    const values = body.hand_m || body.q_rad;
+    if (!values.every(Number.isFinite)) {
+      poseError = from === "hand" ? "Enter the hand's position in cm." : "Enter both joint angles.";
+      update(); return;
+    }
+    try {
+      const res = await post("/api/stiffness/pose", body);
+      if (mine !== poseSeq) return;
+      arm = { linkLengthsM: res.link_lengths_m, reachM: res.reach_m };
+      poseError = null;
+      if (from === "hand") {
+        $("ed-t1").value = +radToDeg(res.q_rad[0]).toFixed(2);
+        $("ed-t2").value = +radToDeg(res.q_rad[1]).toFixed(2);
+      } else {
+        $("ed-hx").value = +mToCm(res.hand_m[0]).toFixed(1);
+        $("ed-hy").value = +mToCm(res.hand_m[1]).toFixed(1);
+      }
+    } catch (err) {
+      if (mine !== poseSeq) return;
+      poseError = sentence(err.message);
+    }
+    drawPose();
+    update();
+  }
+  const schedulePose = (from) => { clearTimeout(poseTimer); poseTimer = setTimeout(() => solve(from), 150); };
+  ["ed-hx", "ed-hy"].forEach((id) => $(id).addEventListener("input", () => schedulePose("hand")));
+  ["ed-t1", "ed-t2"].forEach((id) => $(id).addEventListener("input", () => schedulePose("angles")));
+  $("ed-table").addEventListener("click", (e) => {
+    const c = $("ed-table").getBoundingClientRect();
+    const x = ((e.clientX - c.left) / c.width - 0.5) * 2 * TABLE_SPAN_M;
+    const y = (1 - (e.clientY - c.top) / c.height) * TABLE_SPAN_M * (c.height / c.width) * 2;
+    $("ed-hx").value = +mToCm(x).toFixed(1);
+    $("ed-hy").value = +mToCm(y).toFixed(1);
+    solve("hand");
+  });
+  if (patientId) {
+    get(`/api/patients/${patientId}/workspace`).then((w) => {
+      region = w.polygon_m;
+      $("ed-table-note").textContent = `Click on the table to place the hand. Green: the patient's workspace (recorded ${new Date(w.created_at).toLocaleDateString()}, version ${w.version}).`;
+      drawPose(); update();
+    }).catch(() => {
+      $("ed-table-note").textContent = "Click on the table to place the hand. No workspace is recorded for this patient yet (record it in a session).";
+    });
+  }
+
+  /** Why the pose cannot be used (a sentence), or null. */
+  function poseProblem() {
+    if (poseError) return poseError;
+    if (!region) return null;
+    const hand = [cmToM(readNumber($("ed-hx"))), cmToM(readNumber($("ed-hy")))];
+    const d = outsideByM(region, hand);
+    return d > 0.005
+      ? `The hand at (${fmt(mToCm(hand[0]), 1)}, ${fmt(mToCm(hand[1]), 1)}) cm lies ${fmt(mToCm(d), 1)} cm outside the patient's recorded workspace: place it inside (green).`
+      : null;
+  }
 
   function updateActions() {
     const actions = $("ed-actions");
@@ -284,6 +372,6 @@ export function renderEditor(root, { initial = null, onSave = null } = {}) {
     }
   }
 
-  update();
+  solve("angles");
   return { refresh: update, current: () => last };
 }

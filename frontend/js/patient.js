@@ -4,14 +4,18 @@ import { get, post } from "./api.js";
 import { renderEditor } from "./editor.js";
 import { html, setHtml } from "./html.js";
 import { capsText, patientForm, readPatientForm, savePatient } from "./patients.js";
-import { fmt, radToDeg } from "./units.js";
+import { fmt, mToCm, radToDeg } from "./units.js";
 
 function describeRx(rx) {
   const r = rx.request;
   const target = r.ellipse
     ? `ellipse ${fmt(r.ellipse.k_major_n_per_m, 0)} × ${fmt(r.ellipse.k_minor_n_per_m, 0)} N/m at ${fmt(radToDeg(r.ellipse.angle_rad), 0)}°`
     : `k_x ${fmt(r.kx_n_per_m, 0)} N/m, k_y ${fmt(r.ky_n_per_m, 0)} N/m${r.kxy_n_per_m ? `, k_xy ${fmt(r.kxy_n_per_m, 0)}` : ""}`;
-  return `${target}; ${r.method}; pose (${fmt(radToDeg(r.q_rad[0]), 0)}°, ${fmt(radToDeg(r.q_rad[1]), 0)}°)`;
+  const p0 = rx.result && rx.result.p0_m;
+  const where = p0
+    ? `hand at (${fmt(mToCm(p0[0]), 1)}, ${fmt(mToCm(p0[1]), 1)}) cm`
+    : `pose (${fmt(radToDeg(r.q_rad[0]), 0)}°, ${fmt(radToDeg(r.q_rad[1]), 0)}°)`;
+  return `${target}; ${r.method}; ${where}`;
 }
 
 const STATUS_BADGE = { active: "ok", draft: "warn", retired: "" };
@@ -102,6 +106,7 @@ export async function renderPatient(root, id, { canEdit }) {
     if (gone()) return;
     renderEditor($("rx-editor"), {
       initial: latest()?.request ?? null,
+      patientId: id,
       onSave: async (request, { activate }) => {
         await post(`/api/patients/${id}/prescriptions`, { ...request, activate });
         await loadRx();

@@ -7,6 +7,7 @@ import { drawLinePlot } from "./draw.js";
 import { exercisePanelHtml, mountExercise } from "./exercise.js";
 import { html, setHtml, setHtmlIfChanged } from "./html.js";
 import { mountPlanStep, planStepHtml } from "./plan_step.js";
+import { mountWorkspaceStep, workspaceStepHtml } from "./workspace_step.js";
 import { startHeartbeat } from "./lease.js";
 import { gateEstop, installEstopKey, padForBar, sessionBarHtml } from "./session_bar.js";
 import { fmt, mToMm, radToDeg } from "./units.js";
@@ -139,6 +140,7 @@ export async function renderSession(root, id, { canControl }) {
   </div>
   ${planStepHtml()}
   ${exercisePanelHtml({ simulated: robot.simulated })}
+  ${workspaceStepHtml()}
   <div class="grid">
     <section class="panel"><h2>Force over time</h2>
       <canvas id="ss-ft" style="height:240px" aria-label="force over time"></canvas></section>
@@ -163,6 +165,9 @@ export async function renderSession(root, id, { canControl }) {
   const exercise = mountExercise(root, { sessionId: id, simulated: robot.simulated, canControl, session: () => state.session });
   // "Start next in plan" (plan_step.js): its own panel, its own polling.
   const planStep = mountPlanStep(root, { sessionId: id, simulated: robot.simulated, canControl, session: () => state.session });
+  const workspace = mountWorkspaceStep(root, {
+    sessionId: id, patientId: session.patient_id, canControl, session: () => state.session, linkLengthsM: robot.link_lengths_m,
+  });
 
   let eventsShown = -1;
   async function loadEvents() {
@@ -200,6 +205,7 @@ export async function renderSession(root, id, { canControl }) {
       : notHoldingText(s, canControl);
     exercise.refresh();
     planStep.refresh();
+    workspace.refresh();
   }
 
   async function act(action) {
@@ -278,6 +284,7 @@ export async function renderSession(root, id, { canControl }) {
     if (!r) return;
     state.last = r;
     if (mine.viewer) mine.viewer.onLive(r);
+    workspace.onLive(r);
     const dx = r.p_m[0] - p0[0], dy = r.p_m[1] - p0[1];
     const s = dx * dir[0] + dy * dir[1];
     // the force the patient applies (the arm's restoring force is its negative)
@@ -332,7 +339,7 @@ export async function renderSession(root, id, { canControl }) {
   let lastDraw = 0;
   const loop = (t) => {
     if (active !== mine) return;
-    if (t - lastDraw > 80) { drawLive(); exercise.draw(); if (mine.viewer) mine.viewer.draw(); lastDraw = t; }
+    if (t - lastDraw > 80) { drawLive(); exercise.draw(); workspace.draw(); if (mine.viewer) mine.viewer.draw(); lastDraw = t; }
     mine.raf = requestAnimationFrame(loop);
   };
   mine.raf = requestAnimationFrame(loop);
