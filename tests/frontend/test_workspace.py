@@ -42,6 +42,14 @@ def test_the_hand_position_on_the_table_and_the_recorded_workspace(
     page.fill("#login-pass", password)
     page.click("#login-go")
     expect(page.locator("h1")).to_have_text("Patients")
+    # at 1280 px the top bar is one line: brand, menu and the account side by side
+    tops = page.evaluate(
+        """() => [".brand", "#nav", "#who"].map((s) => {
+          const r = document.querySelector(s).getBoundingClientRect();
+          return [Math.round(r.top + r.height / 2), Math.round(r.width)]; })"""
+    )
+    tops = [t for t, _w in tops]
+    assert max(tops) - min(tops) <= 4, tops
     page.click("#pt-new")
     page.click("#pt-save")
     expect(page.locator("h1")).to_contain_text("Patient P-")
