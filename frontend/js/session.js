@@ -181,6 +181,15 @@ export async function renderSession(root, id, { canControl }) {
         ${e.message}</li>`) : html`<li class="muted">No events yet.</li>`}`);
   }
 
+  // "Arm motors" waits until no alarm is latched: the control process would refuse it.
+  function armWhenClear() {
+    const b = $("ss-actions").querySelector("[data-action=arm]");
+    if (!b || b.dataset.next === "no") return;
+    const latched = Boolean(state.last && state.last.alarms && state.last.alarms.length);
+    b.disabled = latched;
+    b.title = latched ? "An alarm is latched: acknowledge it first" : "";
+  }
+
   function drawActions() {
     if (active !== mine) return;
     const s = state.session;
@@ -199,6 +208,7 @@ export async function renderSession(root, id, { canControl }) {
       $("ss-actions").querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
       $("ss-actions").querySelectorAll("[data-next='no']").forEach((b) => { b.disabled = true; });
     }
+    armWhenClear();
     if (mine.lease) mine.lease.setHolding(canControl && s.holds_robot);
     $("ss-lease").textContent = s.holds_robot
       ? "This page holds control of the robot (kept alive by its heartbeat)."
@@ -323,6 +333,7 @@ export async function renderSession(root, id, { canControl }) {
       const alarmsRedrawn = setHtmlIfChanged($("ss-alarms"), html`${alarms.map((a) => html`<div class="alarm" role="alert"><span><strong>${a.code}</strong>: ${a.message}</span>
         ${canControl && (state.session.state === "calibrated" || (state.session.state === "stopped" && !state.session.needs_calibration)) ? html`<button type="button" data-ack>Acknowledge</button>` : html`<span>${state.session.state === "aborted" || state.session.state === "ended" ? "Latched: check the patient, then start a new session, calibrate it and acknowledge the alarm there." : state.session.state === "stopped" ? "Calibrate again to acknowledge it." : "Acknowledge once the session is calibrated."}</span>`}</div>`)}`);
       if (alarmsRedrawn) $("ss-alarms").querySelectorAll("[data-ack]").forEach((b) => b.addEventListener("click", () => act("recover")));
+      if (alarmsRedrawn) armWhenClear();
     }
     const h = state.hist;
     if (h.length > 1) {
