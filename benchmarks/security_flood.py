@@ -385,6 +385,8 @@ async def _finish(c: httpx.AsyncClient, h: dict[str, str], cy: Cycle) -> None:
 
 async def run(args: argparse.Namespace, data_dir: Path) -> None:
     env = {"REHAB_LIVE_CONNECTIONS_PER_USER": "8"}
+    if args.gate_nice is not None:
+        env["REHAB_GATE_NICE"] = str(args.gate_nice)
     for attempt in range(3):  # a loaded shared machine may miss running_service's deadline
         try:
             folder = data_dir / str(attempt)
@@ -506,6 +508,12 @@ def main() -> None:
         choices=("route", "gate", "both"),
         default="both",
         help="the e-stop's path: the service's route, the e-stop gate, or each in turn",
+    )
+    ap.add_argument(
+        "--gate-nice",
+        type=int,
+        default=None,
+        help="the e-stop gate's niceness (REHAB_GATE_NICE; default the service's, -10)",
     )
     args = ap.parse_args()
     args.cycles = min(max(args.cycles, 1), 50)
