@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 from backend.app.db import Database
 from backend.app.db.models import (
     Patient,
+    PatientWorkspace,
     Prescription,
     SessionNote,
     SessionOutcome,
@@ -31,6 +32,7 @@ from backend.app.db.models import (
 )
 from backend.app.doses import in_range, patient_dose_json, session_day
 from backend.app.outcome_measures import ENDED, session_summary, store_outcome
+from backend.app.workspace import Region
 from backend.outcomes import MEASURE_INFO, Measure, SessionSummary, progress, to_edge
 
 __all__ = ["ReportInput", "ReportUnavailableError", "render_pdf", "report_html"]
@@ -83,6 +85,8 @@ class ReportInput:
     with_notes: bool
     requested_by: str
     generated_at: dt.datetime
+    reach_m: float = 0.515
+    """The arm's reach (l1 + l2), for drawing the recorded workspace to scale."""
 
 
 def _sessions(db: Session, patient: Patient, r: ReportInput) -> list[TherapySession]:
@@ -294,6 +298,39 @@ def _notes_html(db: Session, sessions: Sequence[TherapySession]) -> str:
     return "".join(items) if items else "<p>No notes on the sessions of this range.</p>"
 
 
+def _region_svg(polygon_m: Sequence[Sequence[float]], reach_m: float) -> str:
+    """The recorded workspace on the table seen from above (shoulder at the bottom centre)."""
+    w, h = 220.0, 130.0
+    k = (w / 2 - 6) / reach_m
+    pts = " ".join(f"{w / 2 + x * k:.1f},{h - 4 - y * k:.1f}" for x, y in polygon_m)
+    return (
+        f"<svg width='{w:.0f}' height='{h:.0f}' viewBox='0 0 {w:.0f} {h:.0f}' "
+        "xmlns='http://www.w3.org/2000/svg' role='img' aria-label='recorded workspace'>"
+        f"<rect width='{w:.0f}' height='{h:.0f}' fill='#f6f8fa'/>"
+        f"<path d='M {w / 2 - reach_m * k:.1f} {h - 4:.1f} A {reach_m * k:.1f} {reach_m * k:.1f} "
+        f"0 0 1 {w / 2 + reach_m * k:.1f} {h - 4:.1f}' fill='#e9ecef' stroke='#adb5bd'/>"
+        f"<polygon points='{pts}' fill='#2b8a3e' fill-opacity='0.3' stroke='#2b8a3e'/>"
+        f"<circle cx='{w / 2:.1f}' cy='{h - 4:.1f}' r='3' fill='#212529'/></svg>"
+    )
+
+
+def _recorded_html(db: Session, patient: Patient, reach_m: float) -> str:
+    ws = db.scalars(
+        select(PatientWorkspace)
+        .where(PatientWorkspace.patient_id == patient.id)
+        .order_by(PatientWorkspace.version.desc())
+        .limit(1)
+    ).first()
+    if ws is None:
+        return "<p>No workspace has been recorded by hand yet.</p>"
+    area_cm2 = Region.of(ws.polygon_m).area_m2 * 1e4
+    return (
+        f"<p>Recorded workspace: version {ws.version} of {ws.created_at:%Y-%m-%d}, "
+        f"{area_cm2:.0f} cm² from {ws.samples} hand positions (the hull of where the "
+        f"patient's hand was guided).</p>{_region_svg(ws.polygon_m, reach_m)}"
+    )
+
+
 def _workspace_html(patient: Patient) -> str:
     lines = []
     if patient.q_min_rad is not None and patient.q_max_rad is not None:
@@ -355,7 +392,8 @@ def report_html(database: Database, db: Session, r: ReportInput) -> str:
         f"<h2>Dose</h2>{_dose_html(dose)}"
         f"<h2>Measures and trends</h2>{_measures_html(database, db, patient, sessions)}"
         f"{notes}"
-        f"<h2>Workspace and limits</h2>{_workspace_html(patient)}"
+        f"<h2>Workspace and limits</h2>{_recorded_html(db, patient, r.reach_m)}"
+        f"{_workspace_html(patient)}"
         "</body></html>"
     )
 

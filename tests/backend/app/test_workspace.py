@@ -4,7 +4,9 @@ arm, and exercises and prescriptions refused outside it with the reason in cm.""
 
 from __future__ import annotations
 
+import io
 import math
+import re
 import time
 import uuid
 from collections.abc import Iterator
@@ -13,6 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from pypdf import PdfReader
 
 from backend.app.db.models import PatientWorkspace, User
 from backend.app.main import create_app
@@ -120,6 +123,11 @@ def test_a_prescription_outside_the_recorded_workspace_is_refused_in_cm(
     q = c.post("/api/stiffness/pose", json={"hand_m": [0.23, 0.33]}, headers=h).json()["q_rad"]
     new_prescription(c, h, pid, q_rad=q)
     assert [x["version"] for x in c.get(f"/api/patients/{pid}/workspaces", headers=h).json()] == [1]
+    # the progress report shows it
+    r = c.get(f"/api/patients/{pid}/report.pdf", headers=h)
+    assert r.status_code == 200, r.text[:300]
+    text = " ".join(p.extract_text() for p in PdfReader(io.BytesIO(r.content)).pages)
+    assert re.search(r"Recorded workspace: version 1 of \d{4}-\d\d-\d\d, 36 cm²", text), text
 
 
 @pytest.fixture(scope="module")

@@ -56,6 +56,7 @@ def _document(
             with_notes=may_read_notes(p, patient.therapist_id),
             requested_by=p.username,
             generated_at=utcnow(),
+            reach_m=ctx.settings.l1_m + ctx.settings.l2_m,
         )
         return report_html(ctx.db, db, r), patient.code, start, end
 
