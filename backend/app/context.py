@@ -83,6 +83,7 @@ def _start_gate(settings: Settings, secret: str, robot: RobotPort) -> Gate | Non
     Raises:
         GateError: it could not listen (the service does not start; the message says why).
     """
+    from backend.control.estop_flag import Stopper
     from backend.gate import gate_key
     from backend.gate.app import GateConfig
     from backend.gate.process import Gate
@@ -99,7 +100,7 @@ def _start_gate(settings: Settings, secret: str, robot: RobotPort) -> Gate | Non
             prefix="/gate",
             nice=settings.gate_nice,
         ),
-        flag,
+        flag.writer(Stopper.GATE),
     )
     try:
         gate.start()

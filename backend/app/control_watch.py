@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from multiprocessing.connection import wait
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the control package is imported only when a watch is built
     from backend.control import ControlClient, ControlConfig
@@ -180,15 +180,14 @@ class ControlWatch:
         *,
         make_client: Callable[[ControlConfig], ControlClient] | None = None,
     ) -> None:
-        import multiprocessing
-
         from backend.control import ControlClient
+        from backend.control.estop_flag import EStopFlag
 
         self._config = config
         self._backoff = backoff
-        self.estop_flag: Any = multiprocessing.get_context("spawn").Event()
+        self.estop_flag = EStopFlag()
         """The control processes' shared e-stop flag, one for all of them (the e-stop gate
-        sets it): an e-stop sent while one is replaced latches in its successor."""
+        sets it; lock-free, so a control process killed mid-read cannot wedge it)."""
         if make_client is None:
             flag = self.estop_flag
 

@@ -27,8 +27,9 @@ __all__ = [
     "region_from_samples",
 ]
 
-MIN_SAMPLES = 50
-"""Fewer recorded positions than this (a second of recording at 50 Hz) is not a workspace."""
+MIN_SAMPLES = 500
+"""Fewer recorded positions than this (a second of recording at the control rate of 500 Hz,
+one row per cycle) is not a workspace."""
 MIN_AREA_M2 = 0.0025
 """Smaller than 50 cm²: the hand was not guided around (a 5 × 5 cm patch)."""
 TOLERANCE_M = 0.005

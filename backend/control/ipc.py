@@ -35,6 +35,7 @@ import numpy as np
 
 from backend.control.config import ControlConfig
 from backend.control.errors import ControlProcessError
+from backend.control.estop_flag import EStopFlag, Stopper
 from backend.control.loop import Channels, ControlLoop, process_main, run_control
 from backend.control.messages import Command, EStop, Event, EventKind, StateSnapshot
 
@@ -55,9 +56,9 @@ class ControlClient:
             (tests; the loop's timing then shares this process's GIL).
         max_events / max_blackbox_batches: client-side buffer bounds (drop-oldest).
         start_timeout_s: how long :meth:`start` waits for the loop to run.
-        estop_flag: the shared e-stop flag (a spawn-context ``Event``) to give the loop, when
-            it must outlive this client (the service's flag, also set by the e-stop gate,
-            :mod:`backend.gate`); default: one of its own.
+        estop_flag: the shared e-stop flag (:class:`~backend.control.estop_flag.EStopFlag`)
+            to give the loop, when it must outlive this client (the service's, also set by the
+            e-stop gate, :mod:`backend.gate`); default: one of its own.
     """
 
     def __init__(
@@ -115,7 +116,7 @@ class ControlClient:
             blackbox=ctx.Queue(_OUT_QUEUE),
             ready=ctx.Event(),
             stop=ctx.Event(),
-            estop=ctx.Event() if self._estop_flag is None else self._estop_flag,
+            estop=EStopFlag(ctx) if self._estop_flag is None else self._estop_flag,
             failed=ctx.Event(),
         )
         self._channels = ch
@@ -249,7 +250,7 @@ class ControlClient:
         if ch is None:
             raise ControlProcessError("not started")
         if isinstance(command, EStop) and ch.estop is not None:
-            ch.estop.set()  # acts at the next cycle start, before the queued command arrives
+            ch.estop.set(Stopper.SERVICE)  # acts at the next cycle start, before the queue
         try:
             ch.commands.put(command, timeout=timeout_s)
         except queue.Full as exc:

@@ -48,8 +48,10 @@ from backend.control.config import CanArmConfig, ControlConfig, LoopConfig
 from backend.control.controllers import ControlMode, ModeManager
 from backend.control.device_estop import DeviceEStopMonitor, open_device_estop
 from backend.control.estimator import ArmState, estimate_state
+from backend.control.estop_flag import EStopFlag, Stopper
 from backend.control.messages import (
     ESTOP_FLAG_SOURCE,
+    ESTOP_GATE_SOURCE,
     Command,
     DeviceEStopState,
     EStop,
@@ -97,10 +99,11 @@ class Channels:
     blackbox: Any
     ready: Any
     stop: Any
-    estop: Any = None
-    """A shared flag set by :meth:`ControlClient.send` with every ``EStop`` (beside the queued
-    command, which carries the source): the loop checks it at every cycle start, so an e-stop
-    never waits behind the command queue's pickling and feeder thread."""
+    estop: EStopFlag | None = None
+    """A shared, lock-free flag set by :meth:`ControlClient.send` with every ``EStop`` (beside
+    the queued command, which carries the source) and by the e-stop gate: the loop checks it at
+    every cycle start, so an e-stop never waits behind the command queue's pickling and feeder
+    thread (:mod:`backend.control.estop_flag`)."""
     failed: Any = None
     """A shared flag the control process sets (before ``ready``) when it cannot start: its
     STOPPED event says why."""
@@ -209,6 +212,8 @@ class ControlLoop:
             f"{button}); motors disarmed",
             self._clock(),
         )
+        if self._ch.estop is not None:
+            self._ch.estop.start_reading()
         next_due = self._clock() + period
         while not stop.is_set():
             _sleep_until(next_due, spin, self._clock)
@@ -289,9 +294,7 @@ class ControlLoop:
     def _drain_commands(self, now_s: float) -> list[Command]:
         out: list[Command] = []
         flag = self._ch.estop
-        flagged = flag is not None and flag.is_set()
-        if flagged:
-            flag.clear()
+        stoppers = () if flag is None else flag.take()
         for _ in range(_MAX_COMMANDS_PER_CYCLE):
             try:
                 cmd = self._ch.commands.get_nowait()
@@ -301,9 +304,11 @@ class ControlLoop:
                 self._simulation_command(cmd, now_s)
             else:
                 out.append(cmd)
-        if flagged and not any(isinstance(c, EStop) for c in out):
-            # The queued EStop (with its source) is still on its way: stop now without it.
-            out.append(EStop(source=ESTOP_FLAG_SOURCE, issued_monotonic_s=now_s))
+        if stoppers and not any(isinstance(c, EStop) for c in out):
+            # The service's queued EStop (with its source) is still on its way, or the e-stop
+            # gate set the flag (no command follows): stop now without it.
+            source = ESTOP_FLAG_SOURCE if Stopper.SERVICE in stoppers else ESTOP_GATE_SOURCE
+            out.append(EStop(source=source, issued_monotonic_s=now_s))
         return out
 
     def _simulation_command(

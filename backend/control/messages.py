@@ -158,6 +158,10 @@ class EStop(_CommandBase):
 DEVICE_ESTOP_SOURCE = "the e-stop button on the robot"
 """The source of the e-stop the device's own button makes (``DeviceEStopConfig``)."""
 
+ESTOP_GATE_SOURCE = "the e-stop gate (a dashboard page's e-stop)"
+"""The source of the e-stop the loop makes when the e-stop gate (:mod:`backend.gate`) set the
+shared flag: no command follows (the page's e-stop through the service's route, which it sends
+at the same time, names the user in the session's events and the audit log)."""
 ESTOP_FLAG_SOURCE = "a client (its command still queued)"
 """The source of the e-stop the loop makes from the shared flag alone, when the queued
 ``EStop`` (with its real source) has not arrived yet; the supervisor names the real source

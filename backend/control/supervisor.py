@@ -508,7 +508,11 @@ class Supervisor:
                     self._flag_estop_unnamed = stop.from_flag
             finally:
                 self._answering = None
-            others = len(commands) - len(stops)
+            # A lease given back only makes the arm safer: never discarded.
+            releases = [c for c in commands if isinstance(c, ReleaseLease)]
+            for c in releases:
+                self._handle(c, state, now_s)
+            others = len(commands) - len(stops) - len(releases)
             if others:
                 self._emit(
                     EventKind.COMMANDS_DISCARDED,
@@ -519,10 +523,13 @@ class Supervisor:
         discarded = 0
         for cmd in commands:
             issued = cmd.issued_monotonic_s
-            if not math.isfinite(issued) or issued < self._safe_since_s:
-                discarded += 1
-                continue
-            if now_s - issued > self._sup.command_max_age_s:
+            stale = (
+                not math.isfinite(issued)
+                or issued < self._safe_since_s
+                or now_s - issued > self._sup.command_max_age_s
+            )
+            # (a lease given back only makes the arm safer: never discarded)
+            if stale and not isinstance(cmd, ReleaseLease):
                 discarded += 1
                 continue
             self._answering = cmd.command_id

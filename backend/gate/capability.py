@@ -5,7 +5,7 @@ signed with the gate key (derived from the service's secret key, so that a resta
 service does not invalidate the pages' capabilities). Verifying it is a hash over ~200 bytes:
 the gate needs no database and no session state. It grants one thing only, stopping the arm
 (as the robot-wide e-stop route does for any logged-in user); a log-out does not revoke it
-before its expiry, which is acceptable for a stop and is why it grants nothing else.
+before its expiry (30 min), which is acceptable for a stop and is why it grants nothing else.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ __all__ = [
 ]
 
 AUDIENCE = "rehab-estop"
-CAPABILITY_TTL_S = 12 * 3600.0
-"""A clinic day: the page fetches a fresh one with the robot's status well before."""
+CAPABILITY_TTL_S = 30 * 60.0
+"""Half an hour: the session page fetches a fresh one every 10 minutes; a log-out or a
+deactivation lets the last one run out within this time (it only ever stops the arm)."""
 _ALGORITHM = "HS256"
 MAX_TOKEN_BYTES = 1024
 

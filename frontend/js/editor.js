@@ -314,13 +314,20 @@ export function renderEditor(root, { initial = null, onSave = null, patientId = 
     drawPose();
     update();
   }
-  const schedulePose = (from) => { clearTimeout(poseTimer); poseTimer = setTimeout(() => solve(from), 150); };
+  const schedulePose = (from) => {
+    last = null; updateActions(); // the shown result is for the previous pose: nothing to save
+    clearTimeout(poseTimer); poseTimer = setTimeout(() => solve(from), 150);
+  };
   ["ed-hx", "ed-hy"].forEach((id) => $(id).addEventListener("input", () => schedulePose("hand")));
   ["ed-t1", "ed-t2"].forEach((id) => $(id).addEventListener("input", () => schedulePose("angles")));
   $("ed-table").addEventListener("click", (e) => {
-    const c = $("ed-table").getBoundingClientRect();
-    const x = ((e.clientX - c.left) / c.width - 0.5) * 2 * TABLE_SPAN_M;
-    const y = (1 - (e.clientY - c.top) / c.height) * TABLE_SPAN_M * (c.height / c.width) * 2;
+    // the inverse of drawTable's mapping, over the canvas's content box (inside its border)
+    const canvas = $("ed-table");
+    const c = canvas.getBoundingClientRect();
+    const w = canvas.clientWidth, h = canvas.clientHeight;
+    const px = e.clientX - c.left - canvas.clientLeft, py = e.clientY - c.top - canvas.clientTop;
+    const x = (px / w - 0.5) * 2 * TABLE_SPAN_M;
+    const y = (h - py) * (2 * TABLE_SPAN_M / w);
     $("ed-hx").value = +mToCm(x).toFixed(1);
     $("ed-hy").value = +mToCm(y).toFixed(1);
     solve("hand");
@@ -330,8 +337,10 @@ export function renderEditor(root, { initial = null, onSave = null, patientId = 
       region = w.polygon_m;
       $("ed-table-note").textContent = `Click on the table to place the hand. Green: the patient's workspace (recorded ${new Date(w.created_at).toLocaleDateString()}, version ${w.version}).`;
       drawPose(); update();
-    }).catch(() => {
-      $("ed-table-note").textContent = "Click on the table to place the hand. No workspace is recorded for this patient yet (record it in a session).";
+    }).catch((err) => {
+      $("ed-table-note").textContent = err.status === 404
+        ? "Click on the table to place the hand. No workspace is recorded for this patient yet (record it in a session)."
+        : `Click on the table to place the hand. The patient's workspace could not be loaded (${err.message}); saving checks it.`;
     });
   }
 

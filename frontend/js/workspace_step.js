@@ -82,7 +82,13 @@ export function mountWorkspaceStep(root, { sessionId, patientId, canControl, ses
     st.region = w.polygon_m;
     if (!st.recording) setMsg(describe(w));
     draw(); refresh();
-  }).catch(() => { if (!st.recording) setMsg("No workspace is recorded for this patient yet."); draw(); refresh(); });
+  }).catch((err) => {
+    if (!st.recording) {
+      setMsg(err.status === 404 ? "No workspace is recorded for this patient yet."
+        : `The patient's workspace could not be loaded: ${err.message}`, err.status !== 404);
+    }
+    draw(); refresh();
+  });
 
   return {
     refresh,

@@ -65,13 +65,14 @@ def start_exercise_run(
     geometry = exercise_geometry(exercise)
     region = latest_region(db, patient.id)
     if region is not None:
-        targets: list[list[float]] = list(geometry["targets_m"])  # type: ignore[call-overload]
-        paths: list[list[list[float]]] = list(geometry["paths_m"])  # type: ignore[call-overload]
-        for what, points in (
+        # every point the spring's reference will pass (not the thinned drawing)
+        targets = np.asarray(exercise.targets_m, dtype=np.float64).reshape(-1, 2)
+        points = [np.asarray(leg.path.points_m, dtype=np.float64) for leg in exercise.legs]
+        for what, pts in (
             ("a target", targets),
-            ("the path", [pt for path in paths for pt in path]),
+            ("the path", np.concatenate(points) if points else np.empty((0, 2))),
         ):
-            why = region.first_refusal(what, np.asarray(points, dtype=np.float64).reshape(-1, 2))
+            why = region.first_refusal(what, pts.reshape(-1, 2))
             if why is not None:
                 raise InvalidInputError(f"the exercise cannot run: {why}")
     return ctx.sessions.start_exercise(

@@ -15,6 +15,7 @@ import uuid
 import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from backend.app import audit
@@ -102,13 +103,26 @@ def save_recording(ctx: AppContext, p: Principal, session_id: uuid.UUID) -> Pati
     since_s = c.workspace_since_s
     if since_s is None:
         raise SessionConflictError("start recording the workspace first")
-    ctx.sessions.flush_writes()
+    ctx.sessions.flush_recording(session_id)  # up to this moment, not to the last chunk
     with ctx.db.reader() as s:
         positions = _hand_positions(s, session_id, since_s)
     try:
         region = region_from_samples(positions)
     except WorkspaceRecordingError as exc:
         raise InvalidInputError(str(exc)) from exc
+    try:
+        ws = _store(ctx, p, session_id, region, len(positions))
+    except IntegrityError as exc:  # another save took the same version number meanwhile
+        raise SessionConflictError(
+            "the workspace was saved at the same moment: save again"
+        ) from exc
+    c.workspace_since_s = None
+    return ws
+
+
+def _store(
+    ctx: AppContext, p: Principal, session_id: uuid.UUID, region: Region, samples: int
+) -> PatientWorkspace:
     with ctx.db.writer() as s:
         row = session_for(ctx, s, p, session_id, write=True)
         last = s.scalar(
@@ -120,7 +134,7 @@ def save_recording(ctx: AppContext, p: Principal, session_id: uuid.UUID) -> Pati
             patient_id=row.patient_id,
             version=(last or 0) + 1,
             polygon_m=[[x, y] for x, y in region.polygon_m],
-            samples=len(positions),
+            samples=samples,
             session_id=row.id,
             created_by=p.user_id,
         )
@@ -140,5 +154,4 @@ def save_recording(ctx: AppContext, p: Principal, session_id: uuid.UUID) -> Pati
             },
         )
         s.expunge(ws)
-    c.workspace_since_s = None
     return ws

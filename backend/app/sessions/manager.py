@@ -169,6 +169,14 @@ class SessionManager:
         """Wait until every queued write is done (tests, exports)."""
         self.writer.flush(timeout_s)
 
+    def flush_recording(self, session_id: uuid.UUID, timeout_s: float = 5.0) -> None:
+        """Write everything the session has recorded up to now, the rows its chunker still
+        holds included (the recording goes on), and wait until it is written."""
+        c = self.machine.current
+        if c is not None and c.session_id == session_id:
+            self.recorder.finish(c.session_id, c.recording)
+        self.writer.flush(timeout_s)
+
     def flush_outcomes(self, timeout_s: float = 30.0) -> None:
         """Wait until every queued outcome computation is done (tests)."""
         self.outcomes.flush(timeout_s)

@@ -61,7 +61,7 @@ def test_too_little_recorded_is_refused_with_what_to_do() -> None:
     with pytest.raises(WorkspaceRecordingError, match="only 10 hand positions"):
         region_from_samples(_circle(P0_M, 0.1, 10))
     with pytest.raises(WorkspaceRecordingError, match="covered only 3 cm²"):
-        region_from_samples(_circle(P0_M, 0.01, 100))
+        region_from_samples(_circle(P0_M, 0.01, 1000))
 
 
 def test_the_pose_route_solves_the_hand_position_both_ways(client: TestClient) -> None:
@@ -105,6 +105,10 @@ def test_a_prescription_outside_the_recorded_workspace_is_refused_in_cm(
     assert r.status_code == 404
     assert r.json()["detail"].startswith("no workspace is recorded for this patient yet")
     new_prescription(c, h, pid)  # no workspace: anything in reach goes
+    early = c.post(
+        f"/api/patients/{pid}/prescriptions", json={**PRESCRIPTION, "activate": False}, headers=h
+    ).json()
+    assert early["result"]["feasible"] is True
     # a 6 cm square away from the default reference point
     square = [[0.20, 0.30], [0.26, 0.30], [0.26, 0.36], [0.20, 0.36]]
     _store_region(c, pid, square, "ther_ws")
@@ -115,6 +119,11 @@ def test_a_prescription_outside_the_recorded_workspace_is_refused_in_cm(
     assert r.status_code in (409, 422), r.text
     body = r.text
     assert "the hand's reference point at (11.8, 34.5) cm lies 8.2 cm outside" in body, body
+    # a draft saved before the workspace was recorded is checked again when activated
+    r = c.post(f"/api/prescriptions/{early['id']}/activate", headers=h)
+    assert r.status_code == 409, r.text
+    assert "the patient's workspace was recorded after it was saved" in r.text
+    assert "lies 8.2 cm outside" in r.text
     draft = c.post(
         f"/api/patients/{pid}/prescriptions", json={**PRESCRIPTION, "activate": False}, headers=h
     ).json()

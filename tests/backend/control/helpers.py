@@ -20,6 +20,7 @@ from backend.control import (
     SupervisorConfig,
 )
 from backend.control import messages as m
+from backend.control.estop_flag import EStopFlag
 from hardware.ak70_10 import (
     CODECS,
     CommandValues,
@@ -178,12 +179,14 @@ def arm_and_hold(client: ControlClient) -> StateSnapshot:
 
 
 @contextmanager
-def running(config: ControlConfig) -> Iterator[tuple[ControlClient, BusMonitor, Heartbeats]]:
+def running(
+    config: ControlConfig, estop_flag: EStopFlag | None = None
+) -> Iterator[tuple[ControlClient, BusMonitor, Heartbeats]]:
     """An in-process control loop with a bus monitor and heartbeats."""
     assert isinstance(config.arm, SimArmConfig)
     assert config.arm.channel
     monitor = BusMonitor(config.arm.channel)
-    client = ControlClient(config, in_process=True).start()
+    client = ControlClient(config, in_process=True, estop_flag=estop_flag).start()
     beats = Heartbeats(client)
     try:
         yield client, monitor, beats

@@ -120,6 +120,42 @@ def test_the_e_stop_flag_stops_the_arm_without_the_command_queue() -> None:
         assert not s.armed
         (fault,) = [f for f in s.latched_faults if f.code is FaultCode.ESTOP]
         assert fault.message == "e-stop from a client (its command still queued)"
-        assert not channels.estop.is_set()  # consumed: a later RECOVER + ARM is not undone
+        # consumed: a later RECOVER + ARM is not undone by the same e-stop
+        client.send(m.Recover(session_token=TOKEN))
+        wait(client, lambda s: not s.latched_faults)
+        again = arm_and_hold(client)
+        assert again.armed
+        assert not any(f.code is FaultCode.ESTOP for f in again.latched_faults)
         zero = [c for c in monitor.commands(t0) if c.command and c.command.kp_nm_per_rad == 0.0]
         assert zero  # the safe state reached the bus
+
+
+def test_the_e_stop_gate_s_flag_names_the_gate_and_a_new_loop_ignores_old_stops() -> None:
+    """The gate's side of the flag stops the arm with the gate as its source (no command
+    follows); e-stops counted before a loop started are not an e-stop for it (it starts safe)."""
+    from backend.control.estop_flag import EStopFlag, Stopper
+    from tests.backend.control.helpers import running
+
+    flag = EStopFlag()
+    flag.writer(Stopper.GATE).set()  # before the loop runs: no effect on it
+    with running(sim_config(), estop_flag=flag) as (client, _monitor, _beats):
+        arm_and_hold(client)
+        flag.writer(Stopper.GATE).set()
+        s = wait(client, lambda s: any(f.code is FaultCode.ESTOP for f in s.latched_faults))
+        assert not s.armed
+        (fault,) = [f for f in s.latched_faults if f.code is FaultCode.ESTOP]
+        assert fault.message == f"e-stop from {m.ESTOP_GATE_SOURCE}"
+
+
+def test_the_flag_has_no_lock_to_leave_held() -> None:
+    """Each writer only adds to its own counter; the reader sees who set it since its last
+    read, once."""
+    from backend.control.estop_flag import EStopFlag, Stopper
+
+    flag = EStopFlag()
+    flag.start_reading()
+    assert flag.take() == ()
+    flag.writer(Stopper.GATE).set()
+    flag.set(Stopper.SERVICE)
+    assert set(flag.take()) == {Stopper.GATE, Stopper.SERVICE}
+    assert flag.take() == ()

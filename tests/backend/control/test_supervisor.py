@@ -132,6 +132,21 @@ def test_a_released_lease_is_free_at_once_and_release_disarms_first() -> None:
     assert all(e.kind is not m.EventKind.COMMAND_REJECTED for e in r.events[before:])
 
 
+def test_a_lease_given_back_with_an_estop_or_after_it_is_never_discarded() -> None:
+    r = Rig()
+    r.armed()
+    old = r.cmd(m.ReleaseLease)  # issued before the stop
+    r.step(m.EStop(source="key"), r.cmd(m.ReleaseLease))
+    assert r.sup.lease_token is None
+    r.step(m.Heartbeat(session_token="next", issued_monotonic_s=r.t))
+    assert r.sup.lease_token == "next"
+    r2 = Rig()
+    r2.armed()
+    r2.step(m.EStop(source="key"))
+    r2.step(old)  # issued before the latest stop: still handled
+    assert r2.sup.lease_token is None
+
+
 @pytest.mark.parametrize(
     ("qd", "arms"),
     [((0.1, -0.3), True), ((0.0, 0.5), False), ((-0.4, 0.0), False), ((math.nan, 0.0), False)],

@@ -19,7 +19,7 @@ from backend.app.db.models import Prescription, PrescriptionStatus
 from backend.app.deps import Clinical, CtxDep, ReadDb, TherapistWrite, short_read
 from backend.app.schemas.clinical import PrescriptionCreate, PrescriptionPublic
 from backend.app.schemas.common import errors
-from backend.app.schemas.stiffness import MapResponse
+from backend.app.schemas.stiffness import MapResponse, ViolationOut
 from backend.app.services.errors import InfeasiblePrescriptionError
 from backend.app.services.mapping import map_for_patient
 from backend.app.services.prescriptions import retire_active
@@ -133,6 +133,29 @@ def activate_prescription(
             raise _infeasible(MapResponse.model_validate(row.result))
         if row.status is PrescriptionStatus.ACTIVE:
             return prescription_public(row)
+        # The patient's workspace may have been recorded (again) since this version was saved.
+        region = latest_region(s, row.patient_id)
+        p0 = row.result.get("p0_m")
+        why = (
+            None
+            if region is None or p0 is None
+            else region.refusal("the hand's reference point", (float(p0[0]), float(p0[1])))
+        )
+        if why is not None:
+            raise InfeasiblePrescriptionError(
+                "this version cannot be activated: the patient's workspace was recorded after "
+                "it was saved",
+                [
+                    ViolationOut(
+                        limit="patient_region",
+                        joint=None,
+                        value=0.0,
+                        bound=0.0,
+                        unit="m",
+                        message=why,
+                    )
+                ],
+            )
         before = str(row.status)
         retire_active(s, row.patient_id)
         row.status = PrescriptionStatus.ACTIVE
