@@ -58,7 +58,9 @@ function niceTicks(lo, hi, n = 5) {
 
 /** Line plot. series: [{x:[], y:[], color, label, dashed, points}]; xInteger: whole-number x ticks. */
 // xTicks: explicit x-axis ticks [{ at, label }] (e.g. session dates) instead of numbers.
-export function drawLinePlot(canvas, series, { xlabel = "", ylabel = "", xlim = null, ylim = null, xInteger = false, xTicks = null } = {}) {
+// yMinSpan / xMinSpan: the smallest range an axis shows (centred on the data), so that noise
+// at rest is not blown up to the plot's full height.
+export function drawLinePlot(canvas, series, { xlabel = "", ylabel = "", xlim = null, ylim = null, xInteger = false, xTicks = null, yMinSpan = 0, xMinSpan = 0 } = {}) {
   const dpr = window.devicePixelRatio || 1;
   const w = canvas.clientWidth || 480;
   const h = canvas.clientHeight || 260;
@@ -76,8 +78,11 @@ export function drawLinePlot(canvas, series, { xlabel = "", ylabel = "", xlim = 
   }
   let [x0, x1] = xlim || [Math.min(...xs), Math.max(...xs)];
   let [y0, y1] = ylim || [Math.min(...ys), Math.max(...ys)];
+  if (x1 - x0 < xMinSpan) { const m = (x0 + x1) / 2; x0 = m - xMinSpan / 2; x1 = m + xMinSpan / 2; }
+  if (y1 - y0 < yMinSpan) { const m = (y0 + y1) / 2; y0 = m - yMinSpan / 2; y1 = m + yMinSpan / 2; }
   if (x1 === x0) { x1 = x0 + 1; }
   if (y1 === y0) { y0 -= 1; y1 += 1; }
+  canvas.dataset.yRange = `${y0},${y1}`; // (what the axis shows before its margins)
   const ym = 0.06 * (y1 - y0); y0 -= ym; y1 += ym;
   const px = (x) => pad.l + ((x - x0) / (x1 - x0)) * (w - pad.l - pad.r);
   const py = (y) => h - pad.b - ((y - y0) / (y1 - y0)) * (h - pad.t - pad.b);

@@ -341,10 +341,10 @@ export async function renderSession(root, id, { canControl }) {
       drawLinePlot($("ss-ft"), [
         { x: h.map((v) => v.t - t1), y: h.map((v) => v.fx), color: "#1f5fa8", label: "F_x" },
         { x: h.map((v) => v.t - t1), y: h.map((v) => v.fy), color: "#d9480f", label: "F_y" },
-      ], { xlabel: "time (s; blue F_x, orange F_y)", ylabel: "arm force on the hand (N)", xlim: [-10, 0] });
+      ], { xlabel: "time (s; blue F_x, orange F_y)", ylabel: "arm force on the hand (N)", xlim: [-10, 0], yMinSpan: 4 });
       drawLinePlot($("ss-fd"), [
         { x: h.map((v) => mToMm(v.s)), y: h.map((v) => v.f), color: "#d9480f", label: "measured", points: true },
-      ], { xlabel: "displacement (mm)", ylabel: "holding force (N)" });
+      ], { xlabel: "displacement (mm)", ylabel: "holding force (N)", yMinSpan: 4, xMinSpan: 20 });
     }
   }
   let lastDraw = 0;

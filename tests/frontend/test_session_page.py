@@ -268,6 +268,11 @@ def test_live_page_keeps_the_lease(page: Page, live_service: LiveService) -> Non
     _stand_in_viewer(page)
     session_id = _new_session(page, live_service)
     _run(page)
+    # at rest the force plots do not blow the noise up to their full height (4 N at least)
+    for plot in ("#ss-ft", "#ss-fd"):
+        expect(page.locator(plot)).to_have_attribute("data-y-range", re.compile(r"."))
+        y0, y1 = map(float, page.locator(plot).get_attribute("data-y-range").split(","))  # type: ignore[union-attr]
+        assert y1 - y0 >= 4.0 - 1e-9, (plot, y0, y1)
     beats: list[float] = []
     page.on(
         "request",
