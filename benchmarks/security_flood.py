@@ -513,7 +513,7 @@ def main() -> None:
         "--gate-nice",
         type=int,
         default=None,
-        help="the e-stop gate's niceness (REHAB_GATE_NICE; default the service's, -10)",
+        help="the e-stop gate's niceness (REHAB_GATE_NICE; default the service's, 0)",
     )
     args = ap.parse_args()
     args.cycles = min(max(args.cycles, 1), 50)

@@ -66,8 +66,10 @@ class Settings(BaseSettings):
     gate_url: str | None = None
     """The gate's e-stop URL as browsers reach it, when a proxy routes it (e.g. ``/gate/estop``
     behind the clinic's TLS proxy); default: the page's own host, port ``gate_port``."""
-    gate_nice: int = Field(default=-10, ge=-20, le=19)
-    """The gate's niceness (below 0 needs CAP_SYS_NICE; refused: normal priority)."""
+    gate_nice: int = Field(default=0, ge=-20, le=19)
+    """The gate's niceness (below 0 needs CAP_SYS_NICE; refused: normal priority). Default 0:
+    measured, a gate at -10 that is itself flooded takes more from everything else than it
+    gains (``benchmarks/security_flood.py --via gate --gate-nice``, README)."""
 
     # Robot.
     robot: RobotMode = RobotMode.SIM

@@ -66,7 +66,7 @@ class GateConfig:
     key: bytes
     allowed_origins: tuple[str, ...]
     prefix: str = "/gate"
-    nice: int = -10
+    nice: int = 0
     max_connections: int = 200
 
 

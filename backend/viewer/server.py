@@ -696,9 +696,15 @@ class ViewerService:
         Both handlers are removed and the method is replaced on the instance; the proxy also
         drops those messages before they reach viser.
         """
+        # A narrow panel docked to the right edge, where viser lets the user fold it away
+        # (issue 16: it floated over a third of the view).
         server.gui.configure_theme(
-            show_share_button=False, show_logo=False, brand_color=COLOR_REQUESTED
+            control_width="small",
+            show_share_button=False,
+            show_logo=False,
+            brand_color=COLOR_REQUESTED,
         )
+        server.gui.main_panel.dock_right()
         ws = server._websock_server
         for message_cls in (viser_messages.ShareUrlRequest, viser_messages.ShareUrlDisconnect):
             if message_cls in ws._incoming_handlers:

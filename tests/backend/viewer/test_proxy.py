@@ -170,6 +170,12 @@ def test_viewer_without_control_cannot_apply_or_move_the_hand_but_can_estop(
     async def go() -> None:
         fake = await _connected(running, running.viewer_cookie)
         try:
+            # the GUI panel is narrow and docked to the right edge, where it folds away (it
+            # floated over a third of the view)
+            theme = await fake.wait_for(lambda m: m.get("type") == "ThemeConfigurationMessage")
+            assert theme["control_width"] == "small"
+            dock = await fake.wait_for(lambda m: m.get("type") == "GuiSetPanelPositionMessage")
+            assert "right" in str(dock), dock
             k_x = await fake.gui_uuid("k_x (N/m)")
             # The controls are shown disabled to a viewer without control...
             await fake.wait_for(
