@@ -132,6 +132,14 @@ def test_a_prescription_outside_the_recorded_workspace_is_refused_in_cm(
     q = c.post("/api/stiffness/pose", json={"hand_m": [0.23, 0.33]}, headers=h).json()["q_rad"]
     new_prescription(c, h, pid, q_rad=q)
     assert [x["version"] for x in c.get(f"/api/patients/{pid}/workspaces", headers=h).json()] == [1]
+    # a prescription active before the workspace was recorded starts no session outside it
+    pid2 = new_patient(c, h)
+    old_rx = new_prescription(c, h, pid2)
+    _store_region(c, pid2, square, "ther_ws")
+    r = c.post(f"/api/patients/{pid2}/sessions", json={"prescription_id": old_rx["id"]}, headers=h)
+    assert r.status_code == 409, r.text
+    assert "the prescription's hand position at (11.8, 34.5) cm lies 8.2 cm outside" in r.text
+    assert "save a new version with the hand inside it" in r.text
     # the progress report shows it
     r = c.get(f"/api/patients/{pid}/report.pdf", headers=h)
     assert r.status_code == 200, r.text[:300]

@@ -19,6 +19,7 @@ from fastapi import APIRouter, HTTPException, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from backend.app import audit
 from backend.app.access import StopCaller, patient_for, session_for
@@ -55,6 +56,7 @@ from backend.app.schemas.clinical import (
 )
 from backend.app.schemas.common import errors
 from backend.app.services.prescriptions import change_session_prescription
+from backend.app.services.workspace import latest_region
 from backend.app.sessions import ACTIONS, Transition, require_recording
 
 router = APIRouter(tags=["sessions"])
@@ -62,6 +64,22 @@ router = APIRouter(tags=["sessions"])
 _PASSWORD_ONLY = {Transition.ARM: "arming needs a therapist's password log-in"}
 """Transitions an API token may not make (scripts can run an armed session, never arm it),
 and the refusal."""
+
+
+def _check_region(s: Session, patient_id: uuid.UUID, rx: Prescription) -> None:
+    """A workspace recorded after the prescription was activated may leave its hand position
+    outside: a session does not start there (409, in cm)."""
+    region = latest_region(s, patient_id)
+    p0 = rx.result.get("p0_m") if isinstance(rx.result, dict) else None
+    if region is None or p0 is None:
+        return
+    why = region.refusal("the prescription's hand position", (float(p0[0]), float(p0[1])))
+    if why is not None:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            detail=f"{why} (it was recorded after prescription v{rx.version} was activated): "
+            "save a new version with the hand inside it",
+        )
 
 
 @router.post(
@@ -84,6 +102,7 @@ def create_session(
                 status.HTTP_409_CONFLICT,
                 detail=f"prescription v{rx.version} is {rx.status}: activate a feasible one",
             )
+        _check_region(s, patient.id, rx)
         row = TherapySession(
             patient_id=patient.id,
             prescription_id=rx.id,
