@@ -224,6 +224,9 @@ def test_trace_and_free_exploration_can_be_stopped(page: Page, live_service: Liv
     page.select_option("#ex-path", "circle")
     page.fill("#ex-size", "3")
     page.fill("#ex-speed", "4")
+    # 50 laps (about two minutes): still running when this test, slowed by a busy machine, stops
+    # it (one lap, 2.4 s, had ended before the click once)
+    page.fill("#ex-laps", "50")
     page.locator("#ex-size").press("Enter")  # Enter in a field starts nothing
     page.wait_for_timeout(300)
     expect(page.locator("#ex-msg")).to_have_text("")
