@@ -7,10 +7,8 @@ from __future__ import annotations
 import io
 import math
 import re
-import time
 import uuid
 from collections.abc import Iterator
-from typing import Any
 
 import numpy as np
 import pytest
@@ -29,9 +27,8 @@ from tests.backend.app.conftest import (
     new_prescription,
 )
 from tests.backend.app.test_exercises_api import REACH
+from tests.backend.app.test_recover_in_place import _post, _wait
 
-DEADLINE_S = 60.0
-"""Generous: the machine may be busy; every wait ends as soon as its condition holds."""
 P0_M = (0.1182, 0.3453)  # the hand at the default reference pose (30°, 30°)
 
 
@@ -160,23 +157,6 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     )
     with TestClient(create_app(settings)) as c:
         yield c
-
-
-def _post(c: TestClient, h: dict[str, str], path: str, **kw: Any) -> dict[str, Any]:
-    r = c.post(path, headers=h, **kw)
-    assert r.status_code in (200, 201), r.text
-    out: dict[str, Any] = r.json()
-    return out
-
-
-def _wait(cond: Any, what: str) -> Any:
-    deadline = time.monotonic() + DEADLINE_S
-    while time.monotonic() < deadline:
-        got = cond()
-        if got:
-            return got
-        time.sleep(0.1)
-    raise AssertionError(f"not within {DEADLINE_S:.0f} s: {what}")
 
 
 def test_a_workspace_recorded_in_a_session_places_the_exercises(sim: TestClient) -> None:
