@@ -19,12 +19,11 @@ from backend.app.settings import RobotMode
 from backend.gate import CapabilityError, gate_key, issue_capability, verify_capability
 from backend.gate.app import GateApp, GateConfig
 from tests.backend.app.conftest import add_user, make_settings, new_patient, new_prescription
+from tests.backend.app.test_recover_in_place import _wait
 from tests.live_service import free_port
 
 KEY = gate_key("a service secret key for the gate tests")
 ORIGIN = "http://127.0.0.1:8000"
-DEADLINE_S = 60.0
-"""Generous: the machine may be busy; every wait ends as soon as its condition holds."""
 
 
 class Flag:
@@ -113,16 +112,6 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[TestClient, 
     )
     with TestClient(create_app(settings)) as c:
         yield c, port
-
-
-def _wait(cond: Any, what: str) -> Any:
-    deadline = time.monotonic() + DEADLINE_S
-    while time.monotonic() < deadline:
-        got = cond()
-        if got:
-            return got
-        time.sleep(0.05)
-    raise AssertionError(f"not within {DEADLINE_S:.0f} s: {what}")
 
 
 def test_the_gate_process_stops_a_running_session_by_itself(sim: tuple[TestClient, int]) -> None:
